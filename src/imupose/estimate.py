@@ -12,6 +12,18 @@ and IMU limb directions into fused heatmaps of the same shape::
     @register_fuser("orn")
     def orn(bundle: Bundle, **options) -> np.ndarray: ...   # (N, V, J, H, W)
 
+A method may instead return a dict with ``poses_3d`` and, optionally, ``drop_reason``
+``(N, J)`` int8 (why a joint is NaN, :mod:`imupose.dropped` codes) and ``views_behind``
+``(N, V, J)`` bool (view detections excluded for cheirality); :func:`estimate` fills
+``drop_reason`` for NaN joints the method does not explain.
+
+IMU reliability (:mod:`imupose.imu.reliability`) is on by default wherever IMU
+directions enter (a fuser, or a method with a ``limb_weights`` parameter such as
+``orpsm``): :func:`estimate` computes the per-frame, per-sensor weights once, from a
+vision-only PSM pass on the bundle's own heatmaps, and passes them to both, so a flipped
+or stuck sensor cannot pull a pose away from what the cameras see. ``reliability=False``
+(``imupose estimate --no-reliability``) gives the paper's unweighted terms.
+
 Methods and fusers that declare a ``progress`` parameter (or ``**kwargs``) receive
 ``progress=True/False`` (show a tqdm bar). Modules listed in :data:`PLUGINS` are imported
 on first use so that their registrations are present; a plugin that is not there yet is
@@ -31,9 +43,10 @@ import torch
 from tqdm.auto import tqdm
 
 from imupose.data.bundle import Bundle
+from imupose.dropped import NO_SIGNAL, TOO_FEW_VIEWS
 from imupose.errors import ImuposeError
+from imupose.geometry.triangulate import MIN_RAY_ANGLE_DEG, triangulate_ransac
 from imupose.geometry.triangulate import triangulate as triangulate_points
-from imupose.geometry.triangulate import triangulate_ransac
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 
 METHODS: dict[str, Callable[..., np.ndarray]] = {}
@@ -84,6 +97,26 @@ def available_methods() -> tuple[str, ...]:
     return tuple(METHODS)
 
 
+def _accepts(fn: Callable, name: str) -> bool:
+    """Whether ``fn`` names ``name`` as a parameter (``**kwargs`` does not count)."""
+    return name in inspect.signature(fn).parameters
+
+
+def _reliability_weights(bundle: Bundle, options: dict, progress: bool) -> np.ndarray:
+    """``(N, L)`` sensor weights from a vision-only PSM pass (the method's PSM options)."""
+    import dataclasses
+
+    from imupose.imu.reliability import bundle_reliability
+    from imupose.psm.api import PSMConfig
+
+    names = {f.name for f in dataclasses.fields(PSMConfig)}
+    base = options.get("config") or PSMConfig()
+    config = dataclasses.replace(base, **{k: v for k, v in options.items() if k in names})
+    return bundle_reliability(bundle, options.get("reliability_source", "psm"),
+                              psm_config=config, device=options.get("device"),
+                              progress=progress)
+
+
 def _call(kind: str, name: str, fn: Callable, *args, progress: bool, **options):
     """Call ``fn`` with ``options``; unknown options are a user error naming them."""
     params = inspect.signature(fn).parameters
@@ -105,6 +138,7 @@ def estimate(
     fuser: str | None = None,
     fuse_options: dict | None = None,
     progress: bool = False,
+    reliability: bool = True,
     **options,
 ) -> dict[str, np.ndarray]:
     """Estimate 3D poses for every frame of ``bundle``.
@@ -116,11 +150,16 @@ def estimate(
         fuser: which fuser (default: the first registered, ORN's ``"orn"``).
         fuse_options: keyword options for the fuser.
         progress: show progress bars.
+        reliability: weight the IMU terms by sensor reliability (module doc); a method
+            option ``reliability`` overrides it.
         **options: keyword options for the method.
     Returns:
-        ``poses_3d`` ``(N, J, 3)`` float64 mm; ``joints_2d`` ``(N, V, J, 2)`` image pixels
-        and ``confidence_2d`` ``(N, V, J)`` decoded from the heatmaps the method used;
-        ``fused_heatmaps`` ``(N, V, J, H, W)`` float32 when ``fuse``; ``method`` and
+        ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8 (why a
+        joint is NaN, :mod:`imupose.dropped`); ``joints_2d`` ``(N, V, J, 2)`` image
+        pixels and ``confidence_2d`` ``(N, V, J)`` decoded from the heatmaps the method
+        used; ``fused_heatmaps`` ``(N, V, J, H, W)`` float32 when ``fuse``;
+        ``limb_weights`` ``(N, L)`` when reliability weighted the IMUs; ``views_behind``
+        ``(N, V, J)`` bool when cheirality excluded view detections; ``method`` and
         ``skeleton`` names (str arrays).
     """
     load_plugins()
@@ -128,6 +167,23 @@ def estimate(
         raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
     out: dict[str, np.ndarray] = {}
     heatmaps = bundle.heatmaps
+    fuse_options = dict(fuse_options or {})
+    reliability = bool(options.pop("reliability", reliability))
+    fuser_fn = FUSERS.get(fuser or next(iter(FUSERS), "")) if fuse else None
+    imu_users = [fn for fn in (fuser_fn, METHODS[method])
+                 if fn is not None and _accepts(fn, "limb_weights")]
+    weights = options.get("limb_weights")
+    if reliability and weights is None and imu_users and bundle.limb_dirs is not None:
+        weights = _reliability_weights(bundle, options, progress)
+    if weights is not None:
+        out["limb_weights"] = np.asarray(weights, dtype=np.float64)
+        if _accepts(METHODS[method], "limb_weights"):
+            options["limb_weights"] = weights
+        fuse_options.setdefault("limb_weights", weights)
+    elif not reliability:  # methods and fusers that weight by default must not
+        if _accepts(METHODS[method], "reliability"):
+            options["reliability"] = False
+        fuse_options.setdefault("reliability", False)
     if fuse:
         if not FUSERS:
             raise ImuposeError(
@@ -139,16 +195,19 @@ def estimate(
             raise ImuposeError(f"unknown fuser {name!r}; available: {sorted(FUSERS)}")
         if bundle.limb_dirs is None:
             raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
-        fused = _call("fuser", name, FUSERS[name], bundle, progress=progress,
-                      **(fuse_options or {}))
+        fn = FUSERS[name]
+        fuse_options = {k: v for k, v in fuse_options.items()
+                        if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
+        fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
         fused = np.asarray(fused, dtype=np.float32)
         if fused.shape != heatmaps.shape:
             raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
                                f"expected {heatmaps.shape}")
         heatmaps = out["fused_heatmaps"] = fused
-    poses = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
-                  **options)
-    poses = np.asarray(poses, dtype=np.float64)
+    result = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
+                   **options)
+    result = dict(result) if isinstance(result, dict) else {"poses_3d": result}
+    poses = np.asarray(result["poses_3d"], dtype=np.float64)
     expected = (bundle.num_frames, bundle.num_joints, 3)
     if poses.shape != expected:
         raise ImuposeError(f"method {method!r} returned shape {poses.shape}, expected {expected}")
@@ -156,10 +215,27 @@ def estimate(
     out["joints_2d"], out["confidence_2d"] = decode_to_image(
         heatmaps, bundle.heatmap_from_image
     )
+    out["drop_reason"] = _drop_reasons(poses, result.get("drop_reason"), out["confidence_2d"])
+    behind = result.get("views_behind")
+    if behind is not None and np.any(behind):
+        out["views_behind"] = np.asarray(behind, dtype=bool)
     out["method"] = np.array(method + ("+fuse" if fuse else ""))
     out["skeleton"] = np.array(bundle.skeleton.name)
     if bundle.frame_ids is not None:
         out["frame_ids"] = bundle.frame_ids
+    return out
+
+
+def _drop_reasons(poses: np.ndarray, reasons, confidence: np.ndarray) -> np.ndarray:
+    """``(N, J)`` int8 codes: the method's, and for NaN joints it does not explain the
+    evidence the heatmaps had (no view with a peak: no signal; one: too few views)."""
+    missing = ~np.isfinite(poses).all(-1)  # (N, J)
+    out = np.zeros(missing.shape, dtype=np.int8)
+    if reasons is not None:
+        out = np.where(missing, np.asarray(reasons, dtype=np.int8), 0).astype(np.int8)
+    views = (confidence > 0).sum(axis=1)  # (N, J)
+    unexplained = missing & (out == 0)
+    out[unexplained] = np.where(views[unexplained] == 0, NO_SIGNAL, TOO_FEW_VIEWS)
     return out
 
 
@@ -188,29 +264,43 @@ def triangulate_method(
     threshold_px: float = 10.0,
     refine: str = "taylor",
     batch_frames: int = 256,
+    min_ray_angle_deg: float = MIN_RAY_ANGLE_DEG,
     progress: bool = False,
-) -> np.ndarray:
+) -> dict[str, np.ndarray]:
     """Decode heatmaps, map to image pixels and triangulate each joint over views.
 
     Each view is weighted by its heatmap peak (confidence-weighted DLT); views whose
     peak is below ``min_confidence`` are dropped. ``ransac=True`` uses RANSAC over views
-    (inlier threshold ``threshold_px`` image pixels) instead.
+    (inlier threshold ``threshold_px`` image pixels) instead. Views that see the point
+    behind them are excluded, and rays closer than ``min_ray_angle_deg`` give NaN
+    (:mod:`imupose.geometry.triangulate`).
 
     Returns:
-        ``(N, J, 3)`` world joints, mm (NaN for joints seen by fewer than two views).
+        ``poses_3d`` ``(N, J, 3)`` world joints, mm (NaN for joints seen by fewer than
+        two usable views), ``drop_reason`` ``(N, J)`` and ``views_behind`` ``(N, V, J)``.
     """
     K, dist, R, t = (torch.from_numpy(a) for a in (bundle.K, bundle.dist, bundle.R, bundle.t))
-    out = []
+    out, reasons, behind = [], [], []
     starts = range(0, len(heatmaps), batch_frames)
     for s in tqdm(starts, desc="triangulate", unit="batch", disable=not progress):
         pixels, conf = decode_to_image(heatmaps[s:s + batch_frames],
                                        bundle.heatmap_from_image[s:s + batch_frames], refine)
+        no_signal = (conf <= 0).all(axis=1)  # (n, J)
         conf = np.where(conf >= min_confidence, conf, 0.0)  # (n, V, J)
         pixels_t, conf_t = torch.from_numpy(pixels), torch.from_numpy(conf)
         if ransac:
-            X = triangulate_ransac(pixels_t, K, dist, R, t, confidence=conf_t,
-                                   threshold_px=threshold_px)
+            X, why, back = triangulate_ransac(pixels_t, K, dist, R, t, confidence=conf_t,
+                                              threshold_px=threshold_px,
+                                              min_ray_angle_deg=min_ray_angle_deg,
+                                              return_diagnostics=True)
         else:
-            X = triangulate_points(pixels_t, K, dist, R, t, confidence=conf_t)
+            X, why, back = triangulate_points(pixels_t, K, dist, R, t, confidence=conf_t,
+                                              min_ray_angle_deg=min_ray_angle_deg,
+                                              return_diagnostics=True)
+        why = why.numpy().copy()
+        why[no_signal] = NO_SIGNAL
         out.append(X.numpy())  # (n, J, 3)
-    return np.concatenate(out)
+        reasons.append(why)
+        behind.append(back.numpy())
+    return {"poses_3d": np.concatenate(out), "drop_reason": np.concatenate(reasons),
+            "views_behind": np.concatenate(behind)}

@@ -5,6 +5,11 @@ limb directions, before the 3D method runs. Limb lengths come from the bundle's
 ``limb_lengths_mm`` or the training-statistics defaults (:mod:`imupose.fusion.priors`).
 With ``root_band_mm`` the depth hypotheses are narrowed around the root depth that is
 *triangulated from the heatmaps* (ground truth never enters inference).
+
+Each IMU limb is weighted by its per-frame reliability (:mod:`imupose.imu.reliability`,
+vision evidence: a PSM pass on the bundle's heatmaps) unless ``reliability=False`` or
+explicit ``limb_weights`` ``(N, L)`` are given; :func:`imupose.estimate.estimate`
+computes the weights once for the fuser and the method.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import torch
 from tqdm.auto import tqdm
 
 from imupose.data.bundle import Bundle
+from imupose.errors import ImuposeError
 from imupose.estimate import decode_to_image, register_fuser
 from imupose.fusion.config import FusionConfig
 from imupose.fusion.layer import OrientationFusion
@@ -43,9 +49,23 @@ def orn_fuser(
     root_band_mm: float | None = None,
     sampling: str = "bilinear",
     batch_frames: int = 4,
+    reliability: bool = True,
+    limb_weights: np.ndarray | None = None,
     progress: bool = False,
 ) -> np.ndarray:
-    """Fuse the bundle's heatmaps (Eq. 3 by default); returns ``(N, V, J, H, W)`` float32."""
+    """Fuse the bundle's heatmaps (Eq. 3 by default); returns ``(N, V, J, H, W)`` float32.
+
+    ``limb_weights`` ``(N, L)`` in ``[0, 1]`` scale each IMU limb's fused term (see
+    :class:`~imupose.fusion.OrientationFusion`); without them and with ``reliability``
+    they are computed from the bundle (module doc).
+    """
+    if isinstance(batch_frames, bool) or not isinstance(batch_frames, int) or batch_frames < 1:
+        raise ImuposeError(f"orn fuser: batch_frames must be an integer >= 1, got "
+                           f"{batch_frames!r}")
+    if limb_weights is None and reliability and bundle.limb_dirs is not None:
+        from imupose.imu.reliability import bundle_reliability
+
+        limb_weights = bundle_reliability(bundle, "psm", progress=progress)
     cfg = FusionConfig(lam=lam, depth_min_mm=depth_min_mm, depth_max_mm=depth_max_mm,
                        num_depths=int(num_depths), mode=mode, root_band_mm=root_band_mm,
                        sampling=sampling)
@@ -62,6 +82,7 @@ def orn_fuser(
                 torch.from_numpy(np.ascontiguousarray(bundle.heatmaps[sl], dtype=np.float32)),
                 bundle.K, bundle.dist, bundle.R, bundle.t, bundle.heatmap_from_image[sl],
                 bundle.limb_dirs[sl], lengths, root_depth=root_depth,
+                limb_weights=None if limb_weights is None else limb_weights[sl],
             )
         out[sl] = fused.numpy()
     return out

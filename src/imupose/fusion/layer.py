@@ -133,6 +133,18 @@ class OrientationFusion(nn.Module):
                 f"{tuple(getattr(heatmaps, 'shape', ()))}"
             )
         B, V, J, H, W = heatmaps.shape
+        # The fused map is positively homogeneous in the heatmaps, but its mean over V
+        # views of reads can overflow float32 for huge scales: samples peaking above 1
+        # are fused divided by a power of two (exact) and scaled back. Maps peaking at or
+        # below 1 (every detector's) take no extra step.
+        peak = heatmaps.detach().reshape(B, -1).amax(dim=1) if heatmaps.numel() else None
+        if peak is not None and bool(((peak > 1) & torch.isfinite(peak)).any()):
+            big = (peak > 1) & torch.isfinite(peak)
+            scale = torch.where(big, torch.exp2(torch.ceil(torch.log2(peak))),
+                                torch.ones_like(peak)).view(B, 1, 1, 1, 1)
+            return self.forward(heatmaps / scale, K, dist, R, t, heatmap_from_image,
+                                limb_dirs, limb_lengths_mm, imu_limbs, root_depth,
+                                limb_weights) * scale
         dev = heatmaps.device
         f64 = torch.float64
         pairs = _limb_pairs(imu_limbs).to(dev) if imu_limbs is not None else self.imu_limbs

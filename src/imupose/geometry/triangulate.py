@@ -15,7 +15,18 @@ the world is still shifted to the mean camera centre and scaled by the rig's rad
 before the SVD so that float64 rounding stays at ~1e-9 mm for rigs metres across.
 
 A view takes part in a point's solve when its pixel is finite and its confidence is
-finite and > 0; points seen by fewer than two such views come out NaN.
+finite and > 0; points seen by fewer than two such views come out NaN. Two conditions
+then guard every solve (:func:`checked_solve`), because the DLT is blind to both:
+
+* **cheirality**: the point must lie in front of every view used (camera depth > 0).
+  Views that see the solution behind them are excluded and the point re-solved (a
+  camera turned away from the subject, a mislabelled view); fewer than two left: NaN.
+* **ray angle**: the largest angle between the rays of the views used (camera centre ->
+  point) must reach ``min_ray_angle_deg`` (default 2 deg). Below it the depth along the
+  rays is unconstrained (two cameras a few mm apart put a joint metres off): NaN.
+
+Why a point is NaN comes back as a :data:`imupose.dropped.DROP_REASONS` code with
+``return_diagnostics=True``, with the views excluded for cheirality.
 """
 
 from __future__ import annotations
@@ -26,11 +37,14 @@ import numpy as np
 import torch
 
 from imupose._batch import flatten_batch, unflatten_batch
+from imupose.dropped import BEHIND_CAMERA, RAY_ANGLE, TOO_FEW_VIEWS, VIEWS_DISAGREE
 from imupose.errors import ShapeError, check_shape
 from imupose.geometry.camera import numpy_compatible, pixel_to_normalized, project_points
 
 # SVDs run on blocks of this many points to bound memory for long sequences.
 _SVD_BLOCK = 1 << 16
+# Smallest angle between the rays of two views that fixes a point's depth (see module doc).
+MIN_RAY_ANGLE_DEG = 2.0
 
 
 # --------------------------------------------------------------------------- helpers
@@ -190,8 +204,66 @@ class _Problem:
         uv = project_points(X.unsqueeze(1), self.K, self.dist, self.R, self.t)  # (B, V, P, 2)
         return (uv - self.pixels).norm(dim=-1)
 
+    def depths(self, X: torch.Tensor) -> torch.Tensor:
+        """``(B, V, P)`` camera-frame depth (mm) of ``X`` ``(B, P, 3)`` in every view."""
+        cam = X.unsqueeze(1) @ self.R.transpose(-1, -2) + self.t.unsqueeze(-2)  # (B, V, P, 3)
+        return cam[..., 2]
+
+    def max_ray_angle_deg(self, X: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
+        """``(B, P)`` largest angle (deg) between the rays camera centre -> ``X`` of the
+        ``used`` ``(B, V, P)`` views (0 with fewer than two)."""
+        centres = -(self.R.transpose(-1, -2) @ self.t.unsqueeze(-1)).squeeze(-1)  # (B|1, V, 3)
+        rays = X.unsqueeze(1) - centres.unsqueeze(-2)  # (B, V, P, 3)
+        rays = rays / rays.norm(dim=-1, keepdim=True).clamp(min=1e-300)
+        min_cos = torch.ones(used.shape[0], used.shape[2], dtype=X.dtype, device=X.device)
+        for i in range(rays.shape[1]):  # one view against all: (B, V, P), never V x V
+            cos = (rays[:, i : i + 1] * rays).sum(-1).clamp(-1.0, 1.0)
+            pair = used[:, i : i + 1] & used
+            pair[:, i] = False
+            cos = torch.where(pair, cos, torch.ones_like(cos))
+            min_cos = torch.minimum(min_cos, cos.amin(dim=1))
+        return torch.rad2deg(torch.arccos(min_cos))
+
     def output(self, X: torch.Tensor) -> torch.Tensor:
         return unflatten_batch(X, self.batch_shape).to(self.out_dtype)
+
+
+def checked_solve(
+    problem: _Problem, weights: torch.Tensor, min_ray_angle_deg: float = MIN_RAY_ANGLE_DEG
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Weighted DLT with the cheirality and ray-angle conditions of the module doc.
+
+    Views that see the solution at depth <= 0 are dropped and the point re-solved until
+    none is left behind (at most ``V`` rounds: each drops a view or stops).
+
+    Args:
+        weights: ``(B, V, P)`` view weights, 0 = not used.
+    Returns:
+        ``X`` ``(B, P, 3)`` (NaN where the conditions fail), ``reason`` ``(B, P)`` int8
+        (:mod:`imupose.dropped` codes, 0 = estimated) and ``behind`` ``(B, V, P)`` bool
+        (views excluded by cheirality).
+    """
+    w = weights
+    behind = torch.zeros_like(w, dtype=torch.bool)
+    X = _dlt_solve(problem.xy, problem.P, w, problem.c, problem.s)
+    for _ in range(w.shape[1]):
+        solved = torch.isfinite(X).all(-1).unsqueeze(1)  # (B, 1, P)
+        new = (w > 0) & solved & ~(problem.depths(X) > 0)  # (B, V, P)
+        if not bool(new.any()):
+            break
+        behind = behind | new
+        w = torch.where(new, torch.zeros_like(w), w)
+        X = _dlt_solve(problem.xy, problem.P, w, problem.c, problem.s)
+    reason = torch.zeros(X.shape[:2], dtype=torch.int8, device=X.device)
+    unsolved = ~torch.isfinite(X).all(-1)
+    reason = torch.where(unsolved, torch.tensor(TOO_FEW_VIEWS, dtype=torch.int8), reason)
+    lost = unsolved & behind.any(dim=1) & ((weights > 0).sum(dim=1) >= 2)
+    reason = torch.where(lost, torch.tensor(BEHIND_CAMERA, dtype=torch.int8), reason)
+    if min_ray_angle_deg > 0:
+        narrow = ~unsolved & (problem.max_ray_angle_deg(X, w > 0) < min_ray_angle_deg)
+        reason = torch.where(narrow, torch.tensor(RAY_ANGLE, dtype=torch.int8), reason)
+        X = torch.where(narrow.unsqueeze(-1), torch.full_like(X, float("nan")), X)
+    return X, reason, behind
 
 
 # --------------------------------------------------------------------------- public
@@ -205,8 +277,11 @@ def triangulate(
     R: torch.Tensor,
     t: torch.Tensor,
     confidence: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """Linear (DLT) triangulation, confidence-weighted when ``confidence`` is given.
+    min_ray_angle_deg: float = MIN_RAY_ANGLE_DEG,
+    return_diagnostics: bool = False,
+):
+    """Linear (DLT) triangulation, confidence-weighted when ``confidence`` is given, with
+    the cheirality and ray-angle conditions of the module doc.
 
     Args:
         points_2d: ``(..., V, P, 2)`` distorted image pixels ``(x, y)``; NaN = missing.
@@ -214,12 +289,24 @@ def triangulate(
             R: ``(..., V, 3, 3)`` world -> camera; t: ``(..., V, 3)`` mm. Leading dims,
             if any, broadcast against those of ``points_2d``.
         confidence: optional ``(..., V, P)`` non-negative weights; 0 or NaN drops a view.
+        min_ray_angle_deg: ray-angle condition (0 disables it).
+        return_diagnostics: return ``(X, reason, behind)``: ``reason`` ``(..., P)`` int8
+            (:data:`imupose.dropped.DROP_REASONS` codes) and ``behind`` ``(..., V, P)``
+            bool (views excluded because the point is behind them).
     Returns:
         ``(..., P, 3)`` world points in mm, dtype of ``points_2d``; NaN where fewer than
-        two views remain.
+        two views remain or the rays are too close to parallel.
     """
     problem = _Problem(points_2d, K, dist, R, t, confidence)
-    return problem.output(problem.solve(problem.weights))
+    X, reason, behind = checked_solve(problem, problem.weights, min_ray_angle_deg)
+    if return_diagnostics:
+        return (problem.output(X), *_diagnostics(problem, reason, behind))
+    return problem.output(X)
+
+
+def _diagnostics(problem: _Problem, reason: torch.Tensor, behind: torch.Tensor):
+    return (unflatten_batch(reason, problem.batch_shape),
+            unflatten_batch(behind, problem.batch_shape))
 
 
 @numpy_compatible
@@ -268,6 +355,8 @@ def triangulate_ransac(
     refine_iterations: int = 2,
     seed: int = 0,
     return_inliers: bool = False,
+    min_ray_angle_deg: float = MIN_RAY_ANGLE_DEG,
+    return_diagnostics: bool = False,
 ):
     """RANSAC over views: hypothesise from view subsets, keep the best, refit on inliers.
 
@@ -290,9 +379,13 @@ def triangulate_ransac(
             pair up to 14 views).
         seed: seed of the subset sample (only used when subsets are capped).
         return_inliers: also return the ``(..., V, P)`` bool inlier mask.
+        min_ray_angle_deg, return_diagnostics: as in :func:`triangulate` (the final solve
+            on the inliers is checked; ``reason`` is ``VIEWS_DISAGREE`` where two views
+            have detections but no two agree).
     Returns:
-        ``(..., P, 3)`` world points (NaN where fewer than two inlier views), and with
-        ``return_inliers`` the inlier mask.
+        ``(..., P, 3)`` world points (NaN where fewer than two inlier views), then with
+        ``return_inliers`` the inlier mask, with ``return_diagnostics`` ``reason`` and
+        ``behind``.
     """
     if subset_size < 2:
         raise ShapeError(f"subset_size: expected >= 2, got {subset_size}")
@@ -328,10 +421,16 @@ def triangulate_ransac(
         keep = refit.sum(dim=1, keepdim=True) >= 2
         inliers = torch.where(keep, refit, inliers)
         X = problem.solve(w * inliers)
-    out = problem.output(X)
+    X, reason, behind = checked_solve(problem, w * inliers, min_ray_angle_deg)
+    inliers = inliers & ~behind
+    disagree = (best_count < 2) & (valid.sum(dim=1) >= 2)  # (B, P)
+    reason = torch.where(disagree, torch.tensor(VIEWS_DISAGREE, dtype=torch.int8), reason)
+    out = (problem.output(X),)
     if return_inliers:
-        return out, unflatten_batch(inliers, problem.batch_shape)
-    return out
+        out += (unflatten_batch(inliers, problem.batch_shape),)
+    if return_diagnostics:
+        out += _diagnostics(problem, reason, behind)
+    return out[0] if len(out) == 1 else out
 
 
 # --------------------------------------------------------------------------- oracle

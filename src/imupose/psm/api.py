@@ -5,10 +5,26 @@ Pipeline per frame (batched over frames; any device):
 1. Root: heatmaps decoded (:func:`imupose.heatmaps.decode_heatmaps`) and triangulated by
    RANSAC over views (:func:`imupose.geometry.triangulate.triangulate_ransac`). Ground
    truth never enters. A frame whose root cannot be triangulated uses the mean of its
-   other triangulated joints, else the nearest frame's root.
+   other triangulated joints; a frame with no triangulable joint at all has nothing to
+   place the body in space: it is NaN (``no position``, or ``no signal`` when all its
+   heatmaps are zero), never a copy of another frame.
 2. A ``grid_size_mm`` cube of ``num_bins^3`` bins around it; unary, hard limb-length
    stencils and per-offset orientation terms; exact max-sum (``solver.max_sum_grid``).
 3. Recursive refinement on local grids until the spacing is below ``min_bin_mm``.
+
+Honest outputs: a joint whose heatmaps are zero in every view is NaN (``no signal``)
+unless an IMU limb with a reading ends at it (ORPSM: its position then follows from the
+IMU direction and the limb length); :func:`psm_poses` with ``return_reasons=True`` says
+why (:mod:`imupose.dropped` codes). Heatmaps are divided per frame by ``max(1, frame
+maximum)`` before the unary (float64), so no scale can overflow the float32 sums; maps
+that peak at or below 1 (every detector's) are used exactly as given.
+
+Limits, checked before anything is allocated (an error names the option to raise):
+``max_grid_cells`` bounds the grid cells held at once (frames per batch x ``num_bins^3``,
+and the refinement's frames x joints x ``local_bins^3``); ``max_stencil_offsets`` the
+offsets of one limb-length shell; and a limb whose shortest admissible length
+(``length - epsilon_mm``) exceeds the diagonal of the first-level cube cannot be placed
+(a prior in the wrong unit) and is refused.
 
 Limb lengths (``(J-1,)``, one per non-root joint in joint order, its limb to its parent)
 come from the caller (a bundle's ``limb_lengths_mm`` or :func:`load_limb_lengths`) or,
@@ -27,6 +43,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from imupose.dropped import NO_POSITION, NO_SIGNAL
 from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.geometry.triangulate import triangulate_ransac
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
@@ -64,6 +81,9 @@ class PSMConfig:
             peaks; ``"bilinear"`` cannot, see ``potentials.sample_heatmaps``).
         ransac_threshold_px: inlier threshold of the root triangulation (image px).
         batch_size: frames solved at once.
+        max_grid_cells: limit on the grid cells held at once (see the module doc); the
+            default (2^24) is 64x the paper's setting at batch 64.
+        max_stencil_offsets: limit on the offsets of one limb-length shell.
     """
 
     grid_size_mm: float = 2000.0
@@ -82,6 +102,8 @@ class PSMConfig:
     refine_interpolation: str = "bicubic"
     ransac_threshold_px: float = 10.0
     batch_size: int = 64
+    max_grid_cells: int = 1 << 24
+    max_stencil_offsets: int = 100_000
 
     def __post_init__(self) -> None:
         checks = {
@@ -91,6 +113,8 @@ class PSMConfig:
             "min_bin_mm": self.min_bin_mm > 0, "max_levels": self.max_levels >= 0,
             "refine_length_weight": self.refine_length_weight > 0,
             "ransac_threshold_px": self.ransac_threshold_px > 0, "batch_size": self.batch_size >= 1,
+            "max_grid_cells": self.max_grid_cells >= 1,
+            "max_stencil_offsets": self.max_stencil_offsets >= 1,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -205,41 +229,92 @@ def per_joint_lengths(skeleton: Skeleton, limb_lengths: np.ndarray) -> np.ndarra
 
 
 def triangulate_heatmaps(
-    heatmaps: np.ndarray, K, dist, R, t, heatmap_from_image, threshold_px: float = 10.0
-) -> np.ndarray:
+    heatmaps: np.ndarray, K, dist, R, t, heatmap_from_image, threshold_px: float = 10.0,
+    return_reasons: bool = False,
+):
     """Decode every heatmap and triangulate each joint by RANSAC over views.
 
     Args:
         heatmaps: ``(N, V, J, H, W)``; K ``(V,3,3)``, dist ``(V,5)``, R ``(V,3,3)``,
             t ``(V,3)``; heatmap_from_image ``(N, V, 2, 3)``.
+        return_reasons: also return ``(N, J)`` int8 :mod:`imupose.dropped` codes.
     Returns:
-        ``(N, J, 3)`` float64 world mm (NaN where fewer than two views agree).
+        ``(N, J, 3)`` float64 world mm (NaN where fewer than two views agree, or the
+        cheirality / ray-angle conditions of triangulation fail).
     """
     hm = torch.as_tensor(np.asarray(heatmaps))
     coords, conf = decode_heatmaps(hm)  # (N, V, J, 2), (N, V, J)
     A = torch.as_tensor(np.asarray(heatmap_from_image, dtype=np.float64))
     px = heatmap_to_image(coords.double(), A)  # (N, V, J, 2) image px
     rig = [torch.as_tensor(np.asarray(a, dtype=np.float64)) for a in (K, dist, R, t)]
-    X = triangulate_ransac(px, *rig, confidence=conf.double(), threshold_px=threshold_px)
-    return X.numpy()
+    X, reason, _ = triangulate_ransac(px, *rig, confidence=conf.double(),
+                                      threshold_px=threshold_px, return_diagnostics=True)
+    if not return_reasons:
+        return X.numpy()
+    reason = reason.numpy().copy()
+    reason[(conf <= 0).all(dim=1).numpy()] = NO_SIGNAL
+    return X.numpy(), reason
 
 
 def _fill_roots(tri: np.ndarray, root: int) -> np.ndarray:
-    """``(N, 3)`` grid centres from triangulated joints ``(N, J, 3)`` (see module doc)."""
+    """``(N, 3)`` grid centres from triangulated joints ``(N, J, 3)`` (see module doc);
+    NaN for frames without any triangulated joint."""
     centre = tri[:, root].copy()
     bad = ~np.isfinite(centre).all(-1)
     if bad.any():
-        with warnings.catch_warnings():  # all-NaN frames are handled just below
+        with warnings.catch_warnings():  # all-NaN frames stay NaN: nothing places them
             warnings.simplefilter("ignore", RuntimeWarning)
             centre[bad] = np.nanmean(tri[bad], axis=1)
-    good = np.flatnonzero(np.isfinite(centre).all(-1))
-    if len(good) == 0:
-        raise ImuposeError("PSM: no frame has a triangulable joint to centre the grid on")
-    bad = np.flatnonzero(~np.isfinite(centre).all(-1))
-    if len(bad):
-        nearest = good[np.abs(good[None, :] - bad[:, None]).argmin(1)]
-        centre[bad] = centre[nearest]
     return centre
+
+
+def _normalised(heatmaps: np.ndarray) -> np.ndarray:
+    """``(B, V, J, H, W)`` float32 heatmaps divided per frame by ``max(1, frame max)`` in
+    float64 (module doc): frames that peak at or below 1 are returned bit for bit."""
+    peak = heatmaps.reshape(len(heatmaps), -1).max(axis=1)  # (B,)
+    if not (peak > 1).any():
+        return np.asarray(heatmaps, dtype=np.float32)
+    scale = np.maximum(peak.astype(np.float64), 1.0)[:, None, None, None, None]
+    return (heatmaps / scale).astype(np.float32)
+
+
+def check_limits(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray,
+                 frames: int) -> None:
+    """Refuse settings whose cost the limits of :class:`PSMConfig` do not allow (module
+    doc), before anything is allocated. ``lengths`` ``(J,)`` by child joint."""
+    n, batch = config.num_bins, min(config.batch_size, frames)
+    if batch * float(n) ** 3 > config.max_grid_cells:
+        raise ImuposeError(
+            f"PSM: num_bins = {n} needs {batch} x {n}^3 = {batch * float(n) ** 3:.3g} grid "
+            f"cells at once ({batch} frames per batch), above max_grid_cells = "
+            f"{config.max_grid_cells}; lower num_bins or batch_size, or raise the limit "
+            f"(-O max_grid_cells=...)")
+    m = float(config.local_bins) ** 3
+    if config.recursive and max(batch * skeleton.num_joints * m, m * m) > config.max_grid_cells:
+        raise ImuposeError(
+            f"PSM: local_bins = {config.local_bins} needs {m:.3g} candidates per joint "
+            f"({m * m:.3g} pairs), above max_grid_cells = {config.max_grid_cells}; lower "
+            f"local_bins or batch_size, or raise the limit (-O max_grid_cells=...)")
+    h = config.first_spacing
+    diagonal = math.sqrt(3.0) * config.grid_size_mm
+    for _, c in skeleton.limbs:
+        name = skeleton.joint_names[c]
+        shortest = lengths[c] - config.epsilon_mm
+        if shortest > diagonal:
+            raise ImuposeError(
+                f"PSM: limb_lengths_mm[{name!r}] = {lengths[c]:.6g} mm (minus epsilon_mm = "
+                f"{config.epsilon_mm:g}) does not fit the grid_size_mm = "
+                f"{config.grid_size_mm:g} cube (diagonal {diagonal:.0f} mm): the prior is "
+                f"wrong (a length in another unit?) or raise -O grid_size_mm=...")
+        # Lattice points in the shell ~ its volume in bins (+ a surface term for thin ones).
+        outer, inner = (lengths[c] + config.epsilon_mm) / h, max(shortest, 0.0) / h
+        offsets = 4.0 / 3.0 * math.pi * (outer ** 3 - inner ** 3) + 4 * math.pi * outer ** 2
+        if offsets > config.max_stencil_offsets:
+            raise ImuposeError(
+                f"PSM: the limb-length shell of {name!r} ({lengths[c]:.6g} +- "
+                f"{config.epsilon_mm:g} mm at {h:.4g} mm bins) has ~{offsets:.3g} offsets, "
+                f"above max_stencil_offsets = {config.max_stencil_offsets}; lower "
+                f"epsilon_mm or num_bins, or raise the limit (-O max_stencil_offsets=...)")
 
 
 # --------------------------------------------------------------------------- PSM
@@ -261,7 +336,8 @@ def psm_poses(
     device: str | torch.device | None = None,
     progress: bool = False,
     limb_weights: np.ndarray | None = None,
-) -> np.ndarray:
+    return_reasons: bool = False,
+):
     """3D poses by (OR)PSM.
 
     Args:
@@ -277,8 +353,10 @@ def psm_poses(
         limb_weights: optional ``(N, L)`` reliability in ``[0, 1]`` of each IMU direction
             (:mod:`imupose.imu.reliability`); it scales that limb's orientation term, so 0
             drops it (PSM on that limb) and 1 (or None) is plain ORPSM.
+        return_reasons: also return ``(N, J)`` int8 :mod:`imupose.dropped` codes.
     Returns:
-        ``(N, J, 3)`` float64 world mm.
+        ``(N, J, 3)`` float64 world mm, NaN where the evidence cannot place a joint
+        (module doc).
     """
     config = config or PSMConfig()
     heatmaps = np.asarray(heatmaps)
@@ -288,6 +366,7 @@ def psm_poses(
     N, V, J = heatmaps.shape[:3]
     dev = torch.device(device) if device is not None else torch.device("cpu")
     lengths = per_joint_lengths(skeleton, limb_lengths)
+    check_limits(config, skeleton, lengths, N)
     directions = None
     if config.use_orientation and limb_dirs is not None and imu_limbs is not None:
         imu_limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
@@ -314,6 +393,9 @@ def psm_poses(
                                    config.ransac_threshold_px)
         roots = _fill_roots(tri, skeleton.root)
     roots = np.asarray(roots, dtype=np.float64)
+    reasons = _unsupported(heatmaps, roots, skeleton, directions, imu_limbs,
+                           limb_weights if directions is not None else None)
+    placed = np.isfinite(roots).all(-1)  # (N,) frames the grid can be centred on
 
     h0 = config.first_spacing
     stencils = {c: torch.from_numpy(limb_stencil(lengths[c], config.epsilon_mm, h0)).to(dev)
@@ -323,21 +405,48 @@ def psm_poses(
     rig = tuple(torch.as_tensor(np.asarray(a, dtype=np.float64), device=dev)
                 for a in (K, dist, R, t))
     lengths_t = torch.as_tensor(lengths, device=dev)
-    out = np.empty((N, J, 3))
-    chunks = range(0, N, config.batch_size)
+    out = np.full((N, J, 3), np.nan)
+    frames = np.flatnonzero(placed)
+    chunks = range(0, len(frames), config.batch_size)
     for s in tqdm(chunks, desc="orpsm" if directions is not None else "psm",
                   disable=not progress, unit="batch"):
-        e = min(s + config.batch_size, N)
-        hm = torch.as_tensor(heatmaps[s:e], dtype=torch.float32, device=dev)  # (B, V, J, H, W)
-        A = torch.as_tensor(np.asarray(heatmap_from_image[s:e], dtype=np.float64), device=dev)
-        dirs = None if directions is None else torch.as_tensor(directions[s:e], device=dev)
+        sel = frames[s:s + config.batch_size]
+        hm = torch.as_tensor(_normalised(heatmaps[sel]), device=dev)  # (B, V, J, H, W)
+        A = torch.as_tensor(np.asarray(heatmap_from_image[sel], dtype=np.float64), device=dev)
+        dirs = None if directions is None else torch.as_tensor(directions[sel], device=dev)
         dw = None
         if dirs is not None and limb_weights is not None:
-            dw = torch.as_tensor(joint_weights[s:e], device=dev)  # (B, J)
-        centre = torch.as_tensor(roots[s:e], device=dev)  # (B, 3)
-        out[s:e] = _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths_t, dirs,
+            dw = torch.as_tensor(joint_weights[sel], device=dev)  # (B, J)
+        centre = torch.as_tensor(roots[sel], device=dev)  # (B, 3)
+        out[sel] = _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths_t, dirs,
                                 spacings, config, dw).cpu().numpy()
-    return out
+    out[reasons != 0] = np.nan
+    return (out, reasons) if return_reasons else out
+
+
+def _unsupported(heatmaps, roots, skeleton, directions, imu_limbs, limb_weights):
+    """``(N, J)`` int8 codes of the joints (OR)PSM must leave NaN (module doc).
+
+    ``directions`` ``(N, J, 3)`` by child joint (None for PSM), ``imu_limbs`` ``(L, 2)``,
+    ``limb_weights`` ``(N, L)`` or None.
+    """
+    N, J = heatmaps.shape[0], heatmaps.shape[2]
+    signal = np.zeros((N, J), dtype=bool)
+    for n in range(N):  # a frame at a time: no (N, V, J) float copy of the heatmaps
+        signal[n] = (heatmaps[n] > 0).any(axis=(0, 2, 3))  # (J,)
+    if directions is not None:
+        reading = np.isfinite(directions).all(-1)  # (N, J) by child joint
+        if limb_weights is not None:
+            reading[:, imu_limbs[:, 1]] &= limb_weights > 0
+        for p, c in imu_limbs:  # an IMU limb places both of its ends
+            signal[:, c] |= reading[:, c]
+            signal[:, p] |= reading[:, c]
+    reasons = np.where(signal, 0, NO_SIGNAL).astype(np.int8)
+    unplaced = ~np.isfinite(roots).all(-1)
+    empty = ~signal.any(axis=1)
+    reasons[unplaced & ~empty] = NO_POSITION
+    reasons[unplaced & empty] = NO_SIGNAL
+    return reasons
 
 
 def _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths, dirs, spacings, config,
@@ -392,7 +501,8 @@ def estimate_psm(
     heatmaps: np.ndarray | None = None,
     progress: bool = False,
     limb_weights: np.ndarray | None = None,
-) -> np.ndarray:
+    return_reasons: bool = False,
+):
     """(OR)PSM on a :class:`~imupose.data.bundle.Bundle`.
 
     Limb lengths: ``limb_lengths`` if given, else ``limb_lengths_file``, else the bundle's
@@ -402,7 +512,7 @@ def estimate_psm(
     (see :func:`psm_poses`).
 
     Returns:
-        ``(N, J, 3)`` float64 world mm.
+        ``(N, J, 3)`` float64 world mm (and with ``return_reasons`` the ``(N, J)`` codes).
     """
     base = config or PSMConfig()
     config = PSMConfig(**{**base.__dict__, "use_orientation": bool(use_orientation)})
@@ -422,4 +532,5 @@ def estimate_psm(
         hm, bundle.K, bundle.dist, bundle.R, bundle.t, bundle.heatmap_from_image, sk,
         limb_lengths, bundle.limb_dirs, imu, config, roots=_fill_roots(tri, sk.root),
         device=device, progress=progress, limb_weights=limb_weights,
+        return_reasons=return_reasons,
     )
