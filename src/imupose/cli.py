@@ -4,6 +4,10 @@ Each subcommand lives in its own module under ``imupose.commands`` with a module
 ``HELP`` string, ``add_arguments(parser)`` and ``run(args) -> int``. Only the chosen
 subcommand's module is imported, so ``imupose --help`` stays fast and one broken
 subcommand cannot break the others.
+
+Whatever goes wrong, a command ends with ONE line on stderr, ``imupose CMD: error: ...``
+(for input errors ``FILE: FIELD: expected ..., got ...``), and exit status 2; ``--debug``
+(before or after the command name) shows the traceback instead. Ctrl-C exits with 130.
 """
 
 from __future__ import annotations
@@ -38,10 +42,15 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         prog="imupose",
         description="3D human pose from multi-view cameras and wearable IMUs (ORN + ORPSM).",
     )
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an error instead of one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
+        # SUPPRESS: `imupose --debug CMD` is not reset to False by the subparser.
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the traceback of an error instead of one line")
         if name == chosen:
             mod = importlib.import_module(module)
             mod.add_arguments(p)
@@ -49,24 +58,49 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     return parser
 
 
+def error_line(e: BaseException) -> str:
+    """The one line that stands for exception ``e`` (no traceback, no newlines)."""
+    if isinstance(e, ImuposeError):
+        text = str(e)
+    elif isinstance(e, OSError) and e.filename is not None:
+        # PermissionError, IsADirectoryError, ...: "PATH: Permission denied"
+        names = [str(e.filename)] + ([str(e.filename2)] if e.filename2 is not None else [])
+        text = f"{' -> '.join(names)}: {e.strerror or type(e).__name__}"
+    elif isinstance(e, OSError):
+        text = f"{type(e).__name__}: {e.strerror or e}"
+    elif isinstance(e, RecursionError):
+        text = "an input is nested too deeply to read (RecursionError)"
+    elif isinstance(e, MemoryError):
+        text = f"out of memory ({e or 'MemoryError'}): an input or option asks for more " \
+               "than this machine holds"
+    else:
+        detail = str(e)[:300]
+        text = (f"{type(e).__name__}: {detail} (an internal error: rerun with --debug for "
+                "the traceback and report it)")
+    return " ".join(text.split())
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(argv)
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 2
+    # Known before parsing, so that even an error while building the parser obeys it.
+    debug = "--debug" in argv
+    command = next((a for a in argv if not a.startswith("-")), None) or "imupose"
     try:
+        parser = build_parser(argv)
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
         return int(args._run(args) or 0)
-    except ImuposeError as e:
-        print(f"imupose {args.command}: error: {e}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as e:
-        print(f"imupose {args.command}: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print(f"imupose {args.command}: interrupted", file=sys.stderr)
+        print(f"imupose {command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        if debug:
+            raise
+        prefix = "imupose" if command == "imupose" else f"imupose {command}"
+        print(f"{prefix}: error: {error_line(e)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import yaml
 
-from imupose.errors import InputFileError
+from imupose.errors import ImuposeError, InputFileError
+from imupose.options import check_device, coerce, from_mapping, parse_value, yaml_load
 
 
 @dataclass
@@ -125,21 +125,64 @@ class TrainConfig:
     threads: int | None = None  # torch intra-op threads per process; None: torch's default
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a training config is a page of YAML; 1 MiB bounds the parse
+MAX_IMAGE_SIDE = 4096  # crops larger than this are a typo (the paper uses 256 x 256)
+# Counts and probabilities validated at load, so a run cannot crash (or silently do
+# nothing) hours in: name -> (lower, upper, lower inclusive); None = unbounded.
+_RANGES: dict[str, tuple[float | None, float | None, bool]] = {
+    "optim.lr": (0.0, None, False), "optim.weight_decay": (0.0, None, True),
+    "optim.gamma": (0.0, None, False), "optim.grad_clip": (0.0, None, False),
+    "data.sigma": (0.0, None, False),
+    "data.augment.scale": (0.0, 1.0, True), "data.augment.rotation_deg": (0.0, 180.0, True),
+    "data.augment.rotation_prob": (0.0, 1.0, True), "data.augment.flip_prob": (0.0, 1.0, True),
+    "data.augment.color_jitter": (0.0, 1.0, True),
+    "fusion.background_threshold": (0.0, 1.0, True),
+    "fusion.fused_loss_weight": (0.0, None, True),
+    "batch_size": (1, None, True), "steps": (1, None, True), "workers": (0, None, True),
+    "val_every": (1, None, True), "val_batches": (1, None, True), "log_every": (1, None, True),
+    "checkpoint_every": (1, None, True), "keep_every": (1, None, True),
+    "threads": (1, None, True), "seed": (0, 2**63 - 1, True),
+    "model.width": (1, None, True), "data.synthetic.step": (1, None, True),
+    "data.synthetic.val_step": (1, None, True), "data.synthetic.max_frames": (1, None, True),
+    "data.synthetic.max_val_frames": (1, None, True),
+}
+# The fields that shape the network's weights: a resumed run or an ``init_from``
+# checkpoint must agree on them, or its weights cannot be loaded.
+ARCHITECTURE_FIELDS = ("model.arch", "model.width", "model.deconv_channels", "data.skeleton")
+
+
 def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> TrainConfig:
-    """Read a YAML config; ``overrides`` are ``"a.b=value"`` strings (YAML values)."""
+    """Read and validate a YAML config (:func:`validate`).
+
+    ``overrides`` are ``"a.b=value"`` strings, values parsed like the file's
+    (:func:`imupose.options.parse_value`: YAML with YAML 1.2 numbers, ``1e-3`` a float).
+    """
     try:
+        size = os.path.getsize(path)
+        if size > MAX_CONFIG_BYTES:
+            raise InputFileError(path, "file", f"a YAML config of at most {MAX_CONFIG_BYTES} "
+                                 "bytes (imupose.train_config.MAX_CONFIG_BYTES)", f"{size} bytes")
         with open(path, encoding="utf-8") as f:
-            raw = yaml.safe_load(f)
+            raw = yaml_load(f.read())
     except FileNotFoundError:
         raise InputFileError(path, "file", "an existing YAML config") from None
+    except IsADirectoryError:
+        raise InputFileError(path, "file", "a YAML config file", "a directory") from None
+    except UnicodeDecodeError as e:
+        raise InputFileError(path, "file", "UTF-8 text", f"undecodable byte at {e.start}") from None
+    except OSError as e:
+        raise InputFileError(path, "file", "a readable YAML config", e.strerror) from None
     except yaml.YAMLError as e:
         raise InputFileError(path, "contents", "valid YAML", str(e).splitlines()[0]) from None
+    except RecursionError:
+        raise InputFileError(path, "contents", "YAML nested a few levels deep",
+                             "nesting too deep to parse") from None
     raw = {} if raw is None else raw
     if not isinstance(raw, dict):
         raise InputFileError(path, "top level", "a mapping of sections", type(raw).__name__)
     for item in overrides or []:
         key, sep, value = item.partition("=")
-        if not sep:
+        if not sep or not key:
             raise InputFileError(path, f"override {item!r}", "KEY=VALUE")
         node = raw
         *parents, leaf = key.split(".")
@@ -147,133 +190,170 @@ def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> 
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
                 raise InputFileError(path, f"override {key!r}", f"{p!r} to be a section")
-        node[leaf] = yaml.safe_load(value)
+        node[leaf] = parse_value(value, f"--set {key}")
     cfg = from_dict(TrainConfig, raw, path)
     validate(cfg, path)
     return cfg
 
 
 def from_dict(cls: type, raw: dict, path: str | os.PathLike | None, where: str = "") -> Any:
-    """Build dataclass ``cls`` from ``raw``, rejecting unknown keys and wrong types."""
-    if not isinstance(raw, dict):
-        raise InputFileError(path, where or "top level", "a mapping", type(raw).__name__)
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    for key in raw:
-        if key not in names:
-            raise InputFileError(
-                path, f"key {where + str(key)!r}", f"one of {sorted(names)} (unknown key)"
-            )
-    kwargs = {k: _coerce(hints[k], v, path, where + k) for k, v in raw.items()}
-    return cls(**kwargs)
+    """Build dataclass ``cls`` from ``raw``, rejecting unknown keys and wrong types
+    (:func:`imupose.options.from_mapping`: the parser the command-line options use)."""
+    return from_mapping(cls, raw, path, where)
 
 
-def _coerce(tp: Any, value: Any, path, where: str) -> Any:
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, path, where + ".")
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
+def _get(cfg: TrainConfig, name: str) -> Any:
+    node = cfg
+    for part in name.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def _check_range(cfg: TrainConfig, name: str, path) -> None:
+    value = _get(cfg, name)
+    if value is None:
+        return
+    lo, hi, inclusive = _RANGES[name]
+    ok = (lo is None or (value >= lo if inclusive else value > lo)) and (hi is None or value <= hi)
+    if not ok:
+        left = "[" if inclusive else "("
+        want = (f"an integer >= {lo}" if isinstance(lo, int) and hi is None else
+                f"a value in {left}{lo}, {'inf' if hi is None else hi}]")
+        raise InputFileError(path, f"key {name!r}", want, repr(value))
+
+
+def rig_num_views(spec: str, path=None, key: str = "data.synthetic.rig") -> int:
+    """Cameras of a synthetic rig spec (``"h36m:S1,S5"``: 4; ``"ring:V"``: V)."""
+    kind, _, arg = spec.partition(":")
+    if kind == "h36m":
+        from imupose.geometry.rigs import h36m_cameras
+
+        counts = set()
+        for subject in (arg or "S9").split(","):
             try:
-                return _coerce(a, value, path, where)
-            except InputFileError as e:
-                errors.append(e.expected)
-        raise InputFileError(path, f"key {where!r}", " or ".join(errors), repr(value))
-    if origin is Literal:
-        if value not in args:
-            raise InputFileError(path, f"key {where!r}", f"one of {list(args)}", repr(value))
-        return value
-    if origin in (list, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise InputFileError(path, f"key {where!r}", f"a list ({_name(tp)})", repr(value))
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise InputFileError(path, f"key {where!r}", f"{len(args)} values", list(value))
-            return tuple(_coerce(a, v, path, f"{where}[{i}]")
-                         for i, (a, v) in enumerate(zip(args, value)))
-        item = args[0] if args else Any
-        out = [_coerce(item, v, path, f"{where}[{i}]") for i, v in enumerate(value)]
-        return tuple(out) if origin is tuple else out
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise InputFileError(path, f"key {where!r}", "a mapping", repr(value))
-        return dict(value)
-    if tp is Any:
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise InputFileError(path, f"key {where!r}", "true or false", repr(value))
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputFileError(path, f"key {where!r}", "an integer", repr(value))
-        return value
-    if tp is float:
-        if isinstance(value, str):  # YAML 1.1 reads "5e-4" (no dot) as a string
-            try:
-                value = float(value)
-            except ValueError:
-                pass
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputFileError(path, f"key {where!r}", "a number", repr(value))
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise InputFileError(path, f"key {where!r}", "a string", repr(value))
-        return value
-    raise TypeError(f"unsupported config type {tp!r} at {where}")  # a bug in this module
-
-
-def _name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
+                counts.add(len(h36m_cameras(subject.strip())))
+            except ImuposeError as e:
+                raise InputFileError(path, f"key {key!r}", "Human3.6M subjects S1 ... S11",
+                                     f"{subject!r} ({e})") from None
+        return min(counts)
+    if kind == "ring":
+        try:
+            n = int(arg or 4)
+        except ValueError:
+            n = 0
+        if n < 2:
+            raise InputFileError(path, f"key {key!r}", "'ring:V' with V >= 2 cameras",
+                                 repr(spec))
+        return n
+    raise InputFileError(path, f"key {key!r}", "'h36m:S9[,S11...]' or 'ring:V'", repr(spec))
 
 
 def validate(cfg: TrainConfig, path: str | os.PathLike | None = None) -> None:
-    """Cross-field checks (sizes consistent with the stride-4 network, positive counts)."""
+    """Cross-field checks at load time, so a run never starts on a config it cannot finish:
+    ranges (:data:`_RANGES`), sizes consistent with the stride-4 network, views inside
+    the rig, a known skeleton that the data source provides, a device this machine has,
+    valid fusion options. (Files and folders are checked where they are read.)"""
     d = cfg.data
+    for name in _RANGES:
+        _check_range(cfg, name, path)
     for name, size in (("data.image_size", d.image_size), ("data.heatmap_size", d.heatmap_size)):
-        if min(size) < 1:
-            raise InputFileError(path, f"key {name!r}", "positive [width, height]", list(size))
+        if min(size) < 1 or max(size) > MAX_IMAGE_SIDE:
+            raise InputFileError(path, f"key {name!r}", "[width, height] in 1 ... "
+                                 f"{MAX_IMAGE_SIDE} (imupose.train_config.MAX_IMAGE_SIDE)",
+                                 list(size))
     if d.image_size[0] % 32 or d.image_size[1] % 32:
         raise InputFileError(path, "key 'data.image_size'", "multiples of 32", list(d.image_size))
     if (d.heatmap_size[0] * 4, d.heatmap_size[1] * 4) != tuple(d.image_size):
         raise InputFileError(path, "key 'data.heatmap_size'", "image_size / 4 (stride-4 heatmaps)",
                              list(d.heatmap_size))
-    positive = {"batch_size": cfg.batch_size, "steps": cfg.steps, "val_every": cfg.val_every,
-                "log_every": cfg.log_every, "checkpoint_every": cfg.checkpoint_every,
-                "model.width": cfg.model.width}
-    for name, v in positive.items():
-        if v < 1:
-            raise InputFileError(path, f"key {name!r}", "a positive integer", v)
-    if cfg.workers < 0:
-        raise InputFileError(path, "key 'workers'", "a non-negative integer", cfg.workers)
-    if d.sigma <= 0:
-        raise InputFileError(path, "key 'data.sigma'", "a positive number", d.sigma)
-    if list(cfg.optim.milestones) != sorted(cfg.optim.milestones):
-        raise InputFileError(path, "key 'optim.milestones'", "increasing steps",
-                             list(cfg.optim.milestones))
+    if min(cfg.model.deconv_channels) < 1:
+        raise InputFileError(path, "key 'model.deconv_channels'", "3 positive channel counts",
+                             list(cfg.model.deconv_channels))
+    milestones = list(cfg.optim.milestones)
+    if any(m < 1 for m in milestones) or milestones != sorted(set(milestones)):
+        raise InputFileError(path, "key 'optim.milestones'", "strictly increasing steps >= 1",
+                             milestones)
+    _validate_skeleton_and_views(cfg, path)
+    try:
+        check_device(cfg.device, "key 'device'", allow_auto=True)
+    except InputFileError as e:
+        raise InputFileError(path, e.field, e.expected, e.got) from None
+    _validate_fusion_options(cfg, path)
+    if d.source in ("rendered", "totalcapture", "h36m") and not d.train_dir:
+        raise InputFileError(path, "key 'data.train_dir'", f"a directory for source {d.source!r}")
+
+
+def _validate_skeleton_and_views(cfg: TrainConfig, path) -> None:
+    from imupose.skeleton import SKELETONS
+
+    d = cfg.data
+    if d.skeleton not in SKELETONS:
+        raise InputFileError(path, "key 'data.skeleton'", f"one of {sorted(SKELETONS)}",
+                             repr(d.skeleton))
+    num_views = None
+    if d.source == "synthetic":
+        from imupose.data.bvh import CC_BASE_MAP, CMU_ASF_MAP
+
+        # The synthetic world's joints come from the BVH joint maps, not from this key.
+        provided = sorted({m.skeleton for m in (CC_BASE_MAP, CMU_ASF_MAP)})
+        if d.skeleton not in provided:
+            raise InputFileError(path, "key 'data.skeleton'",
+                                 f"{' or '.join(map(repr, provided))} (the joints the "
+                                 "synthetic source renders)", repr(d.skeleton))
+        sc = d.synthetic
+        num_views = min(rig_num_views(sc.rig, path, "data.synthetic.rig"),
+                        rig_num_views(sc.val_rig, path, "data.synthetic.val_rig"))
+    if d.views is not None:
+        views = list(d.views)
+        top = "" if num_views is None else f" < {num_views} (the rig's cameras)"
+        if (not views or len(set(views)) != len(views) or min(views) < 0
+                or (num_views is not None and max(views) >= num_views)):
+            raise InputFileError(path, "key 'data.views'",
+                                 f"distinct camera indices >= 0{top}", views)
+
+
+def _validate_fusion_options(cfg: TrainConfig, path) -> None:
+    """``fusion.options`` typed and range-checked as :class:`FusionConfig` fields."""
     try:
         from imupose.fusion.config import FusionConfig
     except ImportError:  # the fusion layer is optional for SN-only installs
-        FusionConfig = None
-    if FusionConfig is not None:
-        known = {f.name for f in dataclasses.fields(FusionConfig)}
-        for key in cfg.fusion.options:
-            if key not in known:
-                raise InputFileError(path, f"key 'fusion.options.{key}'",
-                                     f"one of {sorted(known)} (unknown key)")
-        try:
-            FusionConfig(**cfg.fusion.options)
-        except (ValueError, TypeError) as e:
-            raise InputFileError(path, "key 'fusion.options'", "valid FusionConfig values",
-                                 str(e)) from None
-    if d.source in ("rendered", "totalcapture", "h36m") and not d.train_dir:
-        raise InputFileError(path, "key 'data.train_dir'", f"a directory for source {d.source!r}")
+        return
+    where = "fusion.options."
+    hints = typing.get_type_hints(FusionConfig)
+    options = {}
+    for key, value in cfg.fusion.options.items():
+        if key not in hints:
+            raise InputFileError(path, f"key {where + str(key)!r}", f"one of {sorted(hints)}",
+                                 "an unknown key")
+        options[key] = coerce(hints[key], value, path, where + key)
+    try:
+        FusionConfig(**options)
+    except (ValueError, TypeError) as e:
+        raise InputFileError(path, "key 'fusion.options'", "valid FusionConfig values",
+                             str(e)) from None
+    cfg.fusion.options = options
+
+
+def check_compatible(trained: dict | TrainConfig, cfg: TrainConfig, checkpoint,
+                     purpose: str = "resume") -> None:
+    """Raise unless the checkpoint's config ``trained`` builds the same network as ``cfg``
+    (:data:`ARCHITECTURE_FIELDS`); ``purpose`` says what for (``"resume"``, ``"init_from"``).
+
+    Raises:
+        InputFileError: ``CHECKPOINT: config 'model.width': expected 8 (...), got 16``.
+    """
+    if isinstance(trained, dict):
+        trained = from_dict(TrainConfig, trained, checkpoint, "config.")
+    for name in ARCHITECTURE_FIELDS:
+        old, new = _get(trained, name), _get(cfg, name)
+        if isinstance(old, (list, tuple)):
+            old, new = list(old), list(new)
+        if old != new:
+            hint = ("resume with the same value or start a new run_dir" if purpose == "resume"
+                    else "start from a checkpoint of the same network")
+            raise InputFileError(checkpoint, f"config {name!r}",
+                                 f"{old!r} as this checkpoint was trained ({hint})",
+                                 f"{new!r} in the config")
 
 
 def to_dict(cfg: TrainConfig) -> dict:
