@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from imupose.models.checkpoint import build_model, save_checkpoint
 from imupose.models.orn import Geometry, pose_loss
-from imupose.train_config import TrainConfig, to_dict
+from imupose.train_config import TrainConfig, check_compatible, to_dict
 from imupose.train_data import build_datasets
 from imupose.train_eval import evaluate, format_tables
 
@@ -211,6 +211,7 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
         from imupose.models.checkpoint import load_model
 
         init = load_model(cfg.model.init_from, fusion=cfg.fusion.enabled)
+        check_compatible(init.config, cfg, cfg.model.init_from, purpose="init_from")
         model.load_state_dict(init.state_dict())
         if env.master and not quiet:
             print(f"initialised the weights from {cfg.model.init_from}")
@@ -225,6 +226,7 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
         from imupose.models.checkpoint import read_checkpoint
 
         ck = read_checkpoint(ckpt_path)
+        check_compatible(ck["config"], cfg, ckpt_path, purpose="resume")
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
         scheduler.load_state_dict(ck["scheduler"])

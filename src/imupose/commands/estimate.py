@@ -3,7 +3,9 @@
 Writes ``poses_3d`` ``(N, J, 3)`` mm, ``skeleton``, ``method``, the decoded 2D detections
 ``joints_2d`` ``(N, V, J, 2)`` / ``confidence_2d`` ``(N, V, J)``, ``frame_ids`` and, with
 ``--fuse``, ``fused_heatmaps`` ``(N, V, J, H, W)``. Method options go as ``-O KEY=VALUE``
-(values parsed as YAML scalars, e.g. ``-O ransac=true -O threshold_px=15``).
+(e.g. ``-O ransac=true -O threshold_px=15``), fusion options as ``--fuse-option``; both
+are typed against the method's / fuser's parameters (:mod:`imupose.options`), so
+``-O num_bins=2.5`` or an unknown key is one clear error before any work starts.
 """
 
 from __future__ import annotations
@@ -12,25 +14,36 @@ import argparse
 import sys
 
 import numpy as np
-import yaml
 
 from imupose.errors import ImuposeError
 
 HELP = "estimate 3D poses from a bundle"
 
 
-def parse_options(items: list[str], flag: str) -> dict:
-    """``["a=1", "b=true"]`` -> ``{"a": 1, "b": True}`` (values as YAML scalars)."""
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.isidentifier():
-            raise ImuposeError(f"{flag} {item!r}: expected KEY=VALUE")
-        try:
-            out[key] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise ImuposeError(f"{flag} {item!r}: value is not a YAML scalar") from None
-    return out
+def method_options(method: str, items: list[str], flag: str = "-O") -> dict:
+    """``-O KEY=VALUE`` items typed against method ``method``'s options
+    (:func:`imupose.options.parse_options`): ``["num_bins=8"]`` -> ``{"num_bins": 8}``."""
+    from imupose.estimate import METHODS, load_plugins
+    from imupose.options import callable_schema, parse_options
+
+    load_plugins()
+    if method not in METHODS:
+        raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
+    schema = callable_schema(METHODS[method], skip=2)  # (bundle, heatmaps, **options)
+    return parse_options(items, flag, schema, f"method {method!r}")
+
+
+def fuser_options(items: list[str], flag: str = "--fuse-option") -> dict:
+    """``--fuse-option KEY=VALUE`` items typed against the default fuser's options."""
+    from imupose.estimate import FUSERS, load_plugins
+    from imupose.options import callable_schema, parse_options
+
+    load_plugins()
+    if not FUSERS:
+        return parse_options(items, flag)  # estimate() then says that no fuser exists
+    name = next(iter(FUSERS))
+    return parse_options(items, flag, callable_schema(FUSERS[name], skip=1),
+                         f"fuser {name!r}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,8 +67,11 @@ def run(args: argparse.Namespace) -> int:
     from imupose.estimate import estimate
     from imupose.metrics import mpjpe
 
-    options = parse_options(args.option, "-O")
-    fuse_options = parse_options(args.fuse_option, "--fuse-option")
+    options = method_options(args.method, args.option)
+    if args.fuse_option and not args.fuse:
+        raise ImuposeError("--fuse-option: expected --fuse as well (the options of the "
+                           "heatmap fusion), got no --fuse")
+    fuse_options = fuser_options(args.fuse_option)
     bundle = load_bundle(args.bundle)
     result = estimate(bundle, args.method, fuse=args.fuse, fuse_options=fuse_options,
                       progress=not args.no_progress, **options)

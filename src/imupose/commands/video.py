@@ -72,7 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.commands.estimate import parse_options
+    from imupose.commands.estimate import method_options
+    from imupose.options import check_device
     from imupose.video.pipeline import VideoConfig, run_video, summary_text, write_outputs
 
     if args.method == "orpsm" and not args.imu:
@@ -80,10 +81,11 @@ def run(args: argparse.Namespace) -> int:
     if args.backend == "mediapipe":
         backend_options = {"heatmap_size": args.heatmap_size}
     else:
-        backend_options = {"checkpoint": args.checkpoint, "device": args.device}
+        backend_options = {"checkpoint": args.checkpoint,
+                           "device": check_device(args.device, "--device")}
     config = VideoConfig(
         backend=args.backend, backend_options=backend_options, method=args.method,
-        method_options=parse_options(args.option, "-O"), sync=args.sync,
+        method_options=method_options(args.method, args.option), sync=args.sync,
         offsets=args.offsets, max_offset=args.max_offset, min_confidence=args.min_confidence,
         fix_swaps=not args.keep_swaps, overlay=not args.no_overlay,
         overlay_height=args.overlay_height,
