@@ -6,36 +6,23 @@ line) and what it expected, so ``imupose`` can print one actionable line.
 
 from __future__ import annotations
 
-import json
 from os import PathLike
-from pathlib import Path
 
 import numpy as np
 
+from imupose import jsonio
 from imupose.errors import ImuposeError, InputFileError
 from imupose.geometry.camera import Camera
 
 
 def read_text(path: str | PathLike) -> str:
-    path = Path(path)
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputFileError(path, "file", "an existing calibration file", "no such file") from None
-    except UnicodeDecodeError as e:
-        raise InputFileError(path, "file", "UTF-8 text", f"undecodable byte at {e.start}") from None
-    except OSError as e:
-        raise InputFileError(path, "file", "a readable file", e.strerror) from None
+    """The calibration file's text (missing/unreadable/oversized/non-UTF-8: one error)."""
+    return jsonio.read_text(path, "calibration file")
 
 
 def load_json(path: str | PathLike):
-    text = read_text(path)
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputFileError(
-            path, f"line {e.lineno} column {e.colno}", "valid JSON", e.msg
-        ) from None
+    """The calibration file parsed as JSON, nesting and size bounded (:mod:`imupose.jsonio`)."""
+    return jsonio.parse_json(read_text(path), path)
 
 
 def get(mapping, key, path, where: str):

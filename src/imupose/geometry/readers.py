@@ -18,12 +18,11 @@ for ``.json`` and other names, the content (its top-level keys, or XML vs. text 
 from __future__ import annotations
 
 import inspect
-import json
 from os import PathLike
 from pathlib import Path
 
 from imupose.errors import ImuposeError, InputFileError
-from imupose.geometry._calib_io import read_text
+from imupose.geometry._calib_io import load_json, read_text
 from imupose.geometry.calib_h36m import read_h36m_json, read_h36m_pkl
 from imupose.geometry.calib_panoptic import read_panoptic_json
 from imupose.geometry.calib_qualisys import read_qualisys_qca
@@ -44,11 +43,7 @@ __all__ = ["READERS", "detect_format", "load_rig", "read_calibration", "save_rig
 
 
 def _json_format(path) -> str:
-    try:
-        doc = json.loads(read_text(path))
-    except json.JSONDecodeError as e:
-        raise InputFileError(path, f"line {e.lineno} column {e.colno}", "valid JSON",
-                             e.msg) from None
+    doc = load_json(path)
     if isinstance(doc, dict):
         if doc.get("format") == RIG_FORMAT or ("format" in doc and "version" in doc):
             return "imupose-rig"  # a wrong format/version is then reported by load_rig
