@@ -150,13 +150,9 @@ def load_limb_lengths(path: str | os.PathLike, skeleton: Skeleton) -> np.ndarray
     Returns:
         ``(J-1,)`` float64 lengths in non-root joint order.
     """
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise InputFileError(path, "file", "an existing JSON file of limb lengths") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputFileError(path, "file", "valid JSON", str(e)) from None
+    from imupose.jsonio import load_json
+
+    data = load_json(path, "JSON file of limb lengths")  # size and nesting bounded
     if not isinstance(data, dict) or not isinstance(data.get("limb_lengths_mm"), dict):
         raise InputFileError(path, "key 'limb_lengths_mm'", "an object {joint: length_mm}")
     name = data.get("skeleton", skeleton.name)
