@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from imupose.errors import InputFileError
+from imupose.jsonio import read_text
 from imupose.skeleton import TOTALCAPTURE16, Skeleton
 
 from .names import INCH_MM, TOTALCAPTURE16_FROM_VICON, VICON_JOINTS
@@ -61,10 +62,7 @@ def read_vicon_positions(path: str | PathLike) -> ViconPositions:
             names the line), or no frames.
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except UnicodeDecodeError:
-        raise InputFileError(path, "line 1", "a text file of joint names and positions") from None
+    lines = read_text(path, "text file of joint names and positions").splitlines()
     if not lines or not lines[0].strip():
         raise InputFileError(path, "line 1", "a header of joint names", "an empty line")
     names = tuple(lines[0].split())

@@ -28,6 +28,7 @@ import numpy as np
 
 from imupose.errors import InputFileError
 from imupose.imu.quaternion import quat_normalize
+from imupose.jsonio import read_text
 
 from .names import XSENS_SENSORS
 
@@ -88,7 +89,7 @@ def read_xsens_sensors(path: str | PathLike) -> XsensRecording:
             announced number of frames (truncated).
     """
     path = Path(path)
-    lines = path.read_text().splitlines()
+    lines = read_text(path, "Xsens .sensors file").splitlines()
     if not lines:
         raise InputFileError(path, "line 1", "'<num sensors> <num frames>'", "an empty file")
     num_sensors, num_frames = _ints(path, 1, lines[0], 2, "'<num sensors> <num frames>'")
@@ -165,7 +166,7 @@ def read_imu_calibration(path: str | PathLike) -> dict[str, np.ndarray]:
             repeated sensor name, or fewer lines than the count (truncated).
     """
     path = Path(path)
-    lines = [ln for ln in path.read_text().splitlines()]
+    lines = read_text(path, "IMU calibration file").splitlines()
     if not lines:
         raise InputFileError(path, "line 1", "the number of sensors", "an empty file")
     (count,) = _ints(path, 1, lines[0], 1, "the number of sensors (one integer)")
