@@ -70,7 +70,7 @@ def parse_value(text: str, field: str = "value"):
     """One ``KEY=VALUE`` value: a YAML scalar (or flow list/mapping), YAML 1.2 numbers."""
     try:
         value = yaml_load(text)
-    except (yaml.YAMLError, RecursionError):
+    except (yaml.YAMLError, RecursionError, ValueError):  # ValueError: a 5000-digit int
         raise InputFileError(None, field, "a YAML value (number, true/false, text, [list])",
                              repr(text)[:80]) from None
     return value

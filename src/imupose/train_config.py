@@ -164,6 +164,8 @@ def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> 
                                  "bytes (imupose.train_config.MAX_CONFIG_BYTES)", f"{size} bytes")
         with open(path, encoding="utf-8") as f:
             raw = yaml_load(f.read())
+    except InputFileError:
+        raise
     except FileNotFoundError:
         raise InputFileError(path, "file", "an existing YAML config") from None
     except IsADirectoryError:
@@ -177,6 +179,8 @@ def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> 
     except RecursionError:
         raise InputFileError(path, "contents", "YAML nested a few levels deep",
                              "nesting too deep to parse") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        raise InputFileError(path, "contents", "valid YAML values", str(e)[:80]) from None
     raw = {} if raw is None else raw
     if not isinstance(raw, dict):
         raise InputFileError(path, "top level", "a mapping of sections", type(raw).__name__)

@@ -59,10 +59,9 @@ def load_pickle_list(path: str | Path, trusted: bool = False) -> list[dict]:
     try:
         with open(path, "rb") as f:
             db = pickle.load(f) if trusted else _DataUnpickler(f).load()
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError,
-            IndexError, TypeError) as e:
+    except Exception as e:  # truncated, corrupt, oversized or disallowed: all malformed
         raise InputFileError(path, "pickle", "a readable pickle (list of dicts)",
-                             f"{type(e).__name__}: {e}") from None
+                             f"{type(e).__name__}: {str(e)[:80]}") from None
     if not isinstance(db, list) or not all(isinstance(d, dict) for d in db):
         raise InputFileError(path, "top level", "a list of per-image dicts", type(db).__name__)
     if not db:

@@ -107,9 +107,11 @@ def _load_pickle(path):
             return _ArrayUnpickler(f).load()
     except FileNotFoundError:
         raise InputFileError(path, "file", "an existing camera_data.pkl", "no such file") from None
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError,
-            TypeError, ValueError) as e:
-        raise InputFileError(path, "file", "a pickle of numpy arrays", str(e)[:80]) from None
+    except IsADirectoryError:
+        raise InputFileError(path, "file", "a camera_data.pkl file", "a directory") from None
+    except Exception as e:  # the restricted unpickler builds nothing else: all malformed
+        raise InputFileError(path, "file", "a pickle of numpy arrays",
+                             f"{type(e).__name__}: {str(e)[:80]}") from None
 
 
 def _toolbox_entry(value, path, where) -> dict:
