@@ -201,13 +201,13 @@ def main() -> int:
           f"{results['numba_nearest']['first_call_s']:.2f} s for nearest)")
     dense_t = results["dense"]["median_s"]
     back_t = results["backbone"]["median_s"]
-    dense = np.load(tmp / "dense.npy")[0]  # (V, J, H, W)
+    dense = np.load(tmp / "dense.npy", allow_pickle=False)[0]  # (V, J, H, W)
     six = SK.group("six")
     W = dense.shape[-1]
     flat = lambda a: a[:, six].reshape(len(a), len(six), -1).argmax(-1)  # noqa: E731
     verdicts = []
     for m in ("ours", "ours_nearest", "ours_stride2", "numba", "numba_nearest"):
-        ours = np.load(tmp / f"{m}.npy")[0]
+        ours = np.load(tmp / f"{m}.npy", allow_pickle=False)[0]
         fa, fd = flat(ours), flat(dense)
         agree = (fa == fd).mean()
         near = (np.maximum(np.abs(fa % W - fd % W), np.abs(fa // W - fd // W)) <= 1).mean()
@@ -222,14 +222,15 @@ def main() -> int:
         cpu_speedup = results["dense"]["cpu_median_s"] / results[m]["cpu_median_s"]
         verdicts.append((names[m], speedup, share, cpu_speedup, cpu_share, agree,
                          results[m]["peak_rss_mb"]))
-    exact = np.load(tmp / "ours.npy")[0]
-    approx = np.load(tmp / "ours_stride2.npy")[0]
+    exact = np.load(tmp / "ours.npy", allow_pickle=False)[0]
+    approx = np.load(tmp / "ours_stride2.npy", allow_pickle=False)[0]
     print(f"source_stride=2 vs exact: argmax equal in "
           f"{100 * (flat(approx) == flat(exact)).mean():.1f}%, max |diff| "
           f"{np.abs(approx - exact).max():.2e}")
     for m, ref in (("numba", "ours"), ("numba_nearest", "ours_nearest"),
                    ("numba_lens", "ours_lens")):
-        a, r = np.load(tmp / f"{m}.npy")[0], np.load(tmp / f"{ref}.npy")[0]
+        a = np.load(tmp / f"{m}.npy", allow_pickle=False)[0]
+        r = np.load(tmp / f"{ref}.npy", allow_pickle=False)[0]
         print(f"{names[m]} vs torch backend: max |diff| {np.abs(a - r).max():.2e}, argmax "
               f"equal in {100 * (flat(a) == flat(r)).mean():.1f}%; "
               f"{results[ref]['median_s'] / results[m]['median_s']:.2f}x faster")

@@ -45,7 +45,7 @@ FIELDS = ("heatmaps", "heatmap_from_image", "boxes", "joints_2d", "confidence")
 
 def detections(videos, infos, cache: str | None) -> list[ViewDetections]:
     if cache and os.path.isfile(cache):
-        with np.load(cache) as z:
+        with np.load(cache, allow_pickle=False) as z:
             return [ViewDetections(*(z[f"{f}_{v}"] for f in FIELDS)) for v in range(len(videos))]
     views = []
     t0 = time.perf_counter()

@@ -229,7 +229,7 @@ def _reset_peak() -> None:
 
 def _setup(path):
     b = load_bundle(path)
-    meta = np.load(path + ".meta.npz")
+    meta = np.load(path + ".meta.npz", allow_pickle=False)
     return b, meta["roots"], meta["lengths"], meta["dense_frames"]
 
 

@@ -364,13 +364,14 @@ def write_outputs(result: DemoResult, out_dir: str | Path, rerun: bool = False) 
     """
     from imupose.data.bundle import save_bundle
     from imupose.export import export_poses, save_estimate
+    from imupose.io_safety import ensure_output_dir
     from imupose.report import write_report
 
     out = Path(out_dir)
     messages = [f"report: {write_report(out, report_data(result))}"]
     b = result.bundle
     save_bundle(out / "bundle.npz", b, compress=True)
-    (out / "estimates").mkdir(exist_ok=True)
+    ensure_output_dir(out / "estimates")
     fps = 1.0 / (result.dataset.imu_raw["frame_time"][0])
     for label, poses in result.poses.items():
         hm = ORN if label.startswith(ORN + " ") else SN

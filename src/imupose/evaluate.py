@@ -3,8 +3,11 @@
 An estimate file (``.npz``) holds ``poses_3d`` ``(N, J, 3)`` mm, ``skeleton`` (preset
 name) and ``method`` (str), optionally ``joints_2d`` ``(N, V, J, 2)`` image pixels (the
 2D detections the method used), ``confidence_2d`` ``(N, V, J)``, ``fused_heatmaps`` and
-``frame_ids`` ``(N,)``. Frames are matched to the ground truth by ``frame_ids`` when both
-have them, else by position.
+``frame_ids`` ``(N,)`` (unique), ``fps`` (a finite number > 0). Frames are matched to
+the ground truth by ``frame_ids`` when both have them, else by position. NaN marks a
+missing joint (left out of the means, and counted in a note); an infinite coordinate or
+one beyond :data:`MAX_COORDINATE` is not a measurement and the file is refused, as are
+repeated frame ids (each would be scored against the same ground-truth frame).
 
 Tables (paper layout, see :mod:`imupose.tables`): MPJPE and PA-MPJPE by joint type; PCKh
 @1/2, @1/6, @1/12 of the 2D detections (threshold ``t * 300 mm`` at the root's depth,
@@ -33,6 +36,22 @@ from imupose.metrics import (
 from imupose.skeleton import SKELETONS, Skeleton, get_skeleton
 from imupose.tables import Table, joint_group_table
 
+# Larger coordinates (mm for poses_3d, pixels for joints_2d) are broken values, not
+# estimates: squared in the errors they overflow to inf.
+MAX_COORDINATE = 1e8
+
+
+def _check_finite(path, key: str, values: np.ndarray, unit: str) -> None:
+    with np.errstate(invalid="ignore"):
+        bad = np.abs(values) > MAX_COORDINATE  # NaN compares False: missing is fine
+    if bad.any():
+        where = np.argwhere(bad)[0]
+        raise InputFileError(path, f"key {key!r}",
+                             f"finite coordinates within +-{MAX_COORDINATE:g} {unit} (NaN "
+                             "for a missing joint)",
+                             f"{values[tuple(where)]} at index {tuple(int(i) for i in where)}"
+                             f" ({int(bad.sum())} such values)")
+
 
 def read_estimate(path: str | os.PathLike) -> dict:
     """Read and validate an estimate ``.npz`` (keys in the module doc)."""
@@ -60,7 +79,9 @@ def read_estimate(path: str | os.PathLike) -> dict:
     if poses.dtype.kind not in "fiu" or poses.ndim != 3 or poses.shape[1:] != (J, 3):
         raise InputFileError(path, "key 'poses_3d'", f"float (N, {J}, 3) mm", poses.shape)
     N = len(poses)
-    out = {"skeleton": skeleton, "poses_3d": poses.astype(np.float64),
+    poses = poses.astype(np.float64)
+    _check_finite(path, "poses_3d", poses, "mm")
+    out = {"skeleton": skeleton, "poses_3d": poses,
            "method": str(data.get("method", path.stem))}
     if "joints_2d" in data:
         j2 = data["joints_2d"]
@@ -69,19 +90,39 @@ def read_estimate(path: str | os.PathLike) -> dict:
         ):
             raise InputFileError(path, "key 'joints_2d'", f"float (N={N}, V, {J}, 2)", j2.shape)
         out["joints_2d"] = j2.astype(np.float64)
+        _check_finite(path, "joints_2d", out["joints_2d"], "px")
     if "frame_ids" in data:
         ids = data["frame_ids"]
         if ids.dtype.kind not in "iu" or ids.shape != (N,):
             raise InputFileError(path, "key 'frame_ids'", f"int (N={N},)", ids.shape)
+        _check_unique(path, "frame_ids", ids)
         out["frame_ids"] = ids.astype(np.int64)
+    if "fps" in data:
+        fps = data["fps"]
+        value = float(fps) if fps.shape == () and fps.dtype.kind in "fiu" else None
+        if value is None or not (np.isfinite(value) and value > 0):
+            raise InputFileError(path, "key 'fps'", "a finite frame rate > 0 (scalar)",
+                                 repr(fps.tolist()) if fps.size < 5 else fps.shape)
+        out["fps"] = value
     out["path"] = str(path)
     return out
 
 
-def _match_frames(est: dict, gt: Bundle) -> np.ndarray:
+def _check_unique(path, key: str, ids: np.ndarray) -> None:
+    values, counts = np.unique(ids, return_counts=True)
+    if (counts > 1).any():
+        rep = values[counts > 1]
+        raise InputFileError(path, f"key {key!r}", "unique frame ids (one estimate per frame)",
+                             f"{len(rep)} repeated, e.g. {rep[:3].tolist()} "
+                             f"({int(counts.max())} times)")
+
+
+def _match_frames(est: dict, gt: Bundle, gt_path=None) -> np.ndarray:
     """Indices into ``gt``'s frames of the estimate's frames."""
     N = len(est["poses_3d"])
     if "frame_ids" in est and gt.frame_ids is not None:
+        _check_unique(est.get("path"), "frame_ids", est["frame_ids"])
+        _check_unique(gt_path, "frame_ids", np.asarray(gt.frame_ids))
         lookup = {int(f): i for i, f in enumerate(gt.frame_ids)}
         missing = [int(f) for f in est["frame_ids"] if int(f) not in lookup]
         if missing:
@@ -116,6 +157,7 @@ def evaluate(estimates: list[dict], gt: Bundle, gt_path: str | None = None) -> l
     if gt.joints_3d is None:
         raise InputFileError(gt_path, "key 'joints_3d'",
                              "present in the --gt bundle (N, J, 3) mm", "missing")
+    _check_finite(gt_path, "joints_3d", np.asarray(gt.joints_3d, dtype=np.float64), "mm")
     skeleton: Skeleton = gt.skeleton
     errors, pa_errors, pck_rows, notes = {}, {}, {}, []
     gt_2d = gt_joints_2d(gt)
@@ -125,7 +167,7 @@ def evaluate(estimates: list[dict], gt: Bundle, gt_path: str | None = None) -> l
                                  f"{skeleton.name!r} as the ground truth",
                                  repr(est["skeleton"].name))
         label = _unique(est["method"], errors)
-        frames = _match_frames(est, gt)
+        frames = _match_frames(est, gt, gt_path)
         truth = gt.joints_3d[frames]
         pred = est["poses_3d"]
         errors[label] = joint_errors(pred, truth)  # (N, J)

@@ -22,19 +22,26 @@ bone lengths are constant; missing (NaN) joints are interpolated over time.
 
 TRC (:func:`write_trc`): the tab-separated marker format of OpenSim (``PathFileType 4``),
 one marker per joint, mm, missing values left empty.
+
+Checks: a NaN joint is missing (interpolated in BVH, empty in TRC, ``null`` in JSON); an
+infinite coordinate or one beyond :data:`MAX_COORDINATE_MM` is refused with one error
+naming the frame and joint, and so is a frame rate that is not a finite number > 0.
+Every file is written through :mod:`imupose.io_safety` (atomic; never over an input of
+the command, a folder, a device or a FIFO).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from imupose import io_safety
 from imupose.errors import ImuposeError, InputFileError, ShapeError
+from imupose.io_safety import atomic_output
 from imupose.skeleton import Skeleton
 
 FORMATS = ("npz", "json", "bvh", "trc")
@@ -43,11 +50,37 @@ _LATERAL = ("hip", "shoulder", "elbow", "wrist")
 _DOWN = ("knee", "ankle")
 
 
+# Coordinates beyond this (100 km) are not a pose but a broken estimate: refused rather
+# than written as numbers that overflow in the BVH rotations (OFFSET nan nan nan).
+MAX_COORDINATE_MM = 1e8
+
+
 def _check_poses(poses, skeleton: Skeleton) -> np.ndarray:
+    """``(N, J, 3)`` float64 mm; NaN (a missing joint) is fine, +-inf or |x| > 1e8 mm not."""
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (skeleton.num_joints, 3):
         raise ShapeError(f"poses: expected (N, {skeleton.num_joints}, 3) mm, got {poses.shape}")
+    with np.errstate(invalid="ignore"):
+        bad = (np.abs(poses) > MAX_COORDINATE_MM).any(-1)  # NaN compares False: missing is ok
+    if bad.any():
+        n, j = np.argwhere(bad)[0]
+        raise ShapeError(
+            f"poses: expected coordinates within +-{MAX_COORDINATE_MM:g} mm (NaN for a "
+            f"missing joint), got {poses[n, j].tolist()} at frame {n} joint "
+            f"{skeleton.joint_names[j]!r} ({int(bad.sum())} such joints in "
+            f"{int(bad.any(1).sum())} frames)")
     return poses
+
+
+def check_fps(fps, what: str = "fps") -> float:
+    """A frame rate: a finite number > 0 (ImuposeError otherwise)."""
+    try:
+        value = float(fps)
+    except (TypeError, ValueError):
+        raise ImuposeError(f"{what}: expected a frame rate (a number > 0), got {fps!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ImuposeError(f"{what}: expected a finite frame rate > 0, got {fps!r}")
+    return value
 
 
 def to_output_frame(poses: np.ndarray, up: str = "z") -> np.ndarray:
@@ -82,14 +115,16 @@ def save_estimate(path, poses, skeleton: Skeleton, method: str = "estimate", joi
     if frame_ids is not None:
         arrays["frame_ids"] = np.asarray(frame_ids, dtype=np.int64)
     if fps is not None:
-        arrays["fps"] = np.array(float(fps))
-    np.savez(path, **arrays)
+        arrays["fps"] = np.array(check_fps(fps))
+    with atomic_output(path, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def poses_json(poses, skeleton: Skeleton, fps: float | None = None, frame_ids=None,
                method: str | None = None) -> dict:
     """JSON-ready dict: skeleton (names, parents, limbs), units, fps, frames; NaN -> null."""
     poses = _check_poses(poses, skeleton)
+    fps = None if fps is None else check_fps(fps)
     rounded = np.round(poses, 2).tolist()
     rows = [[[None if not math.isfinite(c) else c for c in joint] for joint in frame]
             for frame in rounded]
@@ -241,8 +276,7 @@ def bvh_motion(poses, skeleton: Skeleton,
 def write_bvh(path, poses, skeleton: Skeleton, fps: float = 60.0, up: str = "z") -> None:
     """Write ``poses`` ``(N, J, 3)`` world mm as BVH (module docstring)."""
     poses = _check_poses(poses, skeleton)
-    if not fps > 0:
-        raise ImuposeError(f"fps: expected > 0, got {fps}")
+    fps = check_fps(fps)
     pts = to_output_frame(poses, up)
     observed = np.isfinite(pts).all(-1)  # (N, J)
     pts = _fill_missing(pts, skeleton)
@@ -280,7 +314,11 @@ def write_bvh(path, poses, skeleton: Skeleton, fps: float = 60.0, up: str = "z")
     for n in range(len(pts)):
         values = list(pts[n, root]) + [v for j in order for v in euler[n, j]]
         lines.append(" ".join(f"{v:.5f}" for v in values))
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    if not (np.isfinite(offsets).all() and np.isfinite(euler).all()):
+        # Guard: BVH has no "missing"; a NaN written here would break every reader.
+        raise ImuposeError("BVH export: the poses give non-finite offsets or rotations "
+                           "(degenerate bones); nothing written")
+    io_safety.write_text(path, "\n".join(lines) + "\n")
 
 
 def read_bvh_poses(path, skeleton: Skeleton, up: str = "z") -> np.ndarray:
@@ -301,8 +339,7 @@ def write_trc(path, poses, skeleton: Skeleton, fps: float = 60.0, up: str = "z",
               frame_ids=None) -> None:
     """Write ``poses`` ``(N, J, 3)`` world mm as an OpenSim TRC marker file."""
     poses = _check_poses(poses, skeleton)
-    if not fps > 0:
-        raise ImuposeError(f"fps: expected > 0, got {fps}")
+    fps = check_fps(fps)
     pts = to_output_frame(poses, up)
     N, J = pts.shape[:2]
     names = skeleton.joint_names
@@ -320,7 +357,7 @@ def write_trc(path, poses, skeleton: Skeleton, fps: float = 60.0, up: str = "z",
         cells = [str(n + 1), f"{n / fps:.6f}"]
         cells += ["" if not math.isfinite(v) else f"{v:.3f}" for v in pts[n].reshape(-1)]
         rows.append("\t".join(cells))
-    Path(path).write_text("\n".join(head + rows) + "\n", encoding="utf-8")
+    io_safety.write_text(path, "\n".join(head + rows) + "\n")
 
 
 def read_trc(path, up: str = "z") -> tuple[list[str], float, np.ndarray]:
@@ -373,16 +410,15 @@ def export_poses(path, poses, skeleton: Skeleton, fmt: str | None = None, fps: f
     fmt = (fmt or path.suffix.lstrip(".")).lower()
     if fmt not in FORMATS:
         raise ImuposeError(f"export format: expected one of {FORMATS}, got {fmt!r}")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not os.path.isdir(parent):
-        raise ImuposeError(f"export: output folder {parent} does not exist")
+    fps = check_fps(fps)
+    io_safety.check_output(path)  # before any work: not an input, not a device/folder
     if fmt == "bvh":
         write_bvh(path, poses, skeleton, fps, up)
     elif fmt == "trc":
         write_trc(path, poses, skeleton, fps, up, frame_ids)
     elif fmt == "json":
-        path.write_text(json.dumps(poses_json(poses, skeleton, fps, frame_ids, method)),
-                        encoding="utf-8")
+        io_safety.write_text(path, json.dumps(poses_json(poses, skeleton, fps, frame_ids,
+                                                         method)))
     else:
         save_estimate(path, poses, skeleton, method or "estimate", frame_ids=frame_ids, fps=fps)
     return path

@@ -37,6 +37,7 @@ import numpy as np
 
 from imupose.data.bundle import Bundle
 from imupose.errors import ImuposeError
+from imupose.io_safety import check_output, ensure_output_dir, write_bytes, write_text
 from imupose.metrics import joint_errors
 from imupose.tables import Table
 
@@ -268,26 +269,25 @@ def write_tables(out_dir: str | os.PathLike, tables: list[Table], facts: dict | 
     """``tables.json`` and ``tables.csv`` in ``out_dir``."""
     out = Path(out_dir)
     payload = {"tables": [t.to_dict() for t in tables], **(facts or {})}
-    (out / "tables.json").write_text(json.dumps(payload, indent=1, default=str) + "\n",
-                                     encoding="utf-8")
-    (out / "tables.csv").write_text(
-        "\n".join(f"# {t.title} ({t.unit})\n{t.to_csv()}" for t in tables), encoding="utf-8")
+    write_text(out / "tables.json", json.dumps(payload, indent=1, default=str) + "\n")
+    write_text(out / "tables.csv",
+               "\n".join(f"# {t.title} ({t.unit})\n{t.to_csv()}" for t in tables))
 
 
 def write_report(out_dir: str | os.PathLike, data: ReportData) -> Path:
     """Write the report (module docstring) into ``out_dir``; returns ``report.html``."""
     out = Path(out_dir)
-    try:
-        (out / "figures").mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ImuposeError(f"report: cannot create {out}: {e.strerror}") from None
+    ensure_output_dir(out)
+    ensure_output_dir(out / "figures")
+    for name in ("report.html", "tables.json", "tables.csv"):
+        check_output(out / name)  # before the figures are drawn
     figures = make_figures(data)
     for f in figures:
-        (out / "figures" / f"{f.name}.png").write_bytes(f.png)
+        write_bytes(out / "figures" / f"{f.name}.png", f.png)
     write_tables(out, data.tables, {**data.facts,
                                     "figures": [f"figures/{f.name}.png" for f in figures]})
     page = out / "report.html"
-    page.write_text(page_html(data, figures), encoding="utf-8")
+    write_text(page, page_html(data, figures))
     return page
 
 
@@ -304,11 +304,11 @@ def evaluation_report(out_dir: str | os.PathLike, estimates: list[dict], gt: Bun
 
     if not estimates:
         raise ImuposeError("report: no estimates")
-    frames = _match_frames(estimates[0], gt)
+    frames = _match_frames(estimates[0], gt, gt_path)
     sub = gt.subset(frames)
     poses: dict[str, np.ndarray] = {}
     for est in estimates:
-        idx = _match_frames(est, gt)
+        idx = _match_frames(est, gt, gt_path)
         lookup = {int(f): i for i, f in enumerate(idx)}
         if not set(frames.tolist()) <= set(lookup):
             raise ImuposeError(f"report: {est['method']} does not cover the frames of "
@@ -321,7 +321,7 @@ def evaluation_report(out_dir: str | os.PathLike, estimates: list[dict], gt: Bun
     fused = None
     last = estimates[-1].get("path")
     if last is not None:
-        with np.load(last) as archive:
+        with np.load(last, allow_pickle=False) as archive:
             if "fused_heatmaps" in archive.files:
                 fh = archive["fused_heatmaps"]
                 if fh.shape[1:] == gt.heatmaps.shape[1:] and len(fh) == len(

@@ -31,7 +31,8 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler, Subset
 from tqdm import tqdm
 
-from imupose.models.checkpoint import build_model, save_checkpoint
+from imupose.io_safety import atomic_output, check_output, ensure_output_dir
+from imupose.models.checkpoint import build_model, read_checkpoint, save_checkpoint
 from imupose.models.orn import Geometry, pose_loss
 from imupose.train_config import TrainConfig, check_compatible, to_dict
 from imupose.train_data import build_datasets
@@ -81,6 +82,7 @@ def evaluate_checkpoint(cfg: TrainConfig, checkpoint: str, quiet: bool = False) 
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    read_checkpoint(checkpoint)  # a bad file fails now, before the data are built
     data = build_datasets(cfg)
     model = load_model(checkpoint)
     trained = model.config
@@ -128,14 +130,31 @@ def set_seed(seed: int) -> None:
 
 
 def rng_state() -> dict:
-    return {"python": random.getstate(), "numpy": np.random.get_state(),
+    """The global RNG states as plain containers and tensors (a checkpoint loads with
+    ``torch.load(weights_only=True)``): numpy's MT19937 state as a dict, keys a tensor."""
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    return {"python": random.getstate(),
+            "numpy": {"bit_generator": str(name), "keys": torch.from_numpy(keys.astype(np.int64)),
+                      "pos": int(pos), "has_gauss": int(has_gauss),
+                      "cached_gaussian": float(gauss)},
             "torch": torch.get_rng_state()}
 
 
 def set_rng_state(state: dict) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    """Inverse of :func:`rng_state` (also the tuple layout of older checkpoints)."""
+    random.setstate(_tuples(state["python"]))
+    numpy_state = state["numpy"]
+    if isinstance(numpy_state, dict):
+        numpy_state = (numpy_state["bit_generator"],
+                       numpy_state["keys"].numpy().astype(np.uint32), numpy_state["pos"],
+                       numpy_state["has_gauss"], numpy_state["cached_gaussian"])
+    np.random.set_state(numpy_state)
     torch.set_rng_state(state["torch"])
+
+
+def _tuples(x):
+    """Python's ``random`` state is nested tuples; keep them so (lists -> tuples)."""
+    return tuple(_tuples(v) for v in x) if isinstance(x, list | tuple) else x
 
 
 def to_device(batch: dict, device: torch.device) -> dict:
@@ -152,6 +171,7 @@ class CsvLog:
 
     def __init__(self, path: str, fields: tuple[str, ...]) -> None:
         self.path, self.fields = path, fields
+        check_output(path)  # appended to, so not atomic; but never a device, FIFO or folder
         if not os.path.exists(path):
             with open(path, "w", newline="") as f:
                 csv.writer(f).writerow(fields)
@@ -179,8 +199,14 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
     set_seed(cfg.seed)  # same on every rank: identical initial weights (DDP also broadcasts)
     run_dir = cfg.run_dir
     ckpt_path = os.path.join(run_dir, "last.pt")
+    # Read (and so check) the checkpoints this run will load before any work: a malformed
+    # or hostile file is one clear error now, not after building the data.
+    if cfg.model.init_from and not resume:
+        read_checkpoint(cfg.model.init_from)
+    if resume and os.path.exists(ckpt_path):
+        read_checkpoint(ckpt_path)
     if env.master:
-        os.makedirs(run_dir, exist_ok=True)
+        ensure_output_dir(run_dir)
     stop = {"flag": False}
 
     def request_stop(signum, frame):
@@ -223,8 +249,6 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
 
     # ------------------------------------------------------------------ resume
     if resume and os.path.exists(ckpt_path):
-        from imupose.models.checkpoint import read_checkpoint
-
         ck = read_checkpoint(ckpt_path)
         check_compatible(ck["config"], cfg, ckpt_path, purpose="resume")
         model.load_state_dict(ck["model"])
@@ -259,7 +283,8 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
         print(f"config {config_path} -> run dir {run_dir}; {len(data.train)} train / "
               f"{len(data.val)} val samples of {data.num_views} views; {env.world} process(es) "
               f"on {env.device}")
-    with open(os.path.join(run_dir, "config.yaml"), "w") if env.master else nullcontext() as f:
+    with atomic_output(os.path.join(run_dir, "config.yaml"), "w") if env.master \
+            else nullcontext() as f:
         if f is not None:
             import yaml
 

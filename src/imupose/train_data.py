@@ -168,7 +168,7 @@ class CachedSource:
             p = self.dir / f"{name}.npy"
             if not p.is_file():
                 raise InputFileError(p, "file", "a cached frame array (re-run to re-render)")
-            self.arrays[name] = np.load(p, mmap_mode="r")
+            self.arrays[name] = np.load(p, mmap_mode="r", allow_pickle=False)
         n = {len(a) for a in self.arrays.values()}
         if len(n) != 1:
             raise InputFileError(self.dir, "arrays", "the same number of frames", sorted(n))
@@ -215,7 +215,9 @@ def prerender(source, directory: str | os.PathLike, workers: int = 0,
             arrays[k][i] = v.numpy() if isinstance(v, torch.Tensor) else v
     for a in arrays.values():
         a.flush()
-    done.write_text(json.dumps({"frames": n}))
+    from imupose.io_safety import write_text
+
+    write_text(done, json.dumps({"frames": n}))  # last, atomically: marks the cache complete
     return CachedSource(directory)
 
 

@@ -30,12 +30,15 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from imupose.demo import DemoConfig, describe, run_demo, summary_line, write_outputs
+    from imupose.io_safety import check_output_dir, command_inputs
 
     start = time.perf_counter()
     cfg = DemoConfig(frames=args.frames, seed=args.seed, model=args.model,
                      progress=not args.no_progress)
-    result = run_demo(cfg)
-    messages = write_outputs(result, args.out, rerun=args.rerun)
+    check_output_dir(args.out, ("report.html", "tables.json", "tables.csv", "bundle.npz"))
+    with command_inputs(args.model):
+        result = run_demo(cfg)
+        messages = write_outputs(result, args.out, rerun=args.rerun)
     elapsed = time.perf_counter() - start
     print()
     print(describe(result))

@@ -31,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from imupose.data.bundle import load_bundle
     from imupose.evaluate import evaluate, read_estimate
+    from imupose.io_safety import command_inputs
 
     gt = load_bundle(args.gt)
     estimates = [read_estimate(p) for p in args.estimates]
@@ -38,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         from imupose.report import evaluation_report
 
-        page = evaluation_report(args.report, estimates, gt, tables, gt_path=args.gt)
+        with command_inputs(args.gt, *args.estimates):  # the report never replaces them
+            page = evaluation_report(args.report, estimates, gt, tables, gt_path=args.gt)
         print(f"report: {page}", file=sys.stderr)
     if args.json:
         print(json.dumps({"tables": [t.to_dict() for t in tables]}, indent=2))

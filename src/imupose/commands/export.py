@@ -23,17 +23,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from imupose.evaluate import read_estimate
-    from imupose.export import export_poses
+    from imupose.export import check_fps, export_poses
+    from imupose.io_safety import check_output, command_inputs
 
-    est = read_estimate(args.estimate)
-    fps = args.fps
-    if fps is None:
-        with np.load(args.estimate) as archive:
-            fps = float(archive["fps"]) if "fps" in archive.files else 60.0
-    path = export_poses(args.output, est["poses_3d"], est["skeleton"], args.format, fps=fps,
-                        frame_ids=est.get("frame_ids"), method=est["method"], up=args.up)
+    with command_inputs(args.estimate):
+        check_output(args.output)  # before reading: `-o` may not be the estimate itself
+        est = read_estimate(args.estimate)
+        fps = (check_fps(args.fps, "--fps") if args.fps is not None
+               else est.get("fps", 60.0))  # read_estimate checked the file's 'fps'
+        path = export_poses(args.output, est["poses_3d"], est["skeleton"], args.format,
+                            fps=fps, frame_ids=est.get("frame_ids"), method=est["method"],
+                            up=args.up)
     print(f"wrote {path} ({len(est['poses_3d'])} frames, {est['skeleton'].name}, {fps:g} fps)")
     return 0

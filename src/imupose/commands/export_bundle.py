@@ -188,6 +188,21 @@ def bundle_name(dataset: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    from imupose.errors import ImuposeError
+    from imupose.io_safety import check_output_dir, command_inputs
+
+    if args.step < 1:
+        raise ImuposeError(f"--step: expected >= 1, got {args.step}")
+    if args.check:
+        return check_release(args)
+    check_output_dir(args.out, ["index.json"])
+    # No bundle or index may replace a file this command reads.
+    with command_inputs(args.source, args.images, args.model, args.camera_data,
+                        args.train_source):
+        return _export(args)
+
+
+def _export(args: argparse.Namespace) -> int:
     from imupose.data.export import (
         ModelHeatmaps,
         OracleHeatmaps,
@@ -196,10 +211,6 @@ def run(args: argparse.Namespace) -> int:
     )
     from imupose.errors import ImuposeError
 
-    if args.step < 1:
-        raise ImuposeError(f"--step: expected >= 1, got {args.step}")
-    if args.check:
-        return check_release(args)
     progress = not args.no_progress
     if args.model:
         source = ModelHeatmaps.from_checkpoint(args.model, device=args.device)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 
@@ -59,12 +58,12 @@ def _size(values: list[int], flag: str) -> tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.data.bundle import save_bundle, write_npz
     from imupose.data.rigs import RingConfig
     from imupose.data.splits import SHIPPED_CLIPS, split_clips
     from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
     from imupose.errors import ImuposeError
     from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig
+    from imupose.io_safety import check_output_dir, command_inputs
 
     if args.split and args.clips:
         raise ImuposeError("give either --clips or --split, not both")
@@ -90,9 +89,18 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.frames, image_size=image_size, heatmap_size=heatmap_size, imu=imu,
         render_images=args.images, seed=args.seed,
     )
-    data = build_synthetic_dataset(config, progress=True)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    names = ("bundle.npz", "imu_raw.npz", "images.npz", "scene.json")
+    check_output_dir(args.out, names)  # before rendering
+    with command_inputs(*(c for c in clips if str(c).endswith(".bvh"))):
+        _write(args, config, build_synthetic_dataset(config, progress=True))
+    return 0
+
+
+def _write(args: argparse.Namespace, config, data) -> None:
+    from imupose.data.bundle import save_bundle, write_npz
+    from imupose.io_safety import ensure_output_dir, write_text
+
+    out = ensure_output_dir(args.out)
     save_bundle(out / "bundle.npz", data.bundle)
     write_npz(out / "imu_raw.npz", data.imu_raw)
     if data.images is not None:
@@ -104,12 +112,11 @@ def run(args: argparse.Namespace) -> int:
             "crop_from_image": data.crop_from_image, "frame_ids": b.frame_ids,
             "joint_names": np.array(b.skeleton.joint_names),
         }, compress=True)
-    (out / "scene.json").write_text(json.dumps(_jsonable(dataclasses.asdict(config)), indent=1))
+    write_text(out / "scene.json", json.dumps(_jsonable(dataclasses.asdict(config)), indent=1))
     b = data.bundle
     print(f"wrote {out / 'bundle.npz'}: {b.num_frames} frames x {b.num_views} views x "
           f"{b.num_joints} joints, heatmaps {b.heatmap_size[0]}x{b.heatmap_size[1]}, "
           f"clips {', '.join(data.clips)}, {b.visibility.mean():.1%} joints visible")
-    return 0
 
 
 def _jsonable(x):

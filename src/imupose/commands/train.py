@@ -27,26 +27,43 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from imupose.train import export_model, train
+    import os
+
+    from imupose.io_safety import check_output, command_inputs
     from imupose.train_config import load_config
 
     overrides = list(args.overrides)
     if args.run_dir:
         overrides.append(f"run_dir={args.run_dir}")
     cfg = load_config(args.config, overrides)
+    # Nothing this command writes may replace the config or a checkpoint it reads
+    # (RUN_DIR/last.pt is both with --resume: it is meant to be replaced).
+    loaded = [] if args.resume else [cfg.model.init_from, cfg.model.pretrained]  # resume: unused
+    with command_inputs(args.config, args.evaluate, *loaded):
+        written = [args.json] if args.evaluate else [
+            args.export, *(os.path.join(cfg.run_dir, n)
+                           for n in ("config.yaml", "last.pt", "log.csv", "val.csv"))]
+        for path in written:
+            if path and os.path.isdir(os.path.dirname(os.path.abspath(path))):
+                check_output(path)  # before any work (a missing folder is made later)
+        return _run(args, cfg)
+
+
+def _run(args, cfg) -> int:
+    from imupose.train import export_model, train
+
     if args.evaluate:
         import json
 
+        from imupose.io_safety import write_text
+        from imupose.skeleton import get_skeleton
         from imupose.train import evaluate_checkpoint
         from imupose.train_eval import format_tables
 
         tables = evaluate_checkpoint(cfg, args.evaluate, quiet=args.quiet)
-        from imupose.skeleton import get_skeleton
-
         print(format_tables(tables, get_skeleton(cfg.data.skeleton)))
         if args.json:
-            with open(args.json, "w") as f:
-                json.dump(tables, f, indent=1)
+            write_text(args.json, json.dumps(tables, indent=1))
         return 0
     model = train(cfg, resume=args.resume, config_path=args.config, quiet=args.quiet)
     if args.export and model is not None:

@@ -32,6 +32,7 @@ from imupose.data.multiview_frames import MultiViewFrame
 from imupose.errors import ImuposeError
 from imupose.geometry.camera import apply_affine, scale_affine
 from imupose.heatmaps import gaussian_heatmaps
+from imupose.io_safety import ensure_output_dir, write_text
 from imupose.skeleton import Skeleton
 
 
@@ -188,8 +189,7 @@ def export_bundles(
         the index entries ``{file, subject, action, subaction, subject_name, action_name,
         frames}``.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_output_dir(out_dir)
     index = []
     groups = sequence_groups(frames)
     for key, seq in tqdm(groups.items(), desc="export-bundle", disable=not progress):
@@ -202,7 +202,7 @@ def export_bundles(
         index.append({"file": path.name, "subject": key[0], "action": key[1],
                       "subaction": key[2], "subject_name": subject, "action_name": action,
                       "frames": bundle.num_frames})
-    (out / "index.json").write_text(json.dumps({"bundles": index}, indent=1) + "\n")
+    write_text(out / "index.json", json.dumps({"bundles": index}, indent=1) + "\n")
     return index
 
 

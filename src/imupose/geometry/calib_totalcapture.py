@@ -100,5 +100,6 @@ def write_totalcapture_cal(path: str | PathLike, cameras: list[Camera]) -> None:
         out.append(repr(float(cam.dist[0])))
         out.extend(" ".join(repr(float(x)) for x in r) for r in cam.R)
         out.append(" ".join(repr(float(x) / 1000.0) for x in cam.t))
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(out) + "\n")
+    from imupose.io_safety import write_text
+
+    write_text(path, "\n".join(out) + "\n")

@@ -12,9 +12,7 @@ Floats are written with Python's shortest round-trip repr, so load(save(rig)) is
 from __future__ import annotations
 
 import json
-import os
 from os import PathLike
-from pathlib import Path
 
 import numpy as np
 
@@ -27,12 +25,11 @@ RIG_VERSION = 1
 
 
 def save_rig(path: str | PathLike, cameras: list[Camera]) -> None:
-    """Write ``cameras`` to ``path`` (atomically: a temporary file, then a rename)."""
-    path = Path(path)
+    """Write ``cameras`` to ``path`` (atomically, :mod:`imupose.io_safety`)."""
+    from imupose.io_safety import write_text
+
     doc = {"format": RIG_FORMAT, "version": RIG_VERSION, "cameras": [c.to_dict() for c in cameras]}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_text(path, json.dumps(doc, indent=1) + "\n")
 
 
 def load_rig(path: str | PathLike) -> list[Camera]:

@@ -8,19 +8,28 @@ A checkpoint is a ``torch.save``'d dict::
     model: state dict (float32, or float16 in a shipped file: cast back on load)
     optional (training only): optimizer, scheduler, step, epoch, batch_in_epoch, rng
 
-Writes go to ``PATH.tmp.<pid>`` then ``os.replace`` onto ``PATH`` (atomic on POSIX), so a
-process killed while saving never leaves a truncated checkpoint behind.
+Only tensors, numbers, strings, lists, tuples and dicts (``rng``: the numpy state as a
+plain dict, see :func:`imupose.train.rng_state`): every file is read with
+``torch.load(weights_only=True)``, so a checkpoint can never run code. The one extra
+type allowed (:data:`LEGACY_GLOBALS`, scoped to :func:`read_checkpoint`) is numpy's array
+reconstruction, for the RNG state of training checkpoints written before this layout;
+any other pickled object is refused with one error naming it, without loading it.
+
+Writes go through :func:`imupose.io_safety.atomic_output` (a temporary file, fsync, then
+``os.replace``), so a process killed while saving never leaves a truncated checkpoint.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
 from dataclasses import asdict
 
 import numpy as np
 import torch
 
 from imupose.errors import ImuposeError, InputFileError
+from imupose.io_safety import atomic_output
 from imupose.models.orn import ORN, SN
 from imupose.skeleton import Skeleton, get_skeleton
 from imupose.train_config import TrainConfig, from_dict, to_dict
@@ -53,19 +62,31 @@ def build_model(cfg: TrainConfig, skeleton: Skeleton) -> SN:
     return SN(skeleton, m.arch, m.width, m.deconv_channels)
 
 
+def _numpy_reconstruct():
+    try:
+        from numpy._core.multiarray import _reconstruct  # numpy >= 2
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core.multiarray import _reconstruct
+    return _reconstruct
+
+
+# The uint32 array inside old checkpoints' RNG state (np.random.get_state()): rebuilding
+# an array from its dtype and raw bytes runs no code; only the uint32 dtype may be built.
+# Both spellings of the module path (numpy 1.x wrote numpy.core, numpy 2 numpy._core).
+LEGACY_GLOBALS = [np.ndarray, np.dtype, type(np.dtype(np.uint32)), _numpy_reconstruct(),
+                  (_numpy_reconstruct(), "numpy.core.multiarray._reconstruct")]
+
+
 def _atomic_save(obj: dict, path: str | os.PathLike) -> None:
     path = os.fspath(path)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp.{os.getpid()}"
+    folder = os.path.dirname(os.path.abspath(path))
     try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise ImuposeError(f"{path}: cannot write: cannot create the folder {folder} "
+                           f"({e.strerror or e})") from None
+    with atomic_output(path, "wb") as f:
+        torch.save(obj, f)
 
 
 def save_checkpoint(path, model: SN, cfg: TrainConfig, skeleton: Skeleton,
@@ -82,16 +103,45 @@ def save_checkpoint(path, model: SN, cfg: TrainConfig, skeleton: Skeleton,
     _atomic_save(obj, path)
 
 
+def _unsafe_globals(path) -> list[str]:
+    """Names of the Python objects (beyond tensors and containers) a file would unpickle,
+    found without loading it; [] if that cannot be told."""
+    try:
+        names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:
+        return []
+    allowed = {"numpy.ndarray", "numpy.dtype", "numpy.core.multiarray._reconstruct",
+               "numpy._core.multiarray._reconstruct", "numpy.dtypes.UInt32DType"}
+    return [n for n in names if n not in allowed]
+
+
+def _weights_only_reason(message: str) -> str:
+    """The one informative sentence of torch's weights_only refusal."""
+    tail = message.split("WeightsUnpickler error:", 1)[-1].strip()
+    return " ".join(tail.split("\n\n", 1)[0].split())[:160]
+
+
 def read_checkpoint(path) -> dict:
-    """Load and validate a checkpoint dict (InputFileError on any malformation)."""
+    """Load and validate a checkpoint dict (InputFileError on any malformation).
+
+    ``torch.load(weights_only=True)``: a file holding any other pickled object (a
+    ``__reduce__`` payload) is refused before it is unpickled.
+    """
     if not os.path.isfile(path):
         raise InputFileError(path, "file", "an existing checkpoint")
     try:
-        # Training checkpoints hold numpy RNG state and python tuples: weights_only=False
-        # is needed for those; only load files you trust (as for any pickle).
-        obj = torch.load(path, map_location="cpu", weights_only=False)
+        with torch.serialization.safe_globals(LEGACY_GLOBALS):
+            obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        bad = _unsafe_globals(path)
+        detail = str(bad[:5]) if bad else _weights_only_reason(str(e))
+        raise InputFileError(
+            path, "contents", "an imupose checkpoint of tensors, numbers, strings, lists and "
+            "dicts (read with torch.load(weights_only=True); a checkpoint never runs code)",
+            f"pickled Python objects {detail}, not loaded") from None
     except Exception as e:
-        raise InputFileError(path, "contents", "a torch checkpoint", f"unreadable ({e})") from None
+        raise InputFileError(path, "contents", "a torch checkpoint",
+                             f"unreadable ({type(e).__name__}: {str(e)[:120]})") from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         raise InputFileError(path, "key 'format'", repr(FORMAT), repr(got))

@@ -16,6 +16,7 @@ from tqdm.auto import tqdm
 
 from imupose.errors import ImuposeError
 from imupose.geometry.camera import Camera, project_points
+from imupose.io_safety import atomic_path
 from imupose.skeleton import Skeleton
 from imupose.video.io import read_frames
 
@@ -112,23 +113,36 @@ def write_overlay(path: str | os.PathLike, videos: list[str], frames: np.ndarray
     readers = [read_frames(p, int(frames[0, v]), N) for v, p in enumerate(videos)]
     writer = None
     try:
-        for n in tqdm(range(N), desc="overlay", unit="frame", disable=not progress):
-            images = [next(r, None) for r in readers]
-            if any(im is None for im in images):
-                break
-            labels = [f"{os.path.basename(videos[v])} #{int(frames[n, v])}" for v in range(V)]
-            canvas = overlay_frame(images, poses_3d[n], cameras, skeleton, height,
-                                   None if detections is None else detections[n], labels,
-                                   columns)
+        # Atomic like every output (imupose.io_safety): the video goes to a temporary file
+        # with the same extension, which replaces ``path`` once complete.
+        with atomic_path(path) as tmp:
+            for n in tqdm(range(N), desc="overlay", unit="frame", disable=not progress):
+                images = [next(r, None) for r in readers]
+                if any(im is None for im in images):
+                    break
+                labels = [f"{os.path.basename(videos[v])} #{int(frames[n, v])}"
+                          for v in range(V)]
+                canvas = overlay_frame(images, poses_3d[n], cameras, skeleton, height,
+                                       None if detections is None else detections[n], labels,
+                                       columns)
+                if writer is None:
+                    h, w = canvas.shape[:2]
+                    writer = cv2.VideoWriter(os.fspath(tmp), cv2.VideoWriter_fourcc(*"mp4v"),
+                                             float(fps or 30.0), (w, h))
+                    if not writer.isOpened():
+                        raise ImuposeError(f"{path}: OpenCV cannot write an mp4v video here")
+                writer.write(canvas)
             if writer is None:
-                h, w = canvas.shape[:2]
-                writer = cv2.VideoWriter(os.fspath(path), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         float(fps or 30.0), (w, h))
-                if not writer.isOpened():
-                    raise ImuposeError(f"{path}: OpenCV cannot write an mp4v video here")
-            writer.write(canvas)
+                raise _NoFrames
+            writer.release()
+    except _NoFrames:
+        pass  # no frame to draw: no file, as before
     finally:
         if writer is not None:
             writer.release()
         for r in readers:
             r.close()
+
+
+class _NoFrames(Exception):
+    """No frame could be read: nothing replaces the output."""

@@ -33,6 +33,9 @@ def log_demo_rerun(path: str | Path, result) -> str:
     sk = b.skeleton
     limbs = np.array(sk.limbs)  # (J-1, 2)
     colours = np.array([_rgb(c) for c in limb_colours(sk)], dtype=np.uint8)
+    from imupose.io_safety import check_output
+
+    check_output(path)  # rerun streams into the file itself: checked, not atomic
     rr.init("imupose_demo", spawn=False)
     rr.save(str(path))
     for v in range(b.num_views):
