@@ -46,6 +46,29 @@ def fuser_options(items: list[str], flag: str = "--fuse-option") -> dict:
                          f"fuser {name!r}")
 
 
+def summary_suffix(result: dict, bundle) -> str:
+    """``"; IMU reliability ...; 16 joints NaN (no signal 16; 1 whole frames)"`` or ""."""
+    from imupose.dropped import describe_drops
+
+    parts = []
+    weights = result.get("limb_weights")
+    if weights is not None and weights.size:
+        low = weights < 0.5
+        parts.append(f"IMU reliability weighting on ({int(low.sum())} of {weights.size} "
+                     "sensor readings down-weighted below 0.5)")
+    method = str(result.get("method", ""))
+    if bundle.limb_dirs is not None and ("+fuse" in method or method.startswith("orpsm")):
+        missing = np.isnan(bundle.limb_dirs).any(-1)
+        if missing.any():
+            parts.append(f"{int(missing.sum())} IMU readings missing (their terms dropped)")
+    behind = result.get("views_behind")
+    drops = describe_drops(result["drop_reason"], int(behind.sum()) if behind is not None
+                           else 0)
+    if drops:
+        parts.append(drops)
+    return "".join("; " + p for p in parts)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from imupose.estimate import available_methods
 
@@ -59,6 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="method option (repeatable)")
     parser.add_argument("--fuse-option", action="append", default=[], metavar="KEY=VALUE",
                         help="fusion option (repeatable)")
+    parser.add_argument("--no-reliability", action="store_true",
+                        help="do not weight IMU terms by sensor reliability (the paper's "
+                        "fusion and ORPSM; to compare)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -74,14 +100,15 @@ def run(args: argparse.Namespace) -> int:
     fuse_options = fuser_options(args.fuse_option)
     bundle = load_bundle(args.bundle)
     result = estimate(bundle, args.method, fuse=args.fuse, fuse_options=fuse_options,
-                      progress=not args.no_progress, **options)
+                      progress=not args.no_progress,
+                      reliability=not getattr(args, "no_reliability", False), **options)
     write_npz(args.output, result)
     poses = result["poses_3d"]
     line = f"wrote {args.output}: poses_3d {poses.shape} mm by {result['method']}"
     if bundle.joints_3d is not None:
-        line += f"; MPJPE against the bundle's joints_3d {mpjpe(poses, bundle.joints_3d):.2f} mm"
-    missing = int(np.isnan(poses).any(-1).sum())
-    if missing:
-        line += f"; {missing} joints not estimated (NaN)"
+        err = mpjpe(poses, bundle.joints_3d)
+        line += (f"; MPJPE against the bundle's joints_3d {err:.2f} mm" if np.isfinite(err)
+                 else "; no joint estimated to compare with the bundle's joints_3d")
+    line += summary_suffix(result, bundle)
     print(line, file=sys.stdout)
     return 0

@@ -68,6 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save-bundle", action="store_true",
                         help="also write OUT/bundle.npz (for imupose estimate)")
     parser.add_argument("--device", default="cpu", help="device of the imupose network")
+    parser.add_argument("--no-reliability", action="store_true",
+                        help="orpsm: do not weight the IMU terms by sensor reliability")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -90,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         fix_swaps=not args.keep_swaps, overlay=not args.no_overlay,
         overlay_height=args.overlay_height,
         save_bundle=args.save_bundle, progress=not args.no_progress,
+        reliability=not args.no_reliability,
     )
     result = run_video(args.calibration, args.videos, config, imu_file=args.imu)
     paths = write_outputs(result, args.output)

@@ -389,8 +389,70 @@ def _with_path(e: InputFileError, path) -> InputFileError:
     return InputFileError(path, e.field, e.expected, e.got)
 
 
+# Largest total of a bundle's arrays read into memory (their sizes are declared in the
+# file's .npy headers, checked before anything is read). Raise with IMUPOSE_MAX_BUNDLE_GB.
+MAX_BUNDLE_GB = 32.0
+
+
+def max_bundle_bytes() -> int:
+    """The read limit: ``IMUPOSE_MAX_BUNDLE_GB`` (GiB) if set, else :data:`MAX_BUNDLE_GB`."""
+    text = os.environ.get("IMUPOSE_MAX_BUNDLE_GB", "")
+    try:
+        gb = float(text) if text else MAX_BUNDLE_GB
+    except ValueError:
+        gb = float("nan")
+    if not gb > 0:
+        raise ImuposeError(f"IMUPOSE_MAX_BUNDLE_GB: expected a positive number of GiB, "
+                           f"got {text!r}")
+    return int(min(gb, 2.0 ** 60 / 2 ** 30) * 2 ** 30)
+
+
+def check_declared_sizes(path: str | os.PathLike, keys, max_bytes: int | None = None) -> int:
+    """Read the ``.npy`` header of each member ``keys`` of the ``.npz`` at ``path``
+    (shape, dtype; nothing else) and refuse, before any array is allocated, a member
+    whose declared size disagrees with the bytes it holds, or a total above
+    ``max_bytes`` (default :func:`max_bundle_bytes`). Returns the total in bytes."""
+    max_bytes = max_bundle_bytes() if max_bytes is None else int(max_bytes)
+    total = 0
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for key in keys:
+                info = archive.getinfo(f"{key}.npy")
+                with archive.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                            else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read(f)
+                    header = f.tell()
+                if dtype.hasobject:
+                    raise InputFileError(path, f"key {key!r}", "a plain (non-object) array",
+                                         f"dtype {dtype}")
+                nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if nbytes != info.file_size - header:
+                    raise InputFileError(
+                        path, f"key {key!r}", "an .npy header that matches its data",
+                        f"shape {shape} {dtype} = {nbytes} bytes declared, "
+                        f"{info.file_size - header} stored")
+                total += nbytes
+    except InputFileError:
+        raise
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
+        raise InputFileError(path, "file", "a .npz bundle (numpy.savez)",
+                             f"unreadable member headers ({type(e).__name__})") from None
+    if total > max_bytes:
+        raise InputFileError(
+            path, "file", f"arrays of at most {max_bytes / 2 ** 30:g} GiB in total (the read "
+            "limit; raise it with IMUPOSE_MAX_BUNDLE_GB=...)",
+            f"{total / 2 ** 30:.4g} GiB declared")
+    return total
+
+
 def load_bundle(path: str | os.PathLike) -> Bundle:
-    """Read and validate a bundle ``.npz``; raises :class:`InputFileError` on any problem."""
+    """Read and validate a bundle ``.npz``; raises :class:`InputFileError` on any problem.
+
+    The arrays' declared shapes are checked against their stored bytes and the read limit
+    (:func:`check_declared_sizes`) before any of them is read.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputFileError(path, "file", "an existing .npz bundle", "no such file")
@@ -408,6 +470,7 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
             if key not in present:
                 raise InputFileError(path, f"key {key!r}", "present (required bundle key)",
                                      f"missing; keys are {sorted(present)}")
+        check_declared_sizes(path, sorted(present & known))
         arrays = {}
         for key in sorted(present & known):
             try:

@@ -209,13 +209,16 @@ class _Problem:
         cam = X.unsqueeze(1) @ self.R.transpose(-1, -2) + self.t.unsqueeze(-2)  # (B, V, P, 3)
         return cam[..., 2]
 
-    def max_ray_angle_deg(self, X: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
-        """``(B, P)`` largest angle (deg) between the rays camera centre -> ``X`` of the
-        ``used`` ``(B, V, P)`` views (0 with fewer than two)."""
-        centres = -(self.R.transpose(-1, -2) @ self.t.unsqueeze(-1)).squeeze(-1)  # (B|1, V, 3)
-        rays = X.unsqueeze(1) - centres.unsqueeze(-2)  # (B, V, P, 3)
+    def max_ray_angle_deg(self, used: torch.Tensor) -> torch.Tensor:
+        """``(B, P)`` largest angle (deg) between the viewing rays of the ``used``
+        ``(B, V, P)`` views (0 with fewer than two). The rays are the pixels' own
+        (``R^T (x', y', 1)``), so the condition needs no solution."""
+        xy1 = torch.cat((self.xy, torch.ones_like(self.xy[..., :1])), dim=-1)  # (B, V, P, 3)
+        rays = xy1 @ self.R  # row-vector form of R^T (x', y', 1): (B, V, P, 3)
         rays = rays / rays.norm(dim=-1, keepdim=True).clamp(min=1e-300)
-        min_cos = torch.ones(used.shape[0], used.shape[2], dtype=X.dtype, device=X.device)
+        rays = torch.where(used.unsqueeze(-1), rays, torch.zeros_like(rays))  # NaN-free
+        min_cos = torch.ones(used.shape[0], used.shape[2], dtype=rays.dtype,
+                             device=rays.device)
         for i in range(rays.shape[1]):  # one view against all: (B, V, P), never V x V
             cos = (rays[:, i : i + 1] * rays).sum(-1).clamp(-1.0, 1.0)
             pair = used[:, i : i + 1] & used
@@ -233,8 +236,10 @@ def checked_solve(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Weighted DLT with the cheirality and ray-angle conditions of the module doc.
 
-    Views that see the solution at depth <= 0 are dropped and the point re-solved until
-    none is left behind (at most ``V`` rounds: each drops a view or stops).
+    Points whose viewing rays are all within ``min_ray_angle_deg`` of each other are not
+    solved. Otherwise views that see the solution at depth <= 0 are dropped and the point
+    re-solved until none is left behind (at most ``V`` rounds: each drops a view or
+    stops), and the rays of the views left are checked again.
 
     Args:
         weights: ``(B, V, P)`` view weights, 0 = not used.
@@ -243,7 +248,12 @@ def checked_solve(
         (:mod:`imupose.dropped` codes, 0 = estimated) and ``behind`` ``(B, V, P)`` bool
         (views excluded by cheirality).
     """
-    w = weights
+    check_angle = min_ray_angle_deg > 0
+    seen = (weights > 0).sum(dim=1) >= 2  # (B, P)
+    narrow = torch.zeros_like(seen)
+    if check_angle:
+        narrow = seen & (problem.max_ray_angle_deg(weights > 0) < min_ray_angle_deg)
+    w = torch.where(narrow.unsqueeze(1), torch.zeros_like(weights), weights)
     behind = torch.zeros_like(w, dtype=torch.bool)
     X = _dlt_solve(problem.xy, problem.P, w, problem.c, problem.s)
     for _ in range(w.shape[1]):
@@ -254,16 +264,17 @@ def checked_solve(
         behind = behind | new
         w = torch.where(new, torch.zeros_like(w), w)
         X = _dlt_solve(problem.xy, problem.P, w, problem.c, problem.s)
-    reason = torch.zeros(X.shape[:2], dtype=torch.int8, device=X.device)
+    if check_angle and bool(behind.any()):  # fewer views: their rays may be too close
+        left = torch.isfinite(X).all(-1) & behind.any(dim=1)
+        narrow = narrow | (left & (problem.max_ray_angle_deg(w > 0) < min_ray_angle_deg))
+    X = torch.where(narrow.unsqueeze(-1), torch.full_like(X, float("nan")), X)
     unsolved = ~torch.isfinite(X).all(-1)
-    reason = torch.where(unsolved, torch.tensor(TOO_FEW_VIEWS, dtype=torch.int8), reason)
-    lost = unsolved & behind.any(dim=1) & ((weights > 0).sum(dim=1) >= 2)
-    reason = torch.where(lost, torch.tensor(BEHIND_CAMERA, dtype=torch.int8), reason)
-    if min_ray_angle_deg > 0:
-        narrow = ~unsolved & (problem.max_ray_angle_deg(X, w > 0) < min_ray_angle_deg)
-        reason = torch.where(narrow, torch.tensor(RAY_ANGLE, dtype=torch.int8), reason)
-        X = torch.where(narrow.unsqueeze(-1), torch.full_like(X, float("nan")), X)
-    return X, reason, behind
+    code = torch.full_like(unsolved, 0, dtype=torch.int8)
+    code = torch.where(unsolved, torch.tensor(TOO_FEW_VIEWS, dtype=torch.int8), code)
+    code = torch.where(unsolved & seen & behind.any(dim=1),
+                       torch.tensor(BEHIND_CAMERA, dtype=torch.int8), code)
+    code = torch.where(narrow, torch.tensor(RAY_ANGLE, dtype=torch.int8), code)
+    return X, code, behind
 
 
 # --------------------------------------------------------------------------- public

@@ -430,6 +430,7 @@ def _unsupported(heatmaps, roots, skeleton, directions, imu_limbs, limb_weights)
     signal = np.zeros((N, J), dtype=bool)
     for n in range(N):  # a frame at a time: no (N, V, J) float copy of the heatmaps
         signal[n] = (heatmaps[n] > 0).any(axis=(0, 2, 3))  # (J,)
+    empty = ~signal.any(axis=1)  # (N,) frames the cameras saw nothing of
     if directions is not None:
         reading = np.isfinite(directions).all(-1)  # (N, J) by child joint
         if limb_weights is not None:
@@ -439,7 +440,6 @@ def _unsupported(heatmaps, roots, skeleton, directions, imu_limbs, limb_weights)
             signal[:, p] |= reading[:, c]
     reasons = np.where(signal, 0, NO_SIGNAL).astype(np.int8)
     unplaced = ~np.isfinite(roots).all(-1)
-    empty = ~signal.any(axis=1)
     reasons[unplaced & ~empty] = NO_POSITION
     reasons[unplaced & empty] = NO_SIGNAL
     return reasons

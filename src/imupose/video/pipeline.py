@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from imupose.data.bundle import Bundle, save_bundle, write_npz
 from imupose.detect.base import Backend, make_backend
+from imupose.dropped import describe_drops
 from imupose.errors import ImuposeError
 from imupose.estimate import estimate
 from imupose.geometry.camera import Camera, cameras_to_arrays
@@ -67,6 +68,8 @@ class VideoConfig:
         overlay, overlay_height, overlay_columns: the overlay video.
         save_bundle: also write ``bundle.npz``.
         progress: tqdm bars.
+        reliability: weight the IMU terms of ``orpsm`` by sensor reliability
+            (:func:`imupose.estimate.estimate`; ``imupose video --no-reliability``).
     """
 
     backend: str = "mediapipe"
@@ -85,6 +88,7 @@ class VideoConfig:
     overlay_columns: int | None = None
     save_bundle: bool = False
     progress: bool = True
+    reliability: bool = True
 
     def __post_init__(self) -> None:
         if self.sync not in (*SYNC_METHODS, "none"):
@@ -123,6 +127,8 @@ class VideoResult:
     method: str
     config: VideoConfig
     swaps: np.ndarray | None = None  # (N, V, G) left/right relabelling (video.flips)
+    drop_reason: np.ndarray | None = None  # (N, J) int8, why a joint is NaN (imupose.dropped)
+    views_behind: int = 0  # view detections excluded for cheirality
 
     @property
     def skeleton(self):
@@ -247,13 +253,15 @@ def estimate_from_detections(
     bundle = Bundle.from_cameras(skeleton, heatmaps, cameras, affines,
                                  frame_ids=frames[:, config.reference].astype(np.int64),
                                  **optional)
-    est = estimate(bundle, config.method, progress=config.progress, **config.method_options)
+    est = estimate(bundle, config.method, progress=config.progress,
+                   reliability=config.reliability, **config.method_options)
     poses = est["poses_3d"]
     reproj = reprojection_errors(poses, est["joints_2d"], est["confidence_2d"], bundle.K,
                                  bundle.dist, bundle.R, bundle.t, config.min_confidence)
     result = VideoResult(cameras, videos, infos, sync, offsets, frames, bundle, poses,
                          est["joints_2d"], est["confidence_2d"], reproj, config.method, config,
-                         swaps)
+                         swaps, est["drop_reason"], int(est.get("views_behind",
+                                                                 np.zeros(0)).sum()))
     if out_dir is not None:
         write_outputs(result, out_dir)
     return result
@@ -273,6 +281,9 @@ def summary_text(result: VideoResult) -> str:
     lines += [f"  {n}: {int(o):+d}" + (f"   (sub-frame estimate {f:+.2f})" if result.sync
                                        is not None and i != ref else "")
               for i, (n, o, f) in enumerate(zip(names, result.offsets, frac))]
+    if result.drop_reason is not None:
+        drops = describe_drops(result.drop_reason, result.views_behind)
+        lines.append("dropped: " + (drops or "nothing (every joint estimated)"))
     if result.swaps is not None:
         counts = result.swaps.sum(0)  # (V, G)
         lines.append("left/right swaps fixed (instants per view, " + "/".join(GROUPS) + "): "
