@@ -213,7 +213,10 @@ def _export(args: argparse.Namespace) -> int:
 
     progress = not args.no_progress
     if args.model:
-        source = ModelHeatmaps.from_checkpoint(args.model, device=args.device)
+        from imupose.options import check_device
+
+        source = ModelHeatmaps.from_checkpoint(args.model,
+                                               device=check_device(args.device, "--device"))
         crop = source.crop_size
     else:
         source = OracleHeatmaps(args.crop_size, args.heatmap_size, args.sigma,
