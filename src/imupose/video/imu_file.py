@@ -15,37 +15,63 @@ instants without a row get NaN (no reading), so ORPSM falls back to PSM there.
 
 from __future__ import annotations
 
-import json
 import os
-import zipfile
 
 import numpy as np
 
 from imupose.errors import InputFileError
+from imupose.jsonio import load_json
 from imupose.skeleton import Skeleton
 
 UNIT_TOLERANCE = 1e-3
+
+
+def _as_array(path: str, key: str, value, expected: str, dtype=None) -> np.ndarray:
+    """A JSON value as an array, or an InputFileError (ragged lists, objects, ...)."""
+    try:
+        out = np.array(value, dtype=dtype)
+    except (TypeError, ValueError, OverflowError):
+        raise InputFileError(path, f"key {key!r}", expected, "a ragged or non-numeric list") \
+            from None
+    if out.dtype == object:
+        raise InputFileError(path, f"key {key!r}", expected, "a ragged or mixed list")
+    return out
 
 
 def _load(path: str) -> dict:
     if not os.path.isfile(path):
         raise InputFileError(path, "file", "an existing .npz or .json IMU file", "no such file")
     if path.lower().endswith(".json"):
-        try:
-            with open(path, encoding="utf-8") as f:
-                doc = json.load(f)
-        except json.JSONDecodeError as e:
-            raise InputFileError(path, f"line {e.lineno}", "valid JSON", e.msg) from None
+        doc = load_json(path, "JSON IMU file")
         if not isinstance(doc, dict):
             raise InputFileError(path, "top level", "an object with 'limb_dirs'",
                                  type(doc).__name__)
-        return {k: (np.array(v, dtype=float) if k == "limb_dirs" and v is not None else
-                    np.array(v)) for k, v in doc.items()}
+        out = {}
+        if doc.get("limb_dirs") is not None:
+            out["limb_dirs"] = _as_array(path, "limb_dirs", doc["limb_dirs"],
+                                         "(T, L, 3) numbers", float)
+        if doc.get("imu_limbs") is not None:
+            out["imu_limbs"] = _as_array(path, "imu_limbs", doc["imu_limbs"],
+                                         "(L, 2) joint-name pairs")
+        if doc.get("frame_ids") is not None:
+            out["frame_ids"] = _as_array(path, "frame_ids", doc["frame_ids"],
+                                         "(T,) frame numbers")
+        return out
+    from imupose.data.bundle import check_declared_sizes
+
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError) as e:
-        raise InputFileError(path, "contents", "an .npz archive", str(e)) from None
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise InputFileError(path, "contents", "an .npz archive", "a single .npy array")
+        with z:
+            keys = [k for k in ("limb_dirs", "imu_limbs", "frame_ids") if k in z.files]
+            check_declared_sizes(path, keys)  # before anything is allocated
+            return {k: z[k] for k in keys}
+    except InputFileError:
+        raise
+    except Exception as e:  # zipfile/numpy raise many types for a corrupt archive
+        raise InputFileError(path, "contents", "an .npz archive",
+                             f"{type(e).__name__}: {str(e)[:80]}") from None
 
 
 def read_imu_file(path: str | os.PathLike, skeleton: Skeleton,
@@ -61,9 +87,13 @@ def read_imu_file(path: str | os.PathLike, skeleton: Skeleton,
     doc = _load(path)
     if "limb_dirs" not in doc:
         raise InputFileError(path, "key 'limb_dirs'", "present, (T, L, 3) unit vectors")
-    d = np.asarray(doc["limb_dirs"], dtype=np.float64)
+    d = _as_array(path, "limb_dirs", doc["limb_dirs"], "(T, L, 3) numbers", np.float64)
     if "imu_limbs" in doc:
-        limbs = np.asarray(doc["imu_limbs"]).astype(str)
+        limbs = np.asarray(doc["imu_limbs"])
+        if limbs.dtype.kind not in "US":
+            raise InputFileError(path, "key 'imu_limbs'", "(L, 2) joint-name pairs",
+                                 f"dtype {limbs.dtype}")
+        limbs = limbs.astype(str)
     else:
         limbs = np.array(skeleton.imu_limbs, dtype=str).reshape(-1, 2)
     if limbs.ndim != 2 or limbs.shape[1] != 2:
@@ -85,8 +115,16 @@ def read_imu_file(path: str | os.PathLike, skeleton: Skeleton,
         raise InputFileError(path, "key 'limb_dirs'", "unit vectors",
                              f"norms in [{norms.min():.4g}, {norms.max():.4g}]")
     ids = np.asarray(doc.get("frame_ids", np.arange(len(d))))
-    if ids.shape != (len(d),) or not np.issubdtype(ids.dtype, np.number):
-        raise InputFileError(path, "key 'frame_ids'", f"({len(d)},) frame numbers", ids.shape)
+    if ids.shape != (len(d),) or ids.dtype.kind not in "iuf":
+        raise InputFileError(path, "key 'frame_ids'", f"({len(d)},) frame numbers",
+                             f"shape {ids.shape} dtype {ids.dtype}")
+    if ids.size and not (np.all(np.isfinite(ids)) and np.all(ids == np.round(ids))
+                         and np.abs(ids).max() < 2**62):
+        raise InputFileError(path, "key 'frame_ids'", "integer frame numbers",
+                             "non-integral, infinite or huge values")
+    if len(d) == 0 or len(reference_frames) == 0:
+        raise InputFileError(path, "key 'limb_dirs'", "at least one row for the videos' frames",
+                             "no rows" if len(d) == 0 else "no synchronised frames")
     ids = ids.astype(np.int64)
     lookup = {int(f): i for i, f in enumerate(ids)}
     out = np.full((len(reference_frames), len(limbs), 3), np.nan)
