@@ -331,3 +331,11 @@ def test_estimate_summary_counts_drops(scene, tmp_path, capsys):
     assert "1 IMU readings missing" in line and "no signal 16" in line
     with np.load(tmp_path / "o2.npz") as f:
         assert (f["drop_reason"][0] == NO_SIGNAL).all() and (f["drop_reason"][1:] == 0).all()
+
+
+def test_fusion_depth_count_is_bounded_before_allocation(scene):
+    _, bundle = scene
+    with pytest.raises(ImuposeError, match=r"num_depths = 1000000000 .*max_num_depths"):
+        estimate(bundle, "triangulate", fuse=True, reliability=False,
+                 fuse_options={"num_depths": 10 ** 9})
+    assert FusionConfig(num_depths=5000, max_num_depths=5000).num_depths == 5000

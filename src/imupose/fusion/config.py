@@ -34,6 +34,8 @@ class FusionConfig:
             at once: bounds peak memory, and keeps a chunk's coordinate planes near the
             cache (2^17 was the fastest of 2^15..2^19 in ``benchmarks/fusion_speed.py``).
             Torch backend only.
+        max_num_depths: limit on ``num_depths`` (the depth planes are allocated per
+            sample and view before anything is read); raise it to use more.
         backend: how the max-over-depths reads run. ``"torch"``: chunked ``grid_sample``
             (any device). ``"numba"``: the compiled CPU kernel of
             :mod:`imupose.fusion._numba_kernel` (``pip install 'imupose[fast]'``); an
@@ -52,6 +54,7 @@ class FusionConfig:
     source_stride: int = 1
     max_chunk_samples: int = 1 << 17
     backend: str = "auto"
+    max_num_depths: int = 4096
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.lam <= 1.0:
@@ -63,6 +66,11 @@ class FusionConfig:
             )
         if int(self.num_depths) < 1:
             raise ImuposeError(f"FusionConfig.num_depths: expected >= 1, got {self.num_depths}")
+        if int(self.num_depths) > int(self.max_num_depths):
+            raise ImuposeError(
+                f"FusionConfig.num_depths = {self.num_depths} is above max_num_depths = "
+                f"{self.max_num_depths} (the paper uses 100); raise the limit "
+                "(--fuse-option max_num_depths=...) to use more")
         if self.mode not in MODES:
             raise ImuposeError(f"FusionConfig.mode: expected one of {MODES}, got {self.mode!r}")
         if self.sampling not in SAMPLINGS:

@@ -49,6 +49,7 @@ def orn_fuser(
     root_band_mm: float | None = None,
     sampling: str = "bilinear",
     batch_frames: int = 4,
+    max_num_depths: int = 4096,
     reliability: bool = True,
     limb_weights: np.ndarray | None = None,
     progress: bool = False,
@@ -62,13 +63,13 @@ def orn_fuser(
     if isinstance(batch_frames, bool) or not isinstance(batch_frames, int) or batch_frames < 1:
         raise ImuposeError(f"orn fuser: batch_frames must be an integer >= 1, got "
                            f"{batch_frames!r}")
+    cfg = FusionConfig(lam=lam, depth_min_mm=depth_min_mm, depth_max_mm=depth_max_mm,
+                       num_depths=int(num_depths), mode=mode, root_band_mm=root_band_mm,
+                       sampling=sampling, max_num_depths=max_num_depths)
     if limb_weights is None and reliability and bundle.limb_dirs is not None:
         from imupose.imu.reliability import bundle_reliability
 
         limb_weights = bundle_reliability(bundle, "psm", progress=progress)
-    cfg = FusionConfig(lam=lam, depth_min_mm=depth_min_mm, depth_max_mm=depth_max_mm,
-                       num_depths=int(num_depths), mode=mode, root_band_mm=root_band_mm,
-                       sampling=sampling)
     limbs = bundle.imu_limb_indices  # (L, 2)
     lengths = imu_limb_lengths(bundle.skeleton, limbs, bundle.limb_lengths_mm)  # (L,)
     layer = OrientationFusion(cfg, limbs)
