@@ -14,6 +14,7 @@ import torch.multiprocessing as mp
 import yaml
 
 from imupose.errors import InputFileError
+from imupose.io_safety import TEMP_PREFIX
 from imupose.models.checkpoint import load_model, read_checkpoint
 from imupose.models.orn import ORN, SN
 from imupose.train_config import TrainConfig, from_dict  # noqa: I001
@@ -102,7 +103,7 @@ def test_kill_mid_epoch_and_resume_matches_uninterrupted_run(tmp_path):
     assert r.returncode == -signal.SIGKILL, r.stderr
     ck = read_checkpoint(tmp_path / "run" / "last.pt")
     assert (ck["step"], ck["epoch"], ck["batch_in_epoch"]) == (2, 0, 2)
-    assert not [f for f in os.listdir(tmp_path / "run") if ".tmp." in f]
+    assert not [f for f in os.listdir(tmp_path / "run") if f.startswith(TEMP_PREFIX)]
     r = _run(cfg, "--resume")
     assert r.returncode == 0, r.stderr
     resumed = read_checkpoint(tmp_path / "run" / "last.pt")
@@ -144,7 +145,7 @@ def test_load_model_rejects_corrupt_and_mismatched(tmp_path):
     torch.save({"weights": 1}, tmp_path / "other.pt")
     with pytest.raises(InputFileError, match="format"):
         load_model(tmp_path / "other.pt")
-    obj = torch.load(tmp_path / "ok.pt", weights_only=False)
+    obj = torch.load(tmp_path / "ok.pt", weights_only=True)  # the layout needs no pickle
     obj["config"]["model"]["width"] = 16  # weights of width 8, config says 16
     torch.save(obj, tmp_path / "mismatch.pt")
     with pytest.raises(InputFileError, match="shape"):
