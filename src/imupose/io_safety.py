@@ -1,6 +1,6 @@
 """Output files written safely: every file imupose writes goes through this module.
 
-Rules (also in docs/design.md, "Output files"):
+Rules:
 
 1. **Never over an input.** A command declares its input files (:func:`command_inputs`);
    an output that is the same file as one of them (``os.path.samefile``: the same inode,

@@ -91,6 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from imupose.data.bundle import load_bundle, write_npz
     from imupose.estimate import estimate
+    from imupose.io_safety import check_output, command_inputs
     from imupose.metrics import mpjpe
 
     options = method_options(args.method, args.option)
@@ -98,11 +99,13 @@ def run(args: argparse.Namespace) -> int:
         raise ImuposeError("--fuse-option: expected --fuse as well (the options of the "
                            "heatmap fusion), got no --fuse")
     fuse_options = fuser_options(args.fuse_option)
+    check_output(args.output, inputs=[args.bundle])  # before any work: never over the input
     bundle = load_bundle(args.bundle)
     result = estimate(bundle, args.method, fuse=args.fuse, fuse_options=fuse_options,
                       progress=not args.no_progress,
                       reliability=not getattr(args, "no_reliability", False), **options)
-    write_npz(args.output, result)
+    with command_inputs(args.bundle):
+        write_npz(args.output, result)
     poses = result["poses_3d"]
     line = f"wrote {args.output}: poses_3d {poses.shape} mm by {result['method']}"
     if bundle.joints_3d is not None:

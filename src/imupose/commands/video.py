@@ -94,8 +94,15 @@ def run(args: argparse.Namespace) -> int:
         save_bundle=args.save_bundle, progress=not args.no_progress,
         reliability=not args.no_reliability,
     )
-    result = run_video(args.calibration, args.videos, config, imu_file=args.imu)
-    paths = write_outputs(result, args.output)
+    from imupose.io_safety import check_output_dir, command_inputs
+    from imupose.video.pipeline import OUTPUT_NAMES
+
+    # The outputs never replace an input (calibration, videos, IMU file, checkpoint);
+    # checked now, before hours of decoding, and again at each write.
+    with command_inputs(args.calibration, *args.videos, args.imu, args.checkpoint):
+        check_output_dir(args.output, OUTPUT_NAMES)
+        result = run_video(args.calibration, args.videos, config, imu_file=args.imu)
+        paths = write_outputs(result, args.output)
     print(summary_text(result), file=sys.stdout)
     print("wrote " + ", ".join(paths.values()), file=sys.stdout)
     return 0

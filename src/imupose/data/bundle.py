@@ -35,7 +35,6 @@ Unknown extra keys are ignored (forward compatibility).
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -44,6 +43,7 @@ import numpy as np
 
 from imupose.errors import ImuposeError, InputFileError
 from imupose.geometry.camera import Camera, cameras_from_arrays, cameras_to_arrays, is_rotation
+from imupose.io_safety import atomic_output
 from imupose.skeleton import SKELETONS, Skeleton, get_skeleton
 
 REQUIRED_KEYS = ("skeleton", "heatmaps", "K", "dist", "R", "t", "heatmap_from_image")
@@ -496,22 +496,10 @@ def save_bundle(path: str | os.PathLike, bundle: Bundle, compress: bool = False)
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], compress: bool = False):
-    """Write ``arrays`` to ``path`` atomically: a crash never leaves a half-written file."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise ImuposeError(f"{path}: cannot write, directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            (np.savez_compressed if compress else np.savez)(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; honour the umask like open()
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write ``arrays`` to ``path`` atomically: a crash never leaves a half-written file.
+
+    Through :func:`imupose.io_safety.atomic_output`: never over an input of the running
+    command, never over a directory, device or FIFO; a symlink's target is replaced.
+    """
+    with atomic_output(path, "wb") as f:
+        (np.savez_compressed if compress else np.savez)(f, **arrays)

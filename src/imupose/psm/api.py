@@ -185,9 +185,11 @@ def save_limb_lengths(path: str | os.PathLike, skeleton: Skeleton, lengths: np.n
     names = [skeleton.joint_names[c] for c in _non_root(skeleton)]
     if len(lengths) != len(names):
         raise ShapeError(f"limb lengths: expected ({len(names)},), got {lengths.shape}")
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump({"skeleton": skeleton.name,
-                   "limb_lengths_mm": dict(zip(names, lengths.tolist()))}, f, indent=1)
+    from imupose.io_safety import write_text
+
+    write_text(path, json.dumps({"skeleton": skeleton.name,
+                                 "limb_lengths_mm": dict(zip(names, lengths.tolist()))},
+                                indent=1))
 
 
 def estimate_limb_lengths(poses: np.ndarray, skeleton: Skeleton) -> np.ndarray:

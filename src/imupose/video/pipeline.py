@@ -36,6 +36,7 @@ from imupose.errors import ImuposeError
 from imupose.estimate import estimate
 from imupose.geometry.camera import Camera, cameras_to_arrays
 from imupose.geometry.readers import read_calibration
+from imupose.io_safety import ensure_output_dir, write_text
 from imupose.video.flips import GROUPS, apply_swaps, find_swaps
 from imupose.video.imu_file import read_imu_file
 from imupose.video.io import VideoInfo, check_videos, match_videos, probe_video, read_frames
@@ -304,11 +305,13 @@ def _json_safe(x):
     return x
 
 
+OUTPUT_NAMES = ("poses.npz", "poses.json", "summary.txt", "bundle.npz", "overlay.mp4")
+
+
 def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, str]:
     """Write ``poses.npz``, ``poses.json``, ``summary.txt``, ``overlay.mp4`` (and
     ``bundle.npz``) into ``out_dir``; returns name -> path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_output_dir(out_dir)
     sk = result.skeleton
     names = np.array([c.name for c in result.cameras], dtype=str)
     paths = {}
@@ -347,11 +350,9 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
         ],
     }
     paths["poses.json"] = str(out / "poses.json")
-    with open(paths["poses.json"], "w", encoding="utf-8") as f:
-        json.dump(doc, f, indent=1)
+    write_text(paths["poses.json"], json.dumps(doc, indent=1))
     paths["summary.txt"] = str(out / "summary.txt")
-    with open(paths["summary.txt"], "w", encoding="utf-8") as f:
-        f.write(summary_text(result) + "\n")
+    write_text(paths["summary.txt"], summary_text(result) + "\n")
     if result.config.save_bundle:
         paths["bundle.npz"] = str(out / "bundle.npz")
         save_bundle(paths["bundle.npz"], result.bundle)
