@@ -1,6 +1,6 @@
 """Fuzz imupose's readers with seeded mutations of valid files: no traceback, no code run.
 
-    python benchmarks/fuzz_inputs.py                    # 12 000 inputs (~850 per format)
+    python benchmarks/fuzz_inputs.py                    # 12 000 inputs (800 per format)
     python benchmarks/fuzz_inputs.py --inputs 600 --seed 3 --save-failures fuzz-failures/
 
 Each format starts from a valid file written by imupose's own writers (or a shipped
@@ -15,14 +15,15 @@ an object array in an npz, each of which would create a marker file if it ran.
 
 Each input is read by the format's documented reader (``load_bundle``,
 ``read_calibration``, ``load_config``, ``read_imu_file``, ``read_xsens_sensors``,
-``load_motion`` for BVH, ...);
+``load_motion`` for BVH, ``read_h36m_frames`` for H36M-Toolbox annotations, ...);
 every ``--cli-every``-th bundle and calibration also goes through the command line
 (``imupose estimate`` over an existing output file / ``imupose video``). Outcomes:
 
 * accepted: the reader returned (and its result passed a sanity check);
 * clean error: an :class:`imupose.errors.ImuposeError` (and, on the command line, exit 2
   with one stderr line);
-* traceback: anything else, or a run over ``--timeout`` seconds -- the run fails;
+* traceback: anything else, a run over ``--timeout`` seconds, or a reader that prints to
+  stderr -- the run fails;
 * code executed: the marker file appeared -- the run fails;
 * output lost: ``estimate`` failed yet its existing output changed, or the input
   bundle changed -- the run fails.
@@ -316,10 +317,12 @@ class Format:
 
 
 def _pickle_tree(obj):
-    """camera_data.pkl as nested lists/dicts of str keys (arrays -> lists) to mutate."""
+    """A pickled seed as JSON-like lists/dicts with str keys (arrays, tuples marked)."""
     if isinstance(obj, dict):
         return {repr(k) if not isinstance(k, str) else k: _pickle_tree(v) for k, v in obj.items()}
-    if isinstance(obj, (tuple, list)):
+    if isinstance(obj, tuple):
+        return {"__tuple__": [_pickle_tree(v) for v in obj]}
+    if isinstance(obj, list):
         return [_pickle_tree(v) for v in obj]
     if isinstance(obj, np.ndarray):
         return {"__array__": obj.tolist()}
@@ -329,6 +332,8 @@ def _pickle_tree(obj):
 def _unlist(obj):
     """Inverse of :func:`_pickle_tree` (tuple keys restored, arrays rebuilt)."""
     if isinstance(obj, dict):
+        if set(obj) == {"__tuple__"} and isinstance(obj["__tuple__"], list):
+            return tuple(_unlist(v) for v in obj["__tuple__"])
         if set(obj) == {"__array__"}:
             try:
                 return np.array(obj["__array__"], dtype=float)
@@ -343,7 +348,7 @@ def _unlist(obj):
             out[key] = _unlist(v)
         return out
     if isinstance(obj, list):
-        return tuple(_unlist(v) for v in obj)
+        return [_unlist(v) for v in obj]
     return obj
 
 
@@ -457,6 +462,26 @@ def build_formats(work: Path) -> list[Format]:
         "limb-lengths-json", "limb_lengths.json",
         seed_of("limbs.json", lambda p: save_limb_lengths(p, TOTALCAPTURE16, lengths)),
         lambda p: load_limb_lengths(p, TOTALCAPTURE16), "json"))
+    from imupose.data.h36m import read_h36m_frames
+    from imupose.skeleton import H36M17
+
+    entries = []
+    for frame, pose in enumerate(toy_poses(H36M17, 2, seed=2)):
+        for cid, c in enumerate(cams):
+            x_cam = pose @ c.R.T + c.t
+            uv = x_cam[:, :2] / x_cam[:, 2:] * c.K[0, 0] + c.K[:2, 2]
+            entries.append({
+                "subject": 9, "action": 2, "subaction": 1, "image_id": frame, "camera_id": cid,
+                "image": f"s_09_act_02_subact_01_ca_0{cid + 1}/{frame:06d}.jpg",
+                "camera": {"R": c.R, "T": (-c.R.T @ c.t)[:, None], "fx": c.K[0, 0],
+                           "fy": c.K[1, 1], "cx": c.K[0, 2], "cy": c.K[1, 2],
+                           "k": c.dist[[0, 1, 4]][:, None], "p": c.dist[2:4][:, None],
+                           "name": c.name},
+                "joints_2d": uv, "joints_vis": np.ones((17, 3)), "joints_3d_camera": x_cam,
+                "center": uv.mean(0), "scale": np.array([2.0, 2.0])})
+    formats.append(Format("h36m-annot-pkl", "h36m_validation.pkl", pickle.dumps(entries),
+                          lambda p: read_h36m_frames(p, None), "pickle",
+                          attack=lambda m: _pickle_attack(m, lambda x: [x])))
     from imupose.data.bvh import load_motion
 
     bvh = (assets / "mocap" / "002_03.bvh").read_text().splitlines()
@@ -554,8 +579,9 @@ def _one(f: Format, data: bytes, work: Path, marker: str, n: int, failures: list
         failures.append(Failure(f.name, what, detail, saved))
 
     signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    noise = io.StringIO()
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), contextlib.redirect_stderr(noise):
             warnings.simplefilter("ignore")
             result = f.read(path)
         f.check(result)
@@ -571,6 +597,9 @@ def _one(f: Format, data: bytes, work: Path, marker: str, n: int, failures: list
         fail("traceback", f"{type(e).__name__}: {str(e)[:200]} at {tb.filename}:{tb.lineno}")
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
+    if noise.getvalue().strip():  # a reader must not print (the CLI promises one line)
+        f.stats["traceback"] += 1
+        fail("stderr", f"the reader printed {noise.getvalue().strip()[:200]!r}")
     if f.cli is not None and f.stats["inputs"] % cli_every == 0:
         _cli_case(f, path, data, case, failures, fail, timeout_s)
     if os.path.exists(marker):

@@ -16,13 +16,15 @@ Images are read from the ``images`` folder or from a zip whose members are
 
 from __future__ import annotations
 
+import contextlib
+import io
 import pickle
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from imupose.errors import InputFileError
+from imupose.errors import ImuposeError, InputFileError
 from imupose.geometry.camera import Camera, is_rotation
 
 from .multiview_frames import ImageRef, zip_has
@@ -57,7 +59,9 @@ def load_pickle_list(path: str | Path, trusted: bool = False) -> list[dict]:
     if not path.is_file():
         raise InputFileError(path, "file", "an existing toolbox annotation pickle", "none")
     try:
-        with open(path, "rb") as f:
+        # redirect: CPython prints "SystemError: deallocated bytearray ..." to sys.stderr
+        # when a crafted BYTEARRAY8 cannot be allocated (the MemoryError is reported below).
+        with open(path, "rb") as f, contextlib.redirect_stderr(io.StringIO()):
             db = pickle.load(f) if trusted else _DataUnpickler(f).load()
     except Exception as e:  # truncated, corrupt, oversized or disallowed: all malformed
         raise InputFileError(path, "pickle", "a readable pickle (list of dicts)",
@@ -73,10 +77,10 @@ def entry_array(path, i: int, entry: dict, key: str, shape: tuple) -> np.ndarray
     """``entry[key]`` as float64 of ``shape`` (None = any size), or an error naming both."""
     if key not in entry:
         raise InputFileError(path, f"entry {i} ({entry.get('image', '?')})", f"a key {key!r}",
-                             f"keys {sorted(entry)}")
+                             f"keys {_keys(entry)}")
     try:
         a = np.asarray(entry[key], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputFileError(path, f"entry {i} key {key!r}", f"a numeric array {shape}",
                              type(entry[key]).__name__) from None
     if a.ndim != len(shape) or any(w is not None and g != w for g, w in zip(a.shape, shape)):
@@ -94,20 +98,50 @@ def camera_from_toolbox(path, i: int, entry: dict, image_size: tuple[int, int]) 
     for k in ("R", "T", "fx", "fy", "cx", "cy", "k", "p"):
         if k not in cam:
             raise InputFileError(path, f"{where}[{k!r}]", "present", f"keys {sorted(cam)}")
-    R = np.asarray(cam["R"], dtype=np.float64)
-    T = np.asarray(cam["T"], dtype=np.float64).reshape(-1)
-    k = np.asarray(cam["k"], dtype=np.float64).reshape(-1)
-    p = np.asarray(cam["p"], dtype=np.float64).reshape(-1)
+    R, T, k, p, fx, fy, cx, cy = (_camera_array(path, where, cam, n) for n in
+                                  ("R", "T", "k", "p", "fx", "fy", "cx", "cy"))
+    T, k, p = T.reshape(-1), k.reshape(-1), p.reshape(-1)
     if R.shape != (3, 3) or not is_rotation(R):
         raise InputFileError(path, f"{where}['R']", "a 3x3 rotation", R.shape)
     if T.shape != (3,) or k.shape != (3,) or p.shape != (2,):
         raise InputFileError(path, where, "T (3, 1), k (3, 1), p (2, 1)",
                              (T.shape, k.shape, p.shape))
-    fx, fy, cx, cy = (float(np.asarray(cam[n]).reshape(-1)[0]) for n in ("fx", "fy", "cx", "cy"))
+    if any(v.size != 1 for v in (fx, fy, cx, cy)):
+        raise InputFileError(path, where, "one number each for fx, fy, cx, cy",
+                             [v.shape for v in (fx, fy, cx, cy)])
+    fx, fy, cx, cy = (float(v.reshape(-1)[0]) for v in (fx, fy, cx, cy))
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     dist = np.array([k[0], k[1], p[0], p[1], k[2]])
-    name = str(cam.get("name", f"cam{int(entry.get('camera_id', 0)) + 1}"))
-    return Camera(K=K, dist=dist, R=R, t=-R @ T, image_size=image_size, name=name)
+    name = str(cam.get("name", f"cam{_entry_int(path, i, entry, 'camera_id') + 1}"
+                       if "camera_id" in entry else "cam1"))
+    try:
+        return Camera(K=K, dist=dist, R=R, t=-R @ T, image_size=image_size, name=name)
+    except ImuposeError as e:  # non-finite or non-positive values
+        raise InputFileError(path, where, "a valid camera", str(e)) from None
+
+
+def _keys(entry: dict) -> list[str]:
+    return sorted(map(str, entry))
+
+
+def _entry_int(path, i: int, entry: dict, key: str) -> int:
+    """``entry[key]`` as an int (numpy ints too), or an error naming entry and key."""
+    v = entry[key]
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer, float, np.floating)) or \
+            not np.isfinite(v) or float(v) != int(v):
+        raise InputFileError(path, f"entry {i} key {key!r}", "an integer", repr(v)[:40])
+    return int(v)
+
+
+def _camera_array(path, where: str, cam: dict, key: str) -> np.ndarray:
+    try:
+        a = np.asarray(cam[key], dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InputFileError(path, f"{where}[{key!r}]", "numbers", type(cam[key]).__name__) \
+            from None
+    if not np.all(np.isfinite(a)):
+        raise InputFileError(path, f"{where}[{key!r}]", "finite numbers", "NaN or infinity")
+    return a
 
 
 class ImageStore:
@@ -151,9 +185,10 @@ def group_by_instant(
         for k in ("subject", "action", "subaction", "image_id", "camera_id"):
             if k not in d:
                 raise InputFileError(path, f"entry {i} ({d.get('image', '?')})",
-                                     f"a key {k!r}", f"keys {sorted(d)}")
-        key = (int(d["subject"]), int(d["action"]), int(d["subaction"]), int(d["image_id"]))
-        cam = int(d["camera_id"])
+                                     f"a key {k!r}", f"keys {_keys(d)}")
+        key = tuple(_entry_int(path, i, d, k) for k in ("subject", "action", "subaction",
+                                                        "image_id"))
+        cam = _entry_int(path, i, d, "camera_id")
         if cam in groups[key]:
             raise InputFileError(path, f"entry {i} ({d.get('image', '?')})",
                                  f"one entry per camera of instant {key}",

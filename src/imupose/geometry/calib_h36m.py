@@ -18,6 +18,8 @@ Images are 1000x1000, except cameras 54138969 and 60457274: 1000 wide x 1002 hig
 
 from __future__ import annotations
 
+import contextlib
+import io
 import pickle
 from os import PathLike
 from pathlib import Path
@@ -103,7 +105,9 @@ class _ArrayUnpickler(pickle.Unpickler):
 def _load_pickle(path):
     path = Path(path)
     try:
-        with path.open("rb") as f:
+        # CPython prints "SystemError: deallocated bytearray ..." straight to sys.stderr
+        # when a crafted BYTEARRAY8 cannot be allocated; the MemoryError is reported below.
+        with path.open("rb") as f, contextlib.redirect_stderr(io.StringIO()):
             return _ArrayUnpickler(f).load()
     except FileNotFoundError:
         raise InputFileError(path, "file", "an existing camera_data.pkl", "no such file") from None
