@@ -14,6 +14,7 @@ import argparse
 import sys
 
 from imupose.errors import ImuposeError
+from imupose.options import arg_number
 
 HELP = "3D poses from calibrated videos (+ overlay video)"
 
@@ -31,6 +32,8 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if min(w, h) < 2:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT of at least 2x2, got {text!r}")
     return w, h
 
 
@@ -52,18 +55,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time-offset estimation (default: epipolar)")
     parser.add_argument("--offsets", type=_offsets, metavar="O1,O2,...",
                         help="known offsets per video (first 0) instead of estimating them")
-    parser.add_argument("--max-offset", type=int, default=10,
+    parser.add_argument("--max-offset", type=arg_number(int, 0), default=10,
                         help="largest offset searched, frames (default 10)")
     parser.add_argument("--heatmap-size", type=_size, default=(48, 64), metavar="WxH",
                         help="heatmap size of the mediapipe backend (default 48x64)")
-    parser.add_argument("--min-confidence", type=float, default=0.5,
+    parser.add_argument("--min-confidence", type=arg_number(float, 0.0, 1.0), default=0.5,
                         help="detections below this confidence are not used for the offsets "
                         "and statistics (default 0.5)")
     parser.add_argument("--keep-swaps", action="store_true",
                         help="do not relabel the detector's left/right swaps by multi-view "
                         "consistency")
     parser.add_argument("--no-overlay", action="store_true", help="skip the overlay video")
-    parser.add_argument("--overlay-height", type=int, default=720,
+    parser.add_argument("--overlay-height", type=arg_number(int, 16), default=720,
                         help="height of each view in the overlay video (default 720)")
     parser.add_argument("--save-bundle", action="store_true",
                         help="also write OUT/bundle.npz (for imupose estimate)")
