@@ -37,8 +37,16 @@ _register("export-bundle", "imupose.commands.export_bundle",
           "export a dataset split + 2D model as multi-view bundles")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line too (``imupose CMD: error: ...``)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} "
+                     f"(see {self.prog} --help)\n")
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="imupose",
         description="3D human pose from multi-view cameras and wearable IMUs (ORN + ORPSM).",
     )

@@ -278,3 +278,30 @@ def parse_options(items: Iterable[str], flag: str, schema: dict[str, Any] | None
             value = check_device(value, field)
         out[key] = value
     return out
+
+
+def arg_number(kind: type, low: float | None = None, high: float | None = None):
+    """An argparse ``type=``: a finite ``kind`` (int or float) in ``[low, high]``.
+
+    Numbers in any notation (``--min-confidence 5e-1``); a bad value is argparse's usual
+    one-line usage error naming the flag.
+    """
+    import argparse
+
+    def parse(text: str):
+        try:
+            value = coerce(kind, parse_value(text), None, "value")
+        except InputFileError:
+            value = None
+        if value is None or (low is not None and value < low) or (high is not None and
+                                                                 value > high):
+            bounds = (f" in [{low}, {high}]" if low is not None and high is not None else
+                      f" >= {low}" if low is not None else f" <= {high}" if high is not None
+                      else "")
+            what = "an integer" if kind is int else "a finite number"
+            raise argparse.ArgumentTypeError(f"expected {what}{bounds}, got {text!r}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
