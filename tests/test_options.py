@@ -151,3 +151,16 @@ def test_json_errors_name_the_file_and_place(tmp_path):
         load_json(p)
     p.write_text(json.dumps({"x": [float("nan")]}))
     assert math.isnan(load_json(p)["x"][0])  # NaN literals are data (missing readings)
+
+
+def test_arg_number_for_argparse():
+    import argparse
+
+    from imupose.options import arg_number
+
+    assert arg_number(int, 0)("1e3") == 1000 and arg_number(float, 0, 1)(".5") == 0.5
+    for parse, text in ((arg_number(int, 0), "-1"), (arg_number(int), "2.5"),
+                        (arg_number(float, 0, 1), "nan"), (arg_number(float), "inf"),
+                        (arg_number(float, 0, 1), "abc")):
+        with pytest.raises(argparse.ArgumentTypeError, match=f"got {text!r}"):
+            parse(text)

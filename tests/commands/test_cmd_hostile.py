@@ -156,3 +156,29 @@ def test_real_process_prints_one_line(tmp_path, clean_bundle_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and lines == [
         "imupose estimate: error: -O num_bins: expected an integer, got 2.5"], r.stderr
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["video", "c.json", "v.mp4", "-o", "o", "--min-confidence", "nan"],
+     "argument --min-confidence: expected a finite number in [0.0, 1.0], got 'nan'"),
+    (["video", "c.json", "v.mp4", "-o", "o", "--max-offset", "-1"],
+     "argument --max-offset: expected an integer >= 0, got '-1'"),
+    (["video", "c.json", "v.mp4", "-o", "o", "--heatmap-size", "1x1"], "at least 2x2"),
+    (["estimate"], "the following arguments are required"),
+    (["bogus"], "invalid choice: 'bogus'"),
+])
+def test_usage_errors_are_one_line(capsys, argv, message):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    line = _one_line(capsys)
+    assert message in line and line.endswith("--help)"), line
+
+
+def test_video_numbers_in_any_notation_parse():
+    from imupose.cli import build_parser
+
+    argv = ["video", "c.json", "v.mp4", "-o", "o", "--min-confidence", "2.5e-1",
+            "--max-offset", "1e1"]
+    args = build_parser(argv).parse_args(argv)
+    assert args.min_confidence == 0.25 and args.max_offset == 10
