@@ -101,11 +101,11 @@ def test_psm_frame_without_triangulable_joint_is_not_copied_from_a_neighbour(sce
 def test_heatmap_scale_cannot_overflow_psm(scene):
     poses, bundle = scene
     ref = estimate(bundle, "psm", **FAST)["poses_3d"]
-    # Frames peaking above 1 are divided by their maximum: any scale >= 1/peak gives one
+    # Frames peaking above 2^20 are divided by their maximum: every such scale gives one
     # answer, 1e38 (near float32's limit, whose sums overflowed: 258-626 mm) included.
     big = estimate(_with(bundle, heatmaps=bundle.heatmaps * np.float32(1e38)), "psm",
                    **FAST)["poses_3d"]
-    x8 = estimate(_with(bundle, heatmaps=bundle.heatmaps * np.float32(8)), "psm",
+    x8 = estimate(_with(bundle, heatmaps=bundle.heatmaps * np.float32(3e6)), "psm",
                   **FAST)["poses_3d"]
     np.testing.assert_allclose(big, x8, atol=1e-3)
     assert np.abs(big - ref).max() < 5.0 and _err(big, poses).mean() < 40.0
@@ -113,8 +113,7 @@ def test_heatmap_scale_cannot_overflow_psm(scene):
 
 def test_normalisation_leaves_ordinary_heatmaps_bit_for_bit(scene):
     _, bundle = scene
-    hm = bundle.heatmaps * np.float32(0.9)
-    assert hm.max() <= 1
+    hm = bundle.heatmaps * np.float32(1.3)  # a network's overshoot: peaks above 1
     out = _normalised(hm)
     assert out.dtype == np.float32 and np.array_equal(out, hm)
     scaled = _normalised(hm * np.float32(3e37))

@@ -52,6 +52,8 @@ from imupose.skeleton import Skeleton
 
 # grid value that reads exactly 0 with zeros padding for any heatmap size
 _OUTSIDE = -2.0
+# samples whose heatmaps peak above this are fused rescaled (see ``forward``)
+_RESCALE_ABOVE = float(2 ** 20)
 
 
 def _limb_pairs(imu_limbs) -> torch.Tensor:
@@ -134,12 +136,12 @@ class OrientationFusion(nn.Module):
             )
         B, V, J, H, W = heatmaps.shape
         # The fused map is positively homogeneous in the heatmaps, but its mean over V
-        # views of reads can overflow float32 for huge scales: samples peaking above 1
-        # are fused divided by a power of two (exact) and scaled back. Maps peaking at or
-        # below 1 (every detector's) take no extra step.
+        # views of reads can overflow float32 for huge scales: samples peaking above
+        # _RESCALE_ABOVE are fused divided by a power of two (exact) and scaled back.
+        # Detector maps (peaks near 1) take no extra step and come out bit for bit.
         peak = heatmaps.detach().reshape(B, -1).amax(dim=1) if heatmaps.numel() else None
-        if peak is not None and bool(((peak > 1) & torch.isfinite(peak)).any()):
-            big = (peak > 1) & torch.isfinite(peak)
+        big = None if peak is None else (peak > _RESCALE_ABOVE) & torch.isfinite(peak)
+        if big is not None and bool(big.any()):
             scale = torch.where(big, torch.exp2(torch.ceil(torch.log2(peak))),
                                 torch.ones_like(peak)).view(B, 1, 1, 1, 1)
             return self.forward(heatmaps / scale, K, dist, R, t, heatmap_from_image,

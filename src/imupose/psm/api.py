@@ -15,9 +15,10 @@ Pipeline per frame (batched over frames; any device):
 Honest outputs: a joint whose heatmaps are zero in every view is NaN (``no signal``)
 unless an IMU limb with a reading ends at it (ORPSM: its position then follows from the
 IMU direction and the limb length); :func:`psm_poses` with ``return_reasons=True`` says
-why (:mod:`imupose.dropped` codes). Heatmaps are divided per frame by ``max(1, frame
-maximum)`` before the unary (float64), so no scale can overflow the float32 sums; maps
-that peak at or below 1 (every detector's) are used exactly as given.
+why (:mod:`imupose.dropped` codes). A frame whose heatmaps peak above
+:data:`NORMALISE_ABOVE` (2^20; detectors peak near 1, the shipped network at ~1.2) is
+divided by its maximum (in float64) before the unary, so no scale can overflow the
+float32 sums over views; every other frame is used exactly as given.
 
 Limits, checked before anything is allocated (an error names the option to raise):
 ``max_grid_cells`` bounds the grid cells held at once (frames per batch x ``num_bins^3``,
@@ -56,6 +57,10 @@ from imupose.psm.potentials import (
 from imupose.psm.recursive import refine_poses, refinement_spacings
 from imupose.psm.solver import max_sum_grid
 from imupose.skeleton import Skeleton
+
+# Frames whose heatmaps peak above this are normalised to peak 1 (module doc): far above
+# any detector's peak, far below float32's overflow of a sum over views.
+NORMALISE_ABOVE = float(2 ** 20)
 
 
 @dataclass(frozen=True)
@@ -267,12 +272,12 @@ def _fill_roots(tri: np.ndarray, root: int) -> np.ndarray:
 
 
 def _normalised(heatmaps: np.ndarray) -> np.ndarray:
-    """``(B, V, J, H, W)`` float32 heatmaps divided per frame by ``max(1, frame max)`` in
-    float64 (module doc): frames that peak at or below 1 are returned bit for bit."""
-    peak = heatmaps.reshape(len(heatmaps), -1).max(axis=1)  # (B,)
-    if not (peak > 1).any():
+    """``(B, V, J, H, W)`` float32 heatmaps; frames peaking above :data:`NORMALISE_ABOVE`
+    divided by their maximum in float64 (module doc), the others bit for bit."""
+    peak = heatmaps.reshape(len(heatmaps), -1).max(axis=1).astype(np.float64)  # (B,)
+    if not (peak > NORMALISE_ABOVE).any():
         return np.asarray(heatmaps, dtype=np.float32)
-    scale = np.maximum(peak.astype(np.float64), 1.0)[:, None, None, None, None]
+    scale = np.where(peak > NORMALISE_ABOVE, peak, 1.0)[:, None, None, None, None]
     return (heatmaps / scale).astype(np.float32)
 
 
