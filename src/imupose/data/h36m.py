@@ -42,6 +42,7 @@ from .toolbox_pickles import (
     ImageStore,
     camera_from_toolbox,
     entry_array,
+    entry_keys,
     group_by_instant,
     load_pickle_list,
 )
@@ -124,7 +125,10 @@ def read_h36m_frames(
             world.append((x_cam - cam.t) @ cam.R)  # R^T (x_cam - t) = R^T x_cam + C
             if store is not None:
                 if "image" not in e:
-                    raise InputFileError(path, f"entry {i}", "a key 'image'", sorted(e))
+                    raise InputFileError(path, f"entry {i}", "a key 'image'", entry_keys(e))
+                if not isinstance(e["image"], str):
+                    raise InputFileError(path, f"entry {i} key 'image'", "an image path",
+                                         type(e["image"]).__name__)
                 if check_images:
                     store.check(e["image"])
                 refs.append(store.ref(e["image"]))

@@ -77,7 +77,7 @@ def entry_array(path, i: int, entry: dict, key: str, shape: tuple) -> np.ndarray
     """``entry[key]`` as float64 of ``shape`` (None = any size), or an error naming both."""
     if key not in entry:
         raise InputFileError(path, f"entry {i} ({entry.get('image', '?')})", f"a key {key!r}",
-                             f"keys {_keys(entry)}")
+                             f"keys {entry_keys(entry)}")
     try:
         a = np.asarray(entry[key], dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
@@ -97,7 +97,7 @@ def camera_from_toolbox(path, i: int, entry: dict, image_size: tuple[int, int]) 
                              type(cam).__name__)
     for k in ("R", "T", "fx", "fy", "cx", "cy", "k", "p"):
         if k not in cam:
-            raise InputFileError(path, f"{where}[{k!r}]", "present", f"keys {sorted(cam)}")
+            raise InputFileError(path, f"{where}[{k!r}]", "present", f"keys {entry_keys(cam)}")
     R, T, k, p, fx, fy, cx, cy = (_camera_array(path, where, cam, n) for n in
                                   ("R", "T", "k", "p", "fx", "fy", "cx", "cy"))
     T, k, p = T.reshape(-1), k.reshape(-1), p.reshape(-1)
@@ -120,7 +120,8 @@ def camera_from_toolbox(path, i: int, entry: dict, image_size: tuple[int, int]) 
         raise InputFileError(path, where, "a valid camera", str(e)) from None
 
 
-def _keys(entry: dict) -> list[str]:
+def entry_keys(entry: dict) -> list[str]:
+    """The entry's keys as sorted strings (a pickle may mix key types)."""
     return sorted(map(str, entry))
 
 
@@ -185,7 +186,7 @@ def group_by_instant(
         for k in ("subject", "action", "subaction", "image_id", "camera_id"):
             if k not in d:
                 raise InputFileError(path, f"entry {i} ({d.get('image', '?')})",
-                                     f"a key {k!r}", f"keys {_keys(d)}")
+                                     f"a key {k!r}", f"keys {entry_keys(d)}")
         key = tuple(_entry_int(path, i, d, k) for k in ("subject", "action", "subaction",
                                                         "image_id"))
         cam = _entry_int(path, i, d, "camera_id")

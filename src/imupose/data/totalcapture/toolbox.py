@@ -31,6 +31,7 @@ from ..toolbox_pickles import (
     ImageStore,
     camera_from_toolbox,
     entry_array,
+    entry_keys,
     group_by_instant,
     load_pickle_list,
 )
@@ -81,7 +82,10 @@ def read_toolbox_frames(
             scales.append(entry_array(path, i, e, "scale", (2,)))
             if store is not None:
                 if "image" not in e:
-                    raise InputFileError(path, f"entry {i}", "a key 'image'", sorted(e))
+                    raise InputFileError(path, f"entry {i}", "a key 'image'", entry_keys(e))
+                if not isinstance(e["image"], str):
+                    raise InputFileError(path, f"entry {i} key 'image'", "an image path",
+                                         type(e["image"]).__name__)
                 if check_images:
                     store.check(e["image"])
                 refs.append(store.ref(e["image"]))
@@ -106,9 +110,16 @@ def _limb_dirs(path, i: int, entry: dict, sensors: tuple[str, ...]) -> np.ndarra
     for s in sensors:
         if s not in bone_vec:
             raise InputFileError(path, f"entry {i} key 'bone_vec'", f"a bone {s!r}",
-                                 f"bones {sorted(bone_vec)}")
-        v = np.asarray(bone_vec[s], dtype=np.float64).reshape(-1)
+                                 f"bones {entry_keys(bone_vec)}")
+        where = f"entry {i} key 'bone_vec'[{s!r}]"
+        try:
+            v = np.asarray(bone_vec[s], dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError, OverflowError):
+            raise InputFileError(path, where, "3 numbers", type(bone_vec[s]).__name__) from None
         if v.shape != (3,):
-            raise InputFileError(path, f"entry {i} key 'bone_vec'[{s!r}]", "shape (3,)", v.shape)
-        out.append(v / np.linalg.norm(v))
+            raise InputFileError(path, where, "shape (3,)", v.shape)
+        norm = float(np.linalg.norm(v))
+        if not (np.isfinite(norm) and norm > 0):
+            raise InputFileError(path, where, "a finite non-zero vector", v.tolist())
+        out.append(v / norm)
     return np.stack(out)  # (8, 3)
