@@ -83,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.method == "orpsm" and not args.imu:
         raise ImuposeError("--method orpsm needs IMU limb directions: pass --imu FILE")
+    if args.imu:
+        from imupose.video.imu_file import load_imu_arrays
+
+        load_imu_arrays(args.imu)  # a malformed IMU file fails now, not after decoding
     if args.backend == "mediapipe":
         backend_options = {"heatmap_size": args.heatmap_size}
     else:
