@@ -182,3 +182,12 @@ def test_video_numbers_in_any_notation_parse():
             "--max-offset", "1e1"]
     args = build_parser(argv).parse_args(argv)
     assert args.min_confidence == 0.25 and args.max_offset == 10
+
+
+def test_video_deep_imu_json_fails_before_any_video_is_decoded(tmp_path, capsys):
+    imu = tmp_path / "imu.json"
+    imu.write_text('{"limb_dirs": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    rc = main(["video", str(tmp_path / "missing-calibration.json"), "cam01.mp4", "-o",
+               str(tmp_path / "o"), "--imu", str(imu), "--method", "orpsm"])
+    line = _one_line(capsys)
+    assert rc == 2 and "imu.json: nesting: expected JSON nested at most 64" in line, line

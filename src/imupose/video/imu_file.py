@@ -38,6 +38,20 @@ def _as_array(path: str, key: str, value, expected: str, dtype=None) -> np.ndarr
     return out
 
 
+def load_imu_arrays(path: str | os.PathLike) -> dict:
+    """The IMU file's arrays (``limb_dirs``, optional ``imu_limbs``, ``frame_ids``), read
+    and type-checked without the videos: ``imupose video`` calls it before decoding any
+    frame, so a malformed file fails in a second, not after the detection."""
+    path = os.fspath(path)
+    doc = _load(path)
+    if "limb_dirs" not in doc:
+        raise InputFileError(path, "key 'limb_dirs'", "present, (T, L, 3) unit vectors")
+    d = _as_array(path, "limb_dirs", doc["limb_dirs"], "(T, L, 3) numbers", np.float64)
+    if d.ndim != 3 or d.shape[-1] != 3 or len(d) == 0:
+        raise InputFileError(path, "key 'limb_dirs'", "shape (T, L, 3) with T >= 1", d.shape)
+    return doc
+
+
 def _load(path: str) -> dict:
     if not os.path.isfile(path):
         raise InputFileError(path, "file", "an existing .npz or .json IMU file", "no such file")
