@@ -64,8 +64,9 @@ def load_pickle_list(path: str | Path, trusted: bool = False) -> list[dict]:
         with open(path, "rb") as f, contextlib.redirect_stderr(io.StringIO()):
             db = pickle.load(f) if trusted else _DataUnpickler(f).load()
     except Exception as e:  # truncated, corrupt, oversized or disallowed: all malformed
-        raise InputFileError(path, "pickle", "a readable pickle (list of dicts)",
-                             f"{type(e).__name__}: {str(e)[:80]}") from None
+        detail = f"{type(e).__name__}: {str(e)[:80]}" if str(e) else type(e).__name__
+        raise InputFileError(path, "pickle", "a readable pickle (list of dicts)", detail) \
+            from None
     if not isinstance(db, list) or not all(isinstance(d, dict) for d in db):
         raise InputFileError(path, "top level", "a list of per-image dicts", type(db).__name__)
     if not db:

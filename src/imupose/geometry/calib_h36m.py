@@ -114,8 +114,8 @@ def _load_pickle(path):
     except IsADirectoryError:
         raise InputFileError(path, "file", "a camera_data.pkl file", "a directory") from None
     except Exception as e:  # the restricted unpickler builds nothing else: all malformed
-        raise InputFileError(path, "file", "a pickle of numpy arrays",
-                             f"{type(e).__name__}: {str(e)[:80]}") from None
+        detail = f"{type(e).__name__}: {str(e)[:80]}" if str(e) else type(e).__name__
+        raise InputFileError(path, "file", "a pickle of numpy arrays", detail) from None
 
 
 def _toolbox_entry(value, path, where) -> dict:
