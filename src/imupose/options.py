@@ -191,17 +191,21 @@ def callable_schema(fn: Callable, skip: int = 0) -> dict[str, Any] | None:
     A parameter's type is its annotation, else the type of its default (``False`` ->
     bool), else ``Any``. The first ``skip`` parameters (the data) and ``progress`` are not
     options. ``**kwargs`` adds the fields of the dataclass ``fn.options_dataclass`` when
-    the function declares one (e.g. the PSM methods: every PSMConfig field), and makes the
+    the function declares one (e.g. the PSM methods: every PSMConfig field; their
+    ``config`` parameter, the dataclass itself, is then not an option), and makes the
     schema open (None) otherwise.
     """
     sig = inspect.signature(fn)
+    # With an options dataclass, a ``config`` parameter takes that dataclass itself: its
+    # fields are the options, the object cannot come from a command line.
+    skip_names = {"progress"} | ({"config"} if getattr(fn, "options_dataclass", None) else set())
     try:
         hints = typing.get_type_hints(fn)
     except Exception:  # unresolvable annotations: fall back to the defaults' types
         hints = {}
     schema: dict[str, Any] = {}
     for i, (name, p) in enumerate(sig.parameters.items()):
-        if i < skip or name == "progress" or p.kind is p.VAR_POSITIONAL:
+        if i < skip or name in skip_names or p.kind is p.VAR_POSITIONAL:
             continue
         if p.kind is p.VAR_KEYWORD:
             extra = getattr(fn, "options_dataclass", None)

@@ -42,7 +42,9 @@ ESTIMATE_CASES = {
     "threshold nan": (["-O", "threshold_px=.nan"], "-O threshold_px: expected a finite number"),
     "unknown psm option": (["--method", "psm", "-O", "bogus=1"],
                            "-O bogus: expected an option of method 'psm': one of "
-                           "['batch_size', 'config', 'device', 'epsilon_mm'"),
+                           "['batch_size', 'device', 'epsilon_mm'"),
+    "psm config object": (["--method", "psm", "-O", "config=5"], "-O config: expected an "
+                          "option of method 'psm'"),
     "unknown fuse option": (["--fuse", "--fuse-option", "lamda=0.5"],
                             "--fuse-option lamda: expected an option of fuser 'orn'"),
     "fuse option without --fuse": (["--fuse-option", "lam=0.5"],
