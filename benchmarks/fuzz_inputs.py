@@ -1,6 +1,6 @@
 """Fuzz imupose's readers with seeded mutations of valid files: no traceback, no code run.
 
-    python benchmarks/fuzz_inputs.py                    # 12 000 inputs (800 per format)
+    python benchmarks/fuzz_inputs.py                    # 12 000 inputs (750 per format)
     python benchmarks/fuzz_inputs.py --inputs 600 --seed 3 --save-failures fuzz-failures/
 
 Each format starts from a valid file written by imupose's own writers (or a shipped
@@ -15,7 +15,8 @@ an object array in an npz, each of which would create a marker file if it ran.
 
 Each input is read by the format's documented reader (``load_bundle``,
 ``read_calibration``, ``load_config``, ``read_imu_file``, ``read_xsens_sensors``,
-``load_motion`` for BVH, ``read_h36m_frames`` for H36M-Toolbox annotations, ...);
+``read_vicon_positions``, ``load_motion`` for BVH, ``read_h36m_frames`` for H36M-Toolbox
+annotations, ...);
 every ``--cli-every``-th bundle and calibration also goes through the command line
 (``imupose estimate`` over an existing output file / ``imupose video``). Outcomes:
 
@@ -462,6 +463,14 @@ def build_formats(work: Path) -> list[Format]:
         "limb-lengths-json", "limb_lengths.json",
         seed_of("limbs.json", lambda p: save_limb_lengths(p, TOTALCAPTURE16, lengths)),
         lambda p: load_limb_lengths(p, TOTALCAPTURE16), "json"))
+    from imupose.data.totalcapture.names import VICON_JOINTS
+    from imupose.data.totalcapture.vicon import read_vicon_positions
+
+    vicon = rng.normal(scale=20.0, size=(3, len(VICON_JOINTS), 3))  # inches
+    rows = ["\t".join(VICON_JOINTS)] + ["\t".join(" ".join(f"{v:.6f}" for v in p) for p in f)
+                                         for f in vicon]
+    formats.append(Format("vicon-positions", "gt_skel_gbl_pos.txt",
+                          ("\n".join(rows) + "\n").encode(), read_vicon_positions, "text"))
     from imupose.data.h36m import read_h36m_frames
     from imupose.skeleton import H36M17
 
