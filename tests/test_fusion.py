@@ -337,15 +337,15 @@ def test_estimate_fuse_stores_fused_heatmaps(tmp_path):
     from imupose.estimate import estimate
 
     bundle = clean_bundle(SK, toy_poses(SK, 2, seed=3), ring_rig(3), (16, 12), sigma=1.2)
-    result = estimate(bundle, "triangulate", fuse=True, fuse_options={"num_depths": 16},
-                      reliability=False)
+    result = estimate(bundle, "triangulate", fuse=True, fuse_options={"num_depths": 16})
     layer = OrientationFusion(FusionConfig(num_depths=16), SK)
     lengths = bundle.limb_lengths_mm[SK.imu_limb_indices[:, 1] - 1]  # non-root order
     direct = layer(torch.from_numpy(bundle.heatmaps), bundle.K, bundle.dist, bundle.R,
                    bundle.t, bundle.heatmap_from_image, bundle.limb_dirs, lengths)
     np.testing.assert_allclose(result["fused_heatmaps"], direct.numpy(), atol=1e-6)
-    # By default the IMU terms are weighted by reliability, computed once and returned.
-    weighted = estimate(bundle, "triangulate", fuse=True, fuse_options={"num_depths": 16})
+    # With reliability (the CLI's default) the weights are computed once and returned.
+    weighted = estimate(bundle, "triangulate", fuse=True, fuse_options={"num_depths": 16},
+                        reliability=True)
     w = weighted["limb_weights"]
     assert w.shape == (2, len(SK.imu_limbs)) and np.all((w >= 0) & (w <= 1))
     direct_w = layer(torch.from_numpy(bundle.heatmaps), bundle.K, bundle.dist, bundle.R,

@@ -17,12 +17,15 @@ A method may instead return a dict with ``poses_3d`` and, optionally, ``drop_rea
 ``(N, V, J)`` bool (view detections excluded for cheirality); :func:`estimate` fills
 ``drop_reason`` for NaN joints the method does not explain.
 
-IMU reliability (:mod:`imupose.imu.reliability`) is on by default wherever IMU
-directions enter (a fuser, or a method with a ``limb_weights`` parameter such as
-``orpsm``): :func:`estimate` computes the per-frame, per-sensor weights once, from a
-vision-only PSM pass on the bundle's own heatmaps, and passes them to both, so a flipped
-or stuck sensor cannot pull a pose away from what the cameras see. ``reliability=False``
-(``imupose estimate --no-reliability``) gives the paper's unweighted terms.
+IMU reliability (:mod:`imupose.imu.reliability`): with ``reliability=True`` -- the
+default of ``imupose estimate`` and ``imupose video``, ``--no-reliability`` to compare --
+wherever IMU directions enter (a fuser, or a method with a ``limb_weights`` parameter
+such as ``orpsm``) :func:`estimate` computes the per-frame, per-sensor weights once, from
+a vision-only PSM pass on the bundle's own heatmaps, and passes them to both, so a flipped
+or stuck sensor cannot pull a pose away from what the cameras see. The library default
+stays the paper's unweighted terms (``reliability=False``): with a weak 2D detector the
+weights also take away part of the gain of good IMUs (the demo's ORN + ORPSM 31.9 ->
+36.8 mm), so scripts that reproduce the paper keep its numbers.
 
 Methods and fusers that declare a ``progress`` parameter (or ``**kwargs``) receive
 ``progress=True/False`` (show a tqdm bar). Modules listed in :data:`PLUGINS` are imported
@@ -138,7 +141,7 @@ def estimate(
     fuser: str | None = None,
     fuse_options: dict | None = None,
     progress: bool = False,
-    reliability: bool = True,
+    reliability: bool = False,
     **options,
 ) -> dict[str, np.ndarray]:
     """Estimate 3D poses for every frame of ``bundle``.
@@ -150,8 +153,8 @@ def estimate(
         fuser: which fuser (default: the first registered, ORN's ``"orn"``).
         fuse_options: keyword options for the fuser.
         progress: show progress bars.
-        reliability: weight the IMU terms by sensor reliability (module doc); a method
-            option ``reliability`` overrides it.
+        reliability: weight the IMU terms by sensor reliability (module doc; the CLI's
+            default); a method option ``reliability`` overrides it.
         **options: keyword options for the method.
     Returns:
         ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8 (why a

@@ -131,9 +131,10 @@ def test_estimate_reliability_option(scene):
     opts = dict(orientation_weight=30.0, max_levels=3)
     raw = estimate(bad, "orpsm", reliability=False, **opts)["poses_3d"]
     rel = estimate(bad, "orpsm", reliability=True, **opts)["poses_3d"]
-    default = estimate(bad, "orpsm", **opts)  # reliability is the default
-    np.testing.assert_array_equal(default["poses_3d"], rel)
-    assert default["limb_weights"][:, 1].max() < 0.5  # the flipped sensor is dropped
+    default = estimate(bad, "orpsm", **opts)  # the library default: the paper's ORPSM
+    np.testing.assert_array_equal(default["poses_3d"], raw)
+    weighted = estimate(bad, "orpsm", reliability=True, **opts)
+    assert weighted["limb_weights"][:, 1].max() < 0.5  # the flipped sensor is dropped
     psm = estimate(bad, "psm", **opts)["poses_3d"]
     err = {k: np.linalg.norm(v - scene.joints_3d, axis=-1).mean()
            for k, v in dict(raw=raw, rel=rel, psm=psm).items()}

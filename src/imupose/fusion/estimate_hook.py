@@ -6,10 +6,11 @@ limb directions, before the 3D method runs. Limb lengths come from the bundle's
 With ``root_band_mm`` the depth hypotheses are narrowed around the root depth that is
 *triangulated from the heatmaps* (ground truth never enters inference).
 
-Each IMU limb is weighted by its per-frame reliability (:mod:`imupose.imu.reliability`,
-vision evidence: a PSM pass on the bundle's heatmaps) unless ``reliability=False`` or
-explicit ``limb_weights`` ``(N, L)`` are given; :func:`imupose.estimate.estimate`
-computes the weights once for the fuser and the method.
+With ``reliability=True`` each IMU limb is weighted by its per-frame reliability
+(:mod:`imupose.imu.reliability`, vision evidence: a PSM pass on the bundle's heatmaps),
+or by explicit ``limb_weights`` ``(N, L)``; :func:`imupose.estimate.estimate` (whose CLI
+turns reliability on) computes the weights once for the fuser and the method. The
+default is the paper's unweighted fusion.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def orn_fuser(
     sampling: str = "bilinear",
     batch_frames: int = 4,
     max_num_depths: int = 4096,
-    reliability: bool = True,
+    reliability: bool = False,
     limb_weights: np.ndarray | None = None,
     progress: bool = False,
 ) -> np.ndarray:

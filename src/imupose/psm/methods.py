@@ -3,10 +3,11 @@
 Options (all optional, passed as keywords): ``config`` (a :class:`PSMConfig`),
 ``limb_lengths`` (``(J-1,)`` mm), ``limb_lengths_file`` (JSON, see
 :func:`~imupose.psm.api.load_limb_lengths`), ``device``, and any :class:`PSMConfig`
-field by name (e.g. ``num_bins=8``, ``orientation_weight=5.0``). ``orpsm`` scales each
-IMU limb's orientation term by its per-frame agreement with a vision-only pass
-(:mod:`imupose.imu.reliability`; ``reliability_source`` ``psm`` (default) or
-``triangulate``) unless ``reliability=false``, or by explicit ``limb_weights`` ``(N, L)``.
+field by name (e.g. ``num_bins=8``, ``orientation_weight=5.0``). With
+``reliability=true`` (what :func:`imupose.estimate.estimate` passes when reliability is
+on, the CLI's default) ``orpsm`` scales each IMU limb's orientation term by its per-frame
+agreement with a vision-only pass (:mod:`imupose.imu.reliability`; ``reliability_source``
+``psm`` (default) or ``triangulate``), or by explicit ``limb_weights`` ``(N, L)``.
 Both return ``poses_3d`` and ``drop_reason`` (:mod:`imupose.dropped`).
 """
 
@@ -47,7 +48,7 @@ def psm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_fi
 
 @register_method("orpsm")
 def orpsm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_file=None,
-                 device=None, progress=False, reliability=True, reliability_source="psm",
+                 device=None, progress=False, reliability=False, reliability_source="psm",
                  limb_weights=None, **fields) -> dict:
     """PSM plus the IMU orientation pairwise term on the IMU limbs (ORPSM)."""
     if reliability and limb_weights is None and bundle.limb_dirs is not None:
