@@ -36,6 +36,7 @@ import torch
 from tqdm.auto import tqdm
 
 from imupose.data.bundle import Bundle
+from imupose.data.mocap import package_demo_dir
 from imupose.data.splits import SHIPPED_CLIPS
 from imupose.data.synthetic import SceneConfig, SyntheticDataset, build_synthetic_dataset
 from imupose.errors import ImuposeError
@@ -167,7 +168,9 @@ def _scene(cfg: DemoConfig, image_size, heatmap_size) -> tuple[SceneConfig, int]
     per_clip = math.ceil(cfg.frames / len(clips))
     # Every clip ships at least 84 frames after the T-pose: one step spans them all.
     step = max(1, 84 // per_clip)
-    return SceneConfig(clips=clips, rig=cfg.rig, step=step, max_frames=per_clip,
+    # The package's own clips (not the resolved CMU folder): the demo runs from a wheel too.
+    return SceneConfig(clips=clips, mocap_dir=str(package_demo_dir()), rig=cfg.rig,
+                       step=step, max_frames=per_clip,
                        image_size=tuple(image_size), heatmap_size=tuple(heatmap_size),
                        render_images=True, seed=cfg.seed), cfg.frames
 

@@ -10,7 +10,12 @@ model -> optimiser -> (resume) -> loop of {batch, loss, step, log, validate, che
 ``batch_size`` is per process. Only rank 0 writes (CSV logs, checkpoints, tables).
 Checkpoints are written to a temporary file and ``os.replace``'d onto ``last.pt``, so a
 kill at any instant leaves the previous checkpoint intact. SIGTERM/SIGINT finish the
-current step, write a checkpoint and stop (a cluster's preemption signal).
+current step, write a checkpoint and stop (a cluster's preemption signal); during the
+first run's rendering of the frame cache they stop after the current frame, keeping the
+frames rendered so far for the next run. Either way :func:`train` then raises
+:class:`TrainingInterrupted` (the command line: one line, exit status 130), never a
+DataLoader traceback: worker processes ignore the signals and leave stopping to the main
+process.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import math
 import os
 import random
 import signal
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -34,8 +40,15 @@ from tqdm import tqdm
 from imupose.models.checkpoint import build_model, save_checkpoint
 from imupose.models.orn import Geometry, pose_loss
 from imupose.train_config import TrainConfig, to_dict
-from imupose.train_data import build_datasets
+from imupose.train_data import RenderInterrupted, build_datasets, ignore_stop_signals
 from imupose.train_eval import evaluate, format_tables
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped on SIGTERM/SIGINT after writing its checkpoint (or during the
+    cache rendering, keeping the frames rendered so far). A KeyboardInterrupt, so that
+    ``except Exception`` does not swallow it and the CLI ends with its one-line message."""
+
 
 CSV_FIELDS = ("step", "epoch", "lr", "loss", "loss_2d", "loss_fused", "images_per_s", "time_s")
 
@@ -72,7 +85,7 @@ def validation_loader(val_set, cfg: TrainConfig) -> DataLoader:
         n = cfg.val_batches * cfg.batch_size
         val_set = Subset(val_set, np.linspace(0, len(val_set) - 1, n).round().astype(int))
     return DataLoader(val_set, batch_size=cfg.batch_size, shuffle=False,
-                      num_workers=min(cfg.workers, 1))
+                      num_workers=min(cfg.workers, 1), worker_init_fn=ignore_stop_signals)
 
 
 def evaluate_checkpoint(cfg: TrainConfig, checkpoint: str, quiet: bool = False) -> dict:
@@ -185,14 +198,28 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
 
     def request_stop(signum, frame):
         stop["flag"] = True
+        stop["signal"] = signal.Signals(signum).name
 
     old_handlers = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
 
+    def interrupted(what: str) -> TrainingInterrupted:
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+        message = f"{stop.get('signal', 'stop request')}: {what}"
+        if env.master:
+            print(f"imupose train: {message}", file=sys.stderr, flush=True)
+        return TrainingInterrupted(message)
+
     # ------------------------------------------------------------------ data
-    data = build_datasets(cfg, env.rank)
+    try:
+        data = build_datasets(cfg, env.rank, should_stop=lambda: stop["flag"], quiet=quiet)
+    except RenderInterrupted as e:
+        raise interrupted(str(e)) from None
+    if stop["flag"]:  # the signal came after the last frame was rendered
+        raise interrupted("stopped before the first step (the frame cache is complete)")
     sampler = ResumableSampler(data.train, env.world, env.rank, cfg.seed)
     loader_kw = dict(num_workers=cfg.workers, pin_memory=env.device.type == "cuda",
-                     persistent_workers=cfg.workers > 0)
+                     persistent_workers=cfg.workers > 0, worker_init_fn=ignore_stop_signals)
     train_loader = DataLoader(data.train, batch_size=cfg.batch_size, sampler=sampler,
                               drop_last=True, **loader_kw)
     val_loader = validation_loader(data.val, cfg)
@@ -340,6 +367,7 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
     bar.close()
     for s, h in old_handlers.items():
         signal.signal(s, h)
+    stopped = stop["flag"] and step < cfg.steps
     if env.world > 1:
         # DDP syncs BatchNorm statistics at the start of each forward, so after the last
         # step every rank holds its own; rank 0's (the checkpointed ones) become everyone's.
@@ -349,6 +377,9 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
         dist.destroy_process_group()
     if tb is not None:
         tb.close()
+    if stopped:
+        raise interrupted(f"stopped at step {step} of {cfg.steps}; checkpoint {ckpt_path} "
+                          "(continue with --resume)")
     return model
 
 

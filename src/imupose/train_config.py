@@ -53,7 +53,9 @@ class SyntheticConfig:
 
     clips: list[str] | None = None  # None: the fixed split of imupose.data.splits
     val_clips: list[str] | None = None
-    mocap_dir: str | None = None  # None: the clips shipped in imupose/assets
+    # Folder of the BVH clips; None: $IMUPOSE_MOCAP_DIR, else the repository's shipped copy
+    # data/mocap/cmu (imupose.data.mocap.resolve_mocap_dir, the one rule).
+    mocap_dir: str | None = None
     rig: str = "h36m:S1,S5,S6,S7,S8"  # "h36m:SUBJECT[,SUBJECT...]" (one per clip) or "ring:V"
     val_rig: str = "h36m:S9,S11"
     step: int = 4  # take every step-th mocap frame

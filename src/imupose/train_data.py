@@ -7,7 +7,8 @@ Sources yield :class:`~imupose.data.multiview_dataset.Frame`\\ s:
   around the projected root, :func:`~imupose.geometry.camera.root_box`). Rendering costs
   ~0.15 s per 4-view 128x128 frame on one core, several times a training step's share, so
   by default the frames are rendered once into a :class:`CachedSource` (``.npy`` memmaps
-  written by worker processes) and re-augmented every epoch.
+  written by worker processes; resumable, named by the motion it holds) and re-augmented
+  every epoch.
 - :class:`AdapterSource`: the Total Capture / Human3.6M adapters' ``MultiViewFrame`` lists
   (images cropped on the fly).
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +35,7 @@ from imupose.data.multiview_dataset import Frame, MultiViewDataset, check_frame
 from imupose.errors import ImuposeError, InputFileError
 from imupose.geometry.camera import cameras_to_arrays, crop_affine, project_points, root_box
 from imupose.skeleton import Skeleton, get_skeleton
-from imupose.train_config import SyntheticConfig, TrainConfig
+from imupose.train_config import TrainConfig
 
 ANKLE_HEIGHT_MM = 80.0
 
@@ -79,17 +81,19 @@ class SyntheticScene:
     clip_names: list[str]
 
     @classmethod
-    def from_clips(cls, clips: list[str], mocap_dir: str, rig: str, step: int,
+    def from_clips(cls, clips: list[str], mocap_dir: str | None, rig: str, step: int,
                    max_frames: int | None, seed: int, imu_noise: bool = True) -> SyntheticScene:
+        """``clips`` (ids or clip files) read from ``mocap_dir`` by the one rule of
+        :func:`imupose.data.mocap.resolve_mocap_dir` (None: env variable, else shipped)."""
         from imupose.data.bvh import load_motion
+        from imupose.data.mocap import clip_file
         from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, simulate_imus
 
         rigs = rig_arrays(rig)
         rng = np.random.default_rng(seed)
         joints, dirs, rig_idx, skeleton = [], [], [], None
         for ci, clip in enumerate(clips):
-            path = Path(mocap_dir) / f"{clip}.bvh"
-            motion = load_motion(path)
+            motion = load_motion(clip_file(clip, mocap_dir))
             skeleton = get_skeleton(motion.skeleton)
             Rw = _rot_z(rng.uniform(-np.pi, np.pi)) @ _up_to_z(motion.up_axis)
             x = motion.joints @ Rw.T  # (F, J, 3)
@@ -192,29 +196,98 @@ class _Indexed(torch.utils.data.Dataset):
         return i, {k: getattr(f, k) for k in _CACHE_FIELDS}
 
 
+class RenderInterrupted(KeyboardInterrupt):
+    """Rendering into the cache stopped on request (SIGTERM/SIGINT); what was rendered is
+    kept and the next run continues from there. A KeyboardInterrupt, so that ``except
+    Exception`` does not swallow it and the command line ends it as an interruption."""
+
+
+def ignore_stop_signals(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: workers ignore SIGINT/SIGTERM.
+
+    A terminal's Ctrl-C or a scheduler's SIGTERM reaches the whole process group; a worker
+    killed by it makes the main process fail with "DataLoader worker exited unexpectedly".
+    The main process alone decides to stop, then shuts its workers down.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj))
+    os.replace(tmp, path)  # atomic: a kill leaves the old or the new file, never half
+
+
+def _frames_done(directory: Path, n: int) -> int:
+    """Frames ``[0, k)`` already rendered into ``directory`` by an interrupted run."""
+    try:
+        info = json.loads((directory / "progress.json").read_text())
+        k = int(info["frames_done"])
+        if int(info["frames"]) != n or not 0 <= k <= n:
+            return 0
+        for name in _CACHE_FIELDS:  # the arrays must be there with n frames
+            if np.load(directory / f"{name}.npy", mmap_mode="r").shape[0] != n:
+                return 0
+        return k
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+
+
 def prerender(source, directory: str | os.PathLike, workers: int = 0,
-              desc: str = "render") -> CachedSource:
-    """Render every frame of ``source`` into ``directory`` (parallel over ``workers``)."""
+              desc: str = "render", should_stop=None, quiet: bool = False) -> CachedSource:
+    """Render every frame of ``source`` into ``directory`` (parallel over ``workers``).
+
+    Frames are written in order and ``progress.json`` records how many are done, so a run
+    stopped by ``should_stop()`` (checked after every frame; raises :class:`RenderInterrupted`)
+    or killed continues where it stopped. ``DONE`` marks a complete cache, read at once.
+    """
     directory = Path(directory)
     done = directory / "DONE"
     if done.is_file():
         return CachedSource(directory)
+    n = len(source)
+    start = _frames_done(directory, n)
     directory.mkdir(parents=True, exist_ok=True)
     first = source[0]
     check_frame(first, first.joints_3d.shape[0])
-    n = len(source)
     arrays = {}
     for k in _CACHE_FIELDS:
         a = np.asarray(getattr(first, k))
-        arrays[k] = np.lib.format.open_memmap(directory / f"{k}.npy", mode="w+", dtype=a.dtype,
-                                              shape=(n,) + a.shape)
-    loader = torch.utils.data.DataLoader(_Indexed(source), batch_size=None, shuffle=False,
-                                         num_workers=workers)
-    for i, fields in tqdm(loader, total=n, desc=desc, dynamic_ncols=True):
-        for k, v in fields.items():
-            arrays[k][i] = v.numpy() if isinstance(v, torch.Tensor) else v
-    for a in arrays.values():
-        a.flush()
+        path = directory / f"{k}.npy"
+        arrays[k] = (np.load(path, mmap_mode="r+") if start else
+                     np.lib.format.open_memmap(path, mode="w+", dtype=a.dtype,
+                                               shape=(n,) + a.shape))
+    if start and not quiet:
+        print(f"{desc}: {start} of {n} frames already in {directory}, continuing")
+    todo = torch.utils.data.Subset(_Indexed(source), range(start, n))
+    loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False,
+                                         num_workers=workers,
+                                         worker_init_fn=ignore_stop_signals)
+    count = start
+    stopped = False
+    bar = tqdm(total=n, initial=start, desc=desc, dynamic_ncols=True, disable=quiet)
+    try:
+        for i, fields in loader:  # in order (shuffle=False): frames [0, count) are written
+            for k, v in fields.items():
+                arrays[k][i] = v.numpy() if isinstance(v, torch.Tensor) else v
+            count = int(i) + 1
+            bar.update(1)
+            if count % 200 == 0:  # a SIGKILL loses at most 200 frames
+                for a in arrays.values():
+                    a.flush()
+                _write_json(directory / "progress.json", {"frames": n, "frames_done": count})
+            if should_stop is not None and should_stop():
+                stopped = True
+                break
+    finally:  # also on errors and kills between frames: keep what is written
+        bar.close()
+        for a in arrays.values():
+            a.flush()
+        _write_json(directory / "progress.json", {"frames": n, "frames_done": count})
+    if stopped and count < n:
+        raise RenderInterrupted(f"stopped after rendering {count} of {n} frames into "
+                                f"{directory}; the next run continues from there")
     done.write_text(json.dumps({"frames": n}))
     return CachedSource(directory)
 
@@ -249,25 +322,43 @@ class TrainData:
     num_views: int
 
 
-def default_mocap_dir() -> str:
-    from importlib import resources
+def _cache_key(scene: SyntheticScene, rig: str, size, seed: int, random_body: bool) -> str:
+    """Names a cache by what its frames are made of: the placed motion and IMU directions
+    themselves (so the folder or form the clips were read from does not matter, and other
+    motion never reuses a stale cache), the rig, the crop size and the render seed."""
+    h = hashlib.sha1()
+    for a in (scene.joints, scene.limb_dirs, scene.rig_index):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(json.dumps([rig, list(size), seed, random_body, 2]).encode())
+    return h.hexdigest()[:12]
 
-    return str(resources.files("imupose") / "assets" / "mocap")
+
+def _prerender_split(src: RenderSource, directory: Path, what: str, cfg: TrainConfig,
+                     should_stop, quiet: bool) -> None:
+    """Render one split into the cache, saying what it costs and what it buys."""
+    n, views = len(src), len(src.scene.rigs[0]["K"])
+    w, h = src.image_size
+    if not quiet and not (directory / "DONE").is_file():
+        print(f"rendering the {n} {what} frames ({views} views, {w}x{h} crops) once into "
+              f"{directory}, {max(cfg.workers, 1)} process(es); later runs with the same "
+              "data settings read them from there and start at once (stop with Ctrl-C: "
+              "the next run continues the rendering)", flush=True)
+    prerender(src, directory, cfg.workers, f"render {what}", should_stop, quiet)
 
 
-def _cache_key(sc: SyntheticConfig, clips, rig, step, max_frames, size, seed) -> str:
-    blob = json.dumps([list(clips), sc.mocap_dir, rig, step, max_frames, list(size), seed, 1])
-    return hashlib.sha1(blob.encode()).hexdigest()[:12]
+def build_datasets(cfg: TrainConfig, rank: int = 0, *, should_stop=None,
+                   quiet: bool = False) -> TrainData:
+    """The training and validation datasets described by ``cfg.data``.
 
-
-def build_datasets(cfg: TrainConfig, rank: int = 0) -> TrainData:
-    """The training and validation datasets described by ``cfg.data``."""
+    ``should_stop()`` (e.g. a SIGTERM flag) is polled while rendering the cache; when it
+    turns true rendering stops with :class:`RenderInterrupted`.
+    """
     d = cfg.data
     if d.source == "synthetic":
         from imupose.data.splits import TEST_CLIPS, TRAIN_CLIPS
 
         sc = d.synthetic
-        mocap = sc.mocap_dir or default_mocap_dir()
+        mocap = sc.mocap_dir  # None: the one rule of imupose.data.mocap.resolve_mocap_dir
         train_clips = list(sc.clips) if sc.clips is not None else list(TRAIN_CLIPS)
         val_clips = list(sc.val_clips) if sc.val_clips is not None else list(TEST_CLIPS)
         train_scene = SyntheticScene.from_clips(train_clips, mocap, sc.rig, sc.step,
@@ -278,17 +369,15 @@ def build_datasets(cfg: TrainConfig, rank: int = 0) -> TrainData:
         val_src = RenderSource(val_scene, d.image_size, cfg.seed + 1, random_body=False)
         if sc.prerender:
             root = Path(sc.cache_dir or os.path.join(cfg.run_dir, "cache"))
-            tk = _cache_key(sc, train_clips, sc.rig, sc.step, sc.max_frames, d.image_size,
-                            cfg.seed)
-            vk = _cache_key(sc, val_clips, sc.val_rig, sc.val_step, sc.max_val_frames,
-                            d.image_size, cfg.seed + 1)
+            tkey = _cache_key(train_scene, sc.rig, d.image_size, cfg.seed, True)
+            vkey = _cache_key(val_scene, sc.val_rig, d.image_size, cfg.seed + 1, False)
+            tdir, vdir = root / f"train-{tkey}", root / f"val-{vkey}"
             if rank == 0:
-                train_src = prerender(train_src, root / f"train-{tk}", cfg.workers, "render train")
-                val_src = prerender(val_src, root / f"val-{vk}", cfg.workers, "render val")
+                _prerender_split(train_src, tdir, "training", cfg, should_stop, quiet)
+                _prerender_split(val_src, vdir, "validation", cfg, should_stop, quiet)
             if torch.distributed.is_initialized():
                 torch.distributed.barrier()
-            train_src = CachedSource(root / f"train-{tk}")
-            val_src = CachedSource(root / f"val-{vk}")
+            train_src, val_src = CachedSource(tdir), CachedSource(vdir)
         skeleton, limb_lengths = train_scene.skeleton, train_scene.limb_lengths()
     else:
         raise ImuposeError(f"data.source {d.source!r} is not wired into training yet")

@@ -20,9 +20,10 @@ preset's joints; :func:`detect_rig` picks the map from the joint names.
 
 from __future__ import annotations
 
+import gzip
+import lzma
 from dataclasses import dataclass, field
 from os import PathLike
-from pathlib import Path
 
 import numpy as np
 
@@ -195,21 +196,44 @@ class _Tokens:
             raise self.fail(what, repr(tok)) from None
 
 
+# A clip's text is decompressed into memory: refuse more than this (a CMU clip is < 4 MB;
+# a hostile .xz of a few kB could otherwise expand to gigabytes).
+MAX_BVH_BYTES = 256 * 1024 * 1024
+
+
+def read_clip_text(path: str | PathLike, max_bytes: int = MAX_BVH_BYTES) -> str:
+    """The text of a ``.bvh`` file, or of a ``.bvh.xz`` / ``.bvh.gz`` one (decompressed by
+    the standard library's ``lzma`` / ``gzip``, chosen by the file name)."""
+    path = str(path)
+    name = path.lower()
+    opener, form = ((lzma.open, "xz-compressed ") if name.endswith(".xz")
+                    else (gzip.open, "gzip-compressed ") if name.endswith(".gz")
+                    else (open, ""))
+    try:
+        with opener(path, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as e:  # includes gzip.BadGzipFile
+        raise InputFileError(path, "file", f"a readable {form}BVH file",
+                             e.strerror or str(e)) from None
+    except (lzma.LZMAError, EOFError) as e:
+        raise InputFileError(path, "file", f"a readable {form}BVH file", str(e)) from None
+    if len(data) > max_bytes:
+        raise InputFileError(path, "file", f"a BVH text of at most {max_bytes} bytes",
+                             "more")
+    return data.decode("utf-8", errors="replace")
+
+
 def read_bvh(path: str | PathLike, scale: float = 1.0) -> BvhClip:
-    """Read a BVH file.
+    """Read a BVH file (``.bvh``, or ``.bvh.xz`` / ``.bvh.gz`` read directly).
 
     Args:
-        path: the ``.bvh`` file.
+        path: the ``.bvh`` (``.bvh.xz``, ``.bvh.gz``) file.
         scale: factor applied to offsets and position channels (10 for cm -> mm).
     Raises:
         InputFileError: naming the file and line of the first malformed item.
     """
     path = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError as e:
-        raise InputFileError(path, "file", "a readable BVH file", e.strerror) from None
-    lines = text.splitlines()
+    lines = read_clip_text(path).splitlines()
     tok = _Tokens(path, lines)
     tok.expect("HIERARCHY")
     names: list[str] = []

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ from tqdm import tqdm
 from imupose.data.body import BodyShape
 from imupose.data.bundle import Bundle
 from imupose.data.bvh import load_motion
+from imupose.data.mocap import clip_file, clip_name
 from imupose.data.motion import PlacementConfig, place_motion
 from imupose.data.render import RenderConfig, joint_visibility, render_views
 from imupose.data.rigs import WORLD_UP, RingConfig, capture_center, make_rig
@@ -64,8 +64,9 @@ class SceneConfig:
     """Everything that defines a synthetic dataset (all randomness flows from ``seed``).
 
     Attributes:
-        clips: CMU clip ids (``"002_03"``); files ``<mocap_dir>/<id>.bvh``.
-        mocap_dir: folder of the BVH files; None = the clips shipped in imupose/assets.
+        clips: CMU clip ids (``"002_03"``) or clip file paths.
+        mocap_dir: folder of the clips; None = ``$IMUPOSE_MOCAP_DIR``, else the shipped
+            copy (:func:`imupose.data.mocap.resolve_mocap_dir`).
         rig: ``"h36m:S9"`` (real Human3.6M rig of a subject) or ``"ring:V"``.
         ring: geometry of ``ring:V`` rigs.
         step: keep every ``step``-th frame. max_frames: at most this many per clip.
@@ -149,27 +150,9 @@ class SyntheticDataset:
 
 
 def clip_path(clip: str, mocap_dir: str | os.PathLike | None = None) -> Path:
-    """The BVH file of ``clip`` (an id like ``"002_03"`` or a path to a ``.bvh``)."""
-    if str(clip).endswith(".bvh"):
-        path = Path(clip)
-    elif mocap_dir is None:
-        root = resources.files("imupose") / "assets" / "mocap"
-        path = Path(str(root / f"{clip}.bvh"))
-        if not path.is_file():
-            shipped = sorted(p.name[:-4] for p in Path(str(root)).glob("*.bvh"))
-            raise ImuposeError(
-                f"clip {clip!r} is not shipped with imupose (shipped: {', '.join(shipped)}); "
-                "pass the folder of the CMU clips as mocap_dir / --mocap-dir"
-            )
-    else:
-        path = Path(mocap_dir) / f"{clip}.bvh"
-    if not path.is_file():
-        raise ImuposeError(f"clip {clip!r}: no file {path}")
-    return path
-
-
-def _clip_name(clip: str) -> str:
-    return Path(clip).stem if str(clip).endswith(".bvh") else str(clip)
+    """The BVH file of ``clip`` (an id like ``"002_03"`` or a path to a clip file), found
+    by the one rule of :func:`imupose.data.mocap.resolve_mocap_dir`."""
+    return clip_file(clip, mocap_dir)
 
 
 def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> SyntheticDataset:
@@ -185,7 +168,7 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
     per_clip: dict[str, list] = {"sensor_to_bone": [], "heading": [], "limb_in_bone": [],
                                  "frame_time": []}
     failed = []
-    names = tuple(_clip_name(c) for c in config.clips)
+    names = tuple(clip_name(c) for c in config.clips)
     for ci, clip in enumerate(tqdm(config.clips, desc="clips", disable=not progress)):
         motion = load_motion(clip_path(clip, config.mocap_dir))
         keep = np.arange(0, motion.joints.shape[0], config.step)[: config.max_frames]
