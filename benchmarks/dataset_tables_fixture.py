@@ -103,7 +103,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1,
                     help="torch threads (1: measured ~15x faster than the default on the "
                          "shared 2-core machine)")
+    ap.add_argument("--quick", action="store_true",
+                    help="1 frame per sequence, a check that it runs (CI)")
     args = ap.parse_args()
+    if args.quick:
+        args.frames = 1
     import torch
 
     torch.set_num_threads(args.threads)

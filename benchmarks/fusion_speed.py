@@ -17,6 +17,7 @@ its own ("first call"); the later numba processes load the compiled kernel from 
 cache, as a user's second run does.
 
     python benchmarks/fusion_speed.py [--threads 1] [--reps 5]
+    python benchmarks/fusion_speed.py --quick   # 32x32, K = 16, 1 rep: runs, measures nothing
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ from imupose.fusion import FusionConfig, OrientationFusion
 from imupose.geometry.rigs import h36m_cameras
 from imupose.skeleton import TOTALCAPTURE16 as SK
 
+# The measured setting; --quick shrinks it (passed on to the per-method processes).
+SIZE, DEPTHS, BACKBONE = 64, 100, ("resnet50", 256)
+QUICK = 32, 16, ("resnet18", 128)
+
 
 def scene(lens: bool, seed: int = 0):
     """Gaussian heatmaps of a toy pose in the H36M rig plus smooth clutter, (1, 4, 16, 64, 64).
@@ -51,7 +56,7 @@ def scene(lens: bool, seed: int = 0):
         for c in cams:
             c.dist = np.zeros(5)
     joints = toy_poses(SK, 1, seed=seed)
-    b = clean_bundle(SK, joints, cams, (64, 64), sigma=2.0)
+    b = clean_bundle(SK, joints, cams, (SIZE, SIZE), sigma=2.0)
     rng = np.random.default_rng(seed)
     noise = torch.from_numpy(rng.random(b.heatmaps.shape).astype(np.float32)).flatten(0, 2)
     noise = F.avg_pool2d(noise[:, None], 5, 1, 2)[:, 0].reshape(b.heatmaps.shape).numpy()
@@ -111,7 +116,8 @@ def run_one(method: str, reps: int, out_path: str) -> dict:
     hm = torch.from_numpy(heat)
     cfg = FusionConfig(sampling="nearest" if method.endswith("_nearest") else "bilinear",
                        source_stride=2 if method == "ours_stride2" else 1,
-                       backend="numba" if method.startswith("numba") else "torch")
+                       backend="numba" if method.startswith("numba") else "torch",
+                       num_depths=DEPTHS)
     if method.startswith(("ours", "numba")):
         layer = OrientationFusion(cfg, SK)
         args = (b.K, b.dist, b.R, b.t, b.heatmap_from_image, b.limb_dirs, lengths)
@@ -119,7 +125,7 @@ def run_one(method: str, reps: int, out_path: str) -> dict:
         def call():
             return layer(hm, *args)
     elif method == "dense":
-        depths = torch.exp(torch.linspace(np.log(500.0), np.log(8000.0), 100))
+        depths = torch.exp(torch.linspace(np.log(500.0), np.log(8000.0), DEPTHS))
         f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
         dargs = (f32(b.K), f32(b.R), f32(b.t), f32(b.heatmap_from_image[0]),
                  f32(b.limb_dirs[0]), f32(lengths), torch.as_tensor(SK.imu_limb_indices))
@@ -129,8 +135,8 @@ def run_one(method: str, reps: int, out_path: str) -> dict:
     else:  # the SimpleBaseline ResNet-50 forward pass on the same 4 views
         from imupose.models.pose_net import PoseNet
 
-        net = PoseNet(SK.num_joints, "resnet50").eval()
-        images = torch.rand(4, 3, 256, 256)
+        net = PoseNet(SK.num_joints, BACKBONE[0]).eval()
+        images = torch.rand(4, 3, BACKBONE[1], BACKBONE[1])
 
         def call():
             return net(images)
@@ -159,7 +165,14 @@ def main() -> int:
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--only", help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
+    p.add_argument("--quick", action="store_true", help="32x32 heatmaps, K = 16, ResNet-18 at "
+                   "128x128, 1 rep, all in one process: a check that it runs (CI), not a "
+                   "measurement")
     args = p.parse_args()
+    if args.quick:
+        global SIZE, DEPTHS, BACKBONE
+        SIZE, DEPTHS, BACKBONE = QUICK
+        args.reps = 1
     torch.set_num_threads(args.threads)
     if args.only:
         print(json.dumps(run_one(args.only, args.reps, args.out)))
@@ -172,12 +185,15 @@ def main() -> int:
                          ("numba", args.reps), ("numba_nearest", args.reps),
                          ("numba_lens", args.reps), ("dense", max(2, args.reps // 2)),
                          ("backbone", max(2, args.reps // 2))):
+        if args.quick:  # one process, numba's own cache: quick, RSS and compile time shared
+            results[method] = run_one(method, reps, str(tmp / f"{method}.npy"))
+            continue
         cmd = [sys.executable, __file__, "--only", method, "--reps", str(reps),
                "--threads", str(args.threads), "--out", str(tmp / f"{method}.npy")]
         res = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
         results[method] = json.loads(res.stdout.strip().splitlines()[-1])
     print(f"torch {torch.__version__}, {args.threads} thread(s); 1 frame = 4 views x 16 joints x "
-          "64x64, 8 IMU limbs, K = 100")
+          f"{SIZE}x{SIZE}, 8 IMU limbs, K = {DEPTHS}" + (" (--quick)" if args.quick else ""))
     print(f"{'method':<50}{'median s':>10}{'min s':>9}{'CPU med s':>11}{'peak RSS MB':>13}"
           f"{'first call s':>14}")
     names = {
@@ -189,7 +205,7 @@ def main() -> int:
         "numba_nearest": "ours (numba, nearest, pinhole rig)",
         "numba_lens": "ours (numba, bilinear, real H36M lenses)",
         "dense": "dense, released-code formulation (nearest)",
-        "backbone": "SimpleBaseline ResNet-50, 4 x 256x256",
+        "backbone": f"SimpleBaseline {BACKBONE[0]}, 4 x {BACKBONE[1]}x{BACKBONE[1]}",
     }
     for m, r in results.items():
         print(f"{names[m]:<50}{r['median_s']:>10.3f}{r['min_s']:>9.3f}{r['cpu_median_s']:>11.3f}"

@@ -14,7 +14,6 @@ PA-MPJPE of each.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from dataclasses import replace
 
@@ -27,16 +26,21 @@ from imupose.evaluate import evaluate
 
 
 def main() -> None:
-    here = os.path.dirname(os.path.abspath(__file__))
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mocap-dir", default=os.path.join(here, "../../shared/data/mocap/cmu"))
+    parser.add_argument("--mocap-dir", default=None,
+                        help="folder of the CMU clips (default: $IMUPOSE_MOCAP_DIR, "
+                        "else data/mocap/cmu)")
     parser.add_argument("--rig", default="h36m:S9")
     parser.add_argument("--step", type=int, default=8, help="keep every S-th frame (8)")
     parser.add_argument("--frames", type=int, default=12, help="frames per clip (12)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1)")
+    parser.add_argument("--quick", action="store_true",
+                        help="2 frames per clip, a check that it runs (CI), not a measurement")
     args = parser.parse_args()
+    if args.quick:
+        args.frames = 2
     torch.set_num_threads(args.threads)
 
     start = time.perf_counter()

@@ -42,7 +42,8 @@ def views(X, a):
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true", help="4 cameras for the pixel grid")
+    parser.add_argument("--quick", action="store_true",
+                        help="1 camera and every 8th pixel for the pixel grid (CI)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
@@ -57,16 +58,19 @@ def main() -> None:
     print(f"1. max |project_points - cv2.projectPoints|, 44 H36M cameras x 20000 pts: "
           f"{worst:.3e} px")
 
-    grid_cams = cams[32:36] if args.quick else cams
+    grid_cams = cams[32:33] if args.quick else cams
+    stride = 8 if args.quick else 1
     worst, t0 = 0.0, time.perf_counter()
     for cam in grid_cams:
         W, H = cam.image_size
-        u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+        u, v = np.meshgrid(np.arange(0, W, stride, dtype=np.float64),
+                           np.arange(0, H, stride, dtype=np.float64))
         uv = np.stack((u.ravel(), v.ravel()), -1)
         o, d = cam.pixel_to_ray(uv)
         for depth in (1500.0, 8000.0):
             worst = max(worst, np.abs(cam.project(o + depth * d) - uv).max())
-    print(f"2. max pixel->ray->pixel round trip, every pixel of {len(grid_cams)} cameras, "
+    print(f"2. max pixel->ray->pixel round trip, every {'8th ' if args.quick else ''}pixel of "
+          f"{len(grid_cams)} cameras, "
           f"depths 1.5 m and 8 m: {worst:.3e} px  ({time.perf_counter() - t0:.1f} s)")
 
     print("3. noise-free triangulation, max |X_hat - X| over 200 frames x 17 points:")

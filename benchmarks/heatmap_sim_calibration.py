@@ -26,6 +26,7 @@ from imupose.data.heatmap_sim import (
     rates_from_targets,
     simulate_heatmaps,
 )
+from imupose.data.mocap import clip_files
 from imupose.data.motion import PlacementConfig, place_motion
 from imupose.data.render import joint_visibility
 from imupose.data.rigs import capture_center, make_rig
@@ -92,7 +93,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
-    clips = sorted(Path(args.mocap_dir).glob("*.bvh"))
+    clips = list(clip_files(args.mocap_dir).values())
     hm_size = tuple(args.heatmap_size)
     gt, vis, px_per_mm, root_scale = build_scene(clips, args.rig, args.frames, args.step,
                                                  (256, 256), hm_size, rng)

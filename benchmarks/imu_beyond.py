@@ -35,7 +35,6 @@ plot. Results: docs/imu_beyond.md.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from dataclasses import replace
 
@@ -68,11 +67,12 @@ from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, random_rotatio
 from imupose.psm import PSMConfig, estimate_limb_lengths, estimate_psm, triangulate_heatmaps
 from imupose.temporal import smooth_poses
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-MOCAP = os.path.join(HERE, "../../shared/data/mocap/cmu")
+# Folder of the CMU clips; None: $IMUPOSE_MOCAP_DIR, else data/mocap/cmu (--mocap-dir sets it).
+MOCAP: str | None = None
 UP = np.array([0.0, 0.0, 1.0])
 LONG_CLIPS = ("002_07", "002_05")  # 1125 and 926 frames at 60 fps
 LENGTHS = (50, 100, 200, 500, 1000)
+QUICK = False  # --quick: a check that every part runs (CI), on a few frames; no measurement
 
 
 def scene(clips, step, frames, seed, noise=REALISTIC_NOISE):
@@ -92,7 +92,7 @@ def calibration_experiment(trials: int, seed: int, figure: str | None = None):
     rng = np.random.default_rng(seed)
     clips = []
     for ci, clip in enumerate(LONG_CLIPS):
-        data = scene((clip,), 1, None, seed + ci)
+        data = scene((clip,), 1, 2 * max(LENGTHS) if QUICK else None, seed + ci)
         b = data.bundle
         vision = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
         bone = quat_wxyz_to_matrix(data.imu_raw["bone_quats"])  # (N, L, 3, 3) world <- bone
@@ -352,7 +352,7 @@ def _gain_and_weights(err, weights, name):
 
 def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg):
     poses, gt, segs, skeleton, weights, theta_v, info = _orpsm_runs(
-        TEST_CLIPS, frames, step, seed, device, {"rel": rel_cfg})
+        TEST_CLIPS[:2] if QUICK else TEST_CLIPS, frames, step, seed, device, {"rel": rel_cfg})
     err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
     noise = (f"noise weight theta_v {rel_cfg.noise_vision_deg:g} deg, sigma_0 "
              f"{rel_cfg.noise_scale_deg} deg" if rel_cfg.noise_scale_deg else "no noise weight")
@@ -409,7 +409,7 @@ def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):
         sm = smooth_poses(poses[k], skeleton, segments=segments)
         print(f"| {k} | 7.5 fps | {np.linalg.norm(poses[k] - gt, axis=-1).mean():.1f} | "
               f"{np.linalg.norm(sm - gt, axis=-1).mean():.1f} |")
-    data = scene(TEST_CLIPS, 2, 60, seed + 7)
+    data = scene(TEST_CLIPS[:2], 2, 4, seed + 7) if QUICK else scene(TEST_CLIPS, 2, 60, seed + 7)
     b = data.bundle
     tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
     runs = {"triangulation": tri, "PSM": [], "ORPSM + reliability, 5° IMUs": []}
@@ -436,6 +436,9 @@ def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):
 
 def main() -> None:
     parser = argparse.ArgumentParser()
+    parser.add_argument("--mocap-dir", default=None,
+                        help="folder of the CMU clips (default: $IMUPOSE_MOCAP_DIR, "
+                        "else data/mocap/cmu)")
     parser.add_argument("--frames", type=int, default=12, help="test frames per clip (C)")
     parser.add_argument("--step", type=int, default=8)
     parser.add_argument("--trials", type=int, default=8, help="calibration trials per length")
@@ -447,7 +450,15 @@ def main() -> None:
                         help="save the calibration-vs-length plot of A here (.png)")
     parser.add_argument("--tune", action="store_true",
                         help="only the noise-weight sweep on training clips (sets defaults)")
+    parser.add_argument("--quick", action="store_true", help="1 calibration trial on 200 "
+                        "frames, 2 test clips x 2 frames: a check that it runs (CI)")
     args = parser.parse_args()
+    if args.quick:
+        global LONG_CLIPS, LENGTHS, QUICK
+        args.trials, args.frames = 1, 2
+        LONG_CLIPS, LENGTHS, QUICK = LONG_CLIPS[:1], (50, 100), True
+    global MOCAP
+    MOCAP = args.mocap_dir
     torch.set_num_threads(1)
     skip = set(args.skip.upper().split(",")) - {""}
     start = time.perf_counter()

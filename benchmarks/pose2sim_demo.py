@@ -1,6 +1,10 @@
 """imupose video on the Pose2Sim demo: offsets, reprojection errors, limb lengths, frames.
 
     python benchmarks/pose2sim_demo.py [--data DIR] [--cache DETECTIONS.npz] [--figures DIR]
+    python benchmarks/pose2sim_demo.py --quick    # the first 12 frames, figures in a temp dir
+
+``--data`` defaults to the repository's ``data/real/pose2sim-demo`` (videos + calibration,
+BSD-3-Clause, see its README).
 
 Runs MediaPipe (the optional extra) once on the four real videos, then prints
 
@@ -38,8 +42,8 @@ from imupose.video.pipeline import (
 from imupose.video.stats import format_table
 from imupose.video.sync import estimate_offsets
 
-DEFAULT_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / \
-    "pose2sim-demo"
+DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "pose2sim-demo"
+QUICK_FRAMES = 12
 FIELDS = ("heatmaps", "heatmap_from_image", "boxes", "joints_2d", "confidence")
 
 
@@ -68,12 +72,21 @@ def main(argv=None) -> int:
     ap.add_argument("--figures", default=str(Path(__file__).resolve().parents[1] / "docs" /
                                               "figures"))
     ap.add_argument("--frames", default="10,40,55,85", help="instants to save as PNG")
+    ap.add_argument("--quick", action="store_true", help=f"the first {QUICK_FRAMES} frames of "
+                    "each video, one overlay PNG into a temporary folder (CI)")
     args = ap.parse_args(argv)
+    if args.quick:
+        import tempfile
+
+        args.figures = tempfile.mkdtemp(prefix="pose2sim_demo_")
+        args.frames = "10"
     data = Path(args.data)
     videos = [str(p) for p in sorted((data / "videos").glob("cam*.mp4"))]
     all_cams = read_calibration(data / "Calib.qca.txt")
     cameras = [all_cams[i] for i in match_videos(all_cams, videos)]
     infos = [probe_video(v) for v in videos]
+    if args.quick:
+        infos = [replace(i, num_frames=min(i.num_frames, QUICK_FRAMES)) for i in infos]
     check_videos(cameras, infos, max_offset=10)
     print("videos: " + ", ".join(f"{Path(i.path).name} {i.size[0]}x{i.size[1]} "
                                  f"{i.num_frames} frames {i.fps:g} fps" for i in infos))

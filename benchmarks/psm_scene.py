@@ -14,7 +14,6 @@ for occluded joints) the peak moves to the mirrored joint or to a random place, 
 from __future__ import annotations
 
 import importlib.util
-import os
 
 import numpy as np
 
@@ -22,8 +21,6 @@ from imupose.data import synthetic
 from imupose.data.splits import TEST_CLIPS
 from imupose.heatmaps import gaussian_heatmaps
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-MOCAP = os.path.join(HERE, "../../shared/data/mocap/cmu")
 FALLBACK_FAILURE = {"hip": 0.03, "knee": 0.04, "ankle": 0.06, "shoulder": 0.04,
                     "elbow": 0.07, "wrist": 0.10}
 FALLBACK_OTHER = 0.02
@@ -62,8 +59,9 @@ def heatmap_source() -> str:
 
 
 def build_scene(clips=TEST_CLIPS, step: int = 8, frames: int = 30, seed: int = 0,
-                mocap_dir: str = MOCAP):
-    """A :class:`~imupose.data.synthetic.SyntheticDataset` of the test clips."""
+                mocap_dir: str | None = None):
+    """A :class:`~imupose.data.synthetic.SyntheticDataset` of the test clips (``mocap_dir``:
+    None = ``$IMUPOSE_MOCAP_DIR``, else the repository's ``data/mocap/cmu``)."""
     if importlib.util.find_spec("imupose.data.heatmap_sim") is None:
         synthetic._heatmap_sim = lambda: _FallbackSim  # only in this benchmark process
     config = synthetic.SceneConfig(clips=tuple(clips), mocap_dir=mocap_dir, rig="h36m:S9",

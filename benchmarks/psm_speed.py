@@ -290,13 +290,17 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--phase", help=argparse.SUPPRESS)
     parser.add_argument("--scene", help=argparse.SUPPRESS)
+    parser.add_argument("--quick", action="store_true", help="1 frame per clip, 1 dense frame, "
+                        "batch 4: a check that it runs (CI), not a measurement")
     args = parser.parse_args()
+    if args.quick:
+        args.dense_frames, args.batch = 1, 4
     if args.phase:
         print(json.dumps(phase(args.phase, args.scene, args.batch, args.device)))
         return
     from psm_scene import build_scene, heatmap_source
 
-    data = build_scene()
+    data = build_scene(frames=1) if args.quick else build_scene()
     b = data.bundle
     tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
     roots = _fill_roots(tri, b.skeleton.root)

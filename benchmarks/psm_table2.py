@@ -62,7 +62,11 @@ def main() -> None:
     parser.add_argument("--no-fusion", action="store_true")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (1: fastest on a shared 2-core machine)")
+    parser.add_argument("--quick", action="store_true",
+                        help="2 frames per clip, a check that it runs (CI), not a measurement")
     args = parser.parse_args()
+    if args.quick:
+        args.frames = 2
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
     data = build_scene(step=args.step, frames=args.frames, seed=args.seed)

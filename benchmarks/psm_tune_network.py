@@ -43,11 +43,10 @@ from imupose.psm.api import PSMConfig, estimate_psm, load_limb_lengths
 from imupose.tables import joint_group_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-MOCAP = os.path.join(HERE, "../../shared/data/mocap/cmu")
 UPPER_ARMS = (("lshoulder", "lelbow"), ("rshoulder", "relbow"))
 
 
-def training_bundle(per_clip: int, seed: int, mocap_dir: str):
+def training_bundle(per_clip: int, seed: int, mocap_dir: str | None):
     """The training clips rendered as the demo renders its clips, with SN / ORN heatmaps.
 
     Returns:
@@ -77,7 +76,9 @@ def main() -> None:
     parser.add_argument("--per-clip", type=int, default=5)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--mocap-dir", default=MOCAP)
+    parser.add_argument("--mocap-dir", default=None,
+                        help="folder of the CMU clips (default: $IMUPOSE_MOCAP_DIR, "
+                        "else data/mocap/cmu)")
     parser.add_argument("--weights", default="5,10,20,40,80")
     parser.add_argument("--paper-weights", default="2,5,10")
     args = parser.parse_args()

@@ -30,7 +30,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--quick", action="store_true",
+                        help="2 frames, a check that it runs (CI), not a measurement")
     args = parser.parse_args()
+    if args.quick:
+        args.frames = 2
     torch.set_num_threads(args.threads)
 
     cameras = make_rig("h36m:S9")

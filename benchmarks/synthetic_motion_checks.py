@@ -6,18 +6,17 @@ floor (lowest-ankle percentile) and the median / 5th / 95th percentile head heig
 the floor, and the fraction of joints inside the H36M S9 images. Then the IMU figures:
 zero-noise direction error and white-noise RMS against the configured RMS.
 
-    python benchmarks/synthetic_motion_checks.py [--mocap-dir ../shared/data/mocap/cmu]
+    python benchmarks/synthetic_motion_checks.py [--mocap-dir DIR]
 """
 
 from __future__ import annotations
 
 import argparse
-import glob
-import os
 
 import numpy as np
 
 from imupose.data.bvh import load_motion
+from imupose.data.mocap import clip_files, clip_name, resolve_mocap_dir
 from imupose.data.motion import PlacementConfig, place_motion
 from imupose.data.rigs import capture_center, make_rig
 from imupose.geometry.camera import cameras_to_arrays, project_points
@@ -31,13 +30,14 @@ def _limb_std(joints: np.ndarray, limbs) -> np.ndarray:
 
 
 def main() -> None:
-    here = os.path.dirname(os.path.abspath(__file__))
     parser = argparse.ArgumentParser()
-    parser.add_argument("--mocap-dir", default=os.path.join(here, "../../shared/data/mocap/cmu"))
+    parser.add_argument("--mocap-dir", default=None,
+                        help="folder of the CMU clips (default: $IMUPOSE_MOCAP_DIR, "
+                        "else data/mocap/cmu)")
     args = parser.parse_args()
-    paths = sorted(glob.glob(os.path.join(args.mocap_dir, "*.bvh")))
+    paths = list(clip_files(args.mocap_dir).values())
     if not paths:
-        raise SystemExit(f"no .bvh files in {args.mocap_dir}")
+        raise SystemExit(f"no clips in {resolve_mocap_dir(args.mocap_dir)}")
     cams = make_rig("h36m:S9")
     rig = cameras_to_arrays(cams)
     center = capture_center(cams)
@@ -63,7 +63,7 @@ def main() -> None:
         heads.append(np.median(head))
         uv = project_points(rig_m.joints[:, None], rig["K"], rig["dist"], rig["R"], rig["t"])
         inside = ((uv >= 0) & (uv < 1000)).all(-1).mean()
-        print(f"{os.path.basename(path)[:-4]:8s} {len(z):6d} {bone:9.2e} {all_raw:8.2f} "
+        print(f"{clip_name(path):8s} {len(z):6d} {bone:9.2e} {all_raw:8.2f} "
               f"{all_rigid:9.2e} {ank:8.1f} {np.median(head):8.0f} "
               f"{np.percentile(head, 5):8.0f} {np.percentile(head, 95):8.0f} {inside:6.3f}")
         # IMUs on this clip: exact without noise, configured RMS with white noise.

@@ -12,7 +12,6 @@ type as the paper's Table 1 rows (``imupose evaluate``).
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from dataclasses import replace
 
@@ -24,14 +23,19 @@ from imupose.evaluate import evaluate
 
 
 def main() -> None:
-    here = os.path.dirname(os.path.abspath(__file__))
     parser = argparse.ArgumentParser()
-    parser.add_argument("--mocap-dir", default=os.path.join(here, "../../shared/data/mocap/cmu"))
+    parser.add_argument("--mocap-dir", default=None,
+                        help="folder of the CMU clips (default: $IMUPOSE_MOCAP_DIR, "
+                        "else data/mocap/cmu)")
     parser.add_argument("--rig", default="h36m:S9")
     parser.add_argument("--step", type=int, default=8, help="keep every S-th frame (8)")
     parser.add_argument("--frames", type=int, default=30, help="frames per clip (30)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true",
+                        help="2 frames per clip, a check that it runs (CI), not a measurement")
     args = parser.parse_args()
+    if args.quick:
+        args.frames = 2
 
     start = time.perf_counter()
     config = SceneConfig(clips=TEST_CLIPS, mocap_dir=args.mocap_dir, rig=args.rig,

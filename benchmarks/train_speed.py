@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -19,6 +20,8 @@ from imupose.models.checkpoint import build_model
 from imupose.models.orn import Geometry, pose_loss
 from imupose.skeleton import get_skeleton
 from imupose.train_config import load_config
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def fake_batch(cfg, B: int, V: int, J: int, L: int):
@@ -77,11 +80,14 @@ def time_data(cfg, n: int = 40) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--config", default="configs/orn_small.yaml")
+    ap.add_argument("--config", default=str(REPO / "configs" / "orn_small.yaml"))
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--data", action="store_true", help="also time the data pipeline "
                     "(renders the cache on first use)")
+    ap.add_argument("--quick", action="store_true",
+                    help="1 timed step each, a check that it runs (CI), not a measurement")
     args = ap.parse_args()
+    steps = 1 if args.quick else 5
     cfg = load_config(args.config)
     if args.threads or cfg.threads:
         torch.set_num_threads(args.threads or cfg.threads)
@@ -89,8 +95,8 @@ def main() -> None:
     print(f"{args.config}: {m.arch} width {m.width} deconv {list(m.deconv_channels)}, crops "
           f"{list(cfg.data.image_size)} -> heatmaps {list(cfg.data.heatmap_size)}, batch "
           f"{cfg.batch_size} x 4 views, {torch.get_num_threads()} threads")
-    print(f"SN  train step: {time_model(cfg, False):7.1f} images/s")
-    print(f"ORN train step: {time_model(cfg, True):7.1f} images/s "
+    print(f"SN  train step: {time_model(cfg, False, steps):7.1f} images/s")
+    print(f"ORN train step: {time_model(cfg, True, steps):7.1f} images/s "
           f"(fusion {cfg.fusion.options})")
     if args.data:
         print(f"data pipeline (1 process): {time_data(cfg):7.1f} images/s")

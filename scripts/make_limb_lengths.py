@@ -6,7 +6,10 @@ prior of each limb (non-root joint -> its parent) is the median of ``||X_child -
 over all frames of all training clips. No test clip enters. The demo's PSM/ORPSM and ORN
 fusion read this file (``imupose.psm.api.load_limb_lengths``), never test ground truth.
 
-    python scripts/make_limb_lengths.py [--mocap-dir /work/shared/data/mocap/cmu]
+    python scripts/make_limb_lengths.py [--mocap-dir DIR] [--out FILE]
+
+The clips come from ``--mocap-dir``, else ``$IMUPOSE_MOCAP_DIR``, else the repository's
+``data/mocap/cmu`` (:func:`imupose.data.mocap.resolve_mocap_dir`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from imupose.data.bvh import load_motion
+from imupose.data.mocap import clip_file
 from imupose.data.splits import TRAIN_CLIPS
 from imupose.psm.api import save_limb_lengths
 from imupose.skeleton import get_skeleton
@@ -26,12 +30,15 @@ OUT = Path(__file__).resolve().parents[1] / "src/imupose/assets/limb_lengths_tra
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--mocap-dir", default="/work/shared/data/mocap/cmu")
-    parser.add_argument("--out", default=str(OUT))
+    parser.add_argument("--mocap-dir", default=None,
+                        help="folder of the CMU clips (default: $IMUPOSE_MOCAP_DIR, else the "
+                        "repository's data/mocap/cmu)")
+    parser.add_argument("--out", default=str(OUT), help="output JSON (default: the shipped "
+                        "src/imupose/assets/limb_lengths_train.json)")
     args = parser.parse_args()
     per_frame, skeleton = [], None
     for clip in TRAIN_CLIPS:
-        motion = load_motion(Path(args.mocap_dir) / f"{clip}.bvh")
+        motion = load_motion(clip_file(clip, args.mocap_dir))
         skeleton = get_skeleton(motion.skeleton)
         limbs = np.array(skeleton.limbs)  # (J-1, 2) parent, child
         d = np.linalg.norm(motion.joints[:, limbs[:, 1]] - motion.joints[:, limbs[:, 0]], axis=-1)

@@ -1,4 +1,4 @@
-"""Bundles on disk for the command tests (generated, never read from /work/shared)."""
+"""Bundles on disk for the command tests (generated, never read from outside the repository)."""
 
 import numpy as np
 import pytest

@@ -198,8 +198,8 @@ def test_frames_project_and_box_like_the_toolbox(release):
         assert fr.images[2].frame == fr.frame and fr.images[2].path.endswith("cam5.mp4")
     img = frames[3].images[1].read()
     assert img.shape == (108, 192, 3)
-    ext = seq.frames(rig, cameras=(3,), images_dir="/data/images")
-    assert ext[4].images[0].path == "/data/images/s_01_act_02_subact_02_ca_03/000004.jpg"
+    ext = seq.frames(rig, cameras=(3,), images_dir="extracted/images")
+    assert ext[4].images[0].path == "extracted/images/s_01_act_02_subact_02_ca_03/000004.jpg"
 
 
 def _gendb_reference(joints_mm, cam):

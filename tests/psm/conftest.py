@@ -1,4 +1,4 @@
-"""Small clean multi-view scenes with known poses (no files, no /work/shared)."""
+"""Small clean multi-view scenes with known poses (no files, nothing outside the repository)."""
 
 from __future__ import annotations
 

@@ -22,11 +22,13 @@ HELP = "build a synthetic multi-view + IMU dataset from BVH clips"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clips", nargs="+", default=None,
-                        help="clip ids (e.g. 002_03) or .bvh paths (default: the shipped clips)")
+                        help="clip ids (e.g. 002_03) or .bvh[.xz] paths (default: the demo's "
+                        "four test clips 002_03 002_07 005_03 006_03)")
     parser.add_argument("--split", choices=("train", "test"), default=None,
-                        help="use the clips of this split (from --mocap-dir)")
+                        help="use the clips of this split")
     parser.add_argument("--mocap-dir", default=None,
-                        help="folder of <clip>.bvh files (default: the clips shipped with imupose)")
+                        help="folder of <clip>.bvh[.xz] files (default: $IMUPOSE_MOCAP_DIR, "
+                        "else the repository's data/mocap/cmu)")
     parser.add_argument("--rig", default="h36m:S9", help="h36m:SUBJECT or ring:V (h36m:S9)")
     parser.add_argument("--ring-radius", type=float, default=4500.0,
                         help="ring:V rigs: camera distance from the centre, mm (4500)")
@@ -68,8 +70,6 @@ def run(args: argparse.Namespace) -> int:
 
     if args.split and args.clips:
         raise ImuposeError("give either --clips or --split, not both")
-    if args.split and args.mocap_dir is None:
-        raise ImuposeError("--split needs --mocap-dir (the folder of the CMU clips)")
     clips = tuple(args.clips or (split_clips(args.split) if args.split else SHIPPED_CLIPS))
     image_size = _size(args.image_size, "--image-size")
     heatmap_size = (

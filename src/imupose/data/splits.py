@@ -1,6 +1,7 @@
 """The fixed train/test split of the shared CMU clips, by clip (the one place it lives).
 
-Clips are ``SSS_TT`` (CMU subject, trial) as in ``shared/data/mocap/cmu``. The test split
+Clips are ``SSS_TT`` (CMU subject, trial), the files of the repository's ``data/mocap/cmu``
+(read through :func:`imupose.data.mocap.resolve_mocap_dir`). The test split
 holds a variety of motions: walks (flat and uneven), a run, a dance pair, basketball
 dribbles and swordplay; the train split holds the rest (including the jump, the punches and
 the other dances). Four test clips ship in ``imupose/assets/mocap`` for the tests and demo.
