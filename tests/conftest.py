@@ -1,4 +1,4 @@
-"""All tests run torch single-threaded.
+"""All tests run torch single-threaded, and read motion only from the repository.
 
 Most kernels under test are many small elementwise ops; on a shared 2-core machine torch's
 intra-op threads then spend more time contending than computing (measured 10-30x slower
@@ -15,3 +15,9 @@ def _single_thread_torch():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture(autouse=True)
+def _shipped_mocap_only(monkeypatch):
+    """Tests read the repository's own clips, whatever ``IMUPOSE_MOCAP_DIR`` says outside."""
+    monkeypatch.delenv("IMUPOSE_MOCAP_DIR", raising=False)

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 import torch.multiprocessing as mp
@@ -155,3 +156,75 @@ def test_load_model_rejects_corrupt_and_mismatched(tmp_path):
         load_model(tmp_path / "badcfg.pt")
     with pytest.raises(InputFileError, match="absent.pt"):
         load_model(tmp_path / "absent.pt")
+
+
+def _start(cfg_path, *extra):
+    """``imupose train`` in its own process group, as a terminal or a scheduler runs it."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "imupose", "train", str(cfg_path), *extra],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _wait_for(condition, proc, timeout=240.0):
+    import time
+
+    t0 = time.monotonic()
+    while not condition():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout, "timed out"
+        time.sleep(0.2)
+
+
+def test_sigterm_while_rendering_the_cache_stops_cleanly_and_the_next_run_continues(tmp_path):
+    from imupose.train_data import CachedSource, RenderSource, SyntheticScene
+
+    raw = tiny_config(tmp_path, steps=2, workers=1)  # a worker process, as configured runs
+    raw["data"]["synthetic"].update(step=4)  # 22 frames of 002_03 to render
+    cfg = write_config(tmp_path, raw)
+    proc = _start(cfg)
+    cache = tmp_path / "cache"
+    # Stop once a few frames are in (progress.json is written on the stop; the frames'
+    # images array exists from the start).
+    _wait_for(lambda: any(cache.glob("train-*/images.npy")), proc)
+    os.killpg(proc.pid, signal.SIGTERM)  # the whole group: main process and its worker
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "exited unexpectedly" not in err, err
+    assert "rendering the 22 training frames" in out  # said what the first stage does
+    assert "SIGTERM: stopped after rendering" in err and "continues from there" in err
+    (train_dir,) = cache.glob("train-*")
+    assert not (train_dir / "DONE").exists()
+    done = yaml.safe_load((train_dir / "progress.json").read_text())["frames_done"]
+    assert 0 < done < 22
+    assert not (tmp_path / "run" / "last.pt").exists()  # no step was taken
+
+    r = _run(cfg)  # continues the rendering, then trains
+    assert r.returncode == 0, r.stderr
+    assert (train_dir / "DONE").exists()
+    assert read_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2
+    # Frames rendered before and after the interruption are those of a straight render.
+    scene = SyntheticScene.from_clips(["002_03"], None, "h36m:S1", 4, None, 0)
+    src, cached = RenderSource(scene, (64, 64), 0), CachedSource(train_dir)
+    for i in (0, done - 1, done, 21):
+        np.testing.assert_array_equal(cached[i].images, src[i].images)
+
+
+def test_sigterm_during_training_writes_the_checkpoint_and_resume_continues(tmp_path):
+    raw = tiny_config(tmp_path, steps=100_000, checkpoint_every=100_000, log_every=1)
+    raw["fusion"]["enabled"] = False
+    cfg = write_config(tmp_path, raw)
+    proc = _start(cfg, "--quiet")
+    log = tmp_path / "run" / "log.csv"
+    _wait_for(lambda: log.is_file() and len(log.read_text().splitlines()) >= 3, proc)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    ck = read_checkpoint(tmp_path / "run" / "last.pt")  # intact, and of the last step
+    assert f"SIGTERM: stopped at step {ck['step']} of 100000" in err
+    assert ck["step"] >= 2
+    assert not [f for f in os.listdir(tmp_path / "run") if ".tmp." in f]
+    r = _run(cfg, "--resume", "--set", f"steps={ck['step'] + 1}")
+    assert r.returncode == 0, r.stderr
+    assert read_checkpoint(tmp_path / "run" / "last.pt")["step"] == ck["step"] + 1

@@ -40,7 +40,12 @@ from tqdm import tqdm
 from imupose.models.checkpoint import build_model, save_checkpoint
 from imupose.models.orn import Geometry, pose_loss
 from imupose.train_config import TrainConfig, to_dict
-from imupose.train_data import RenderInterrupted, build_datasets, ignore_stop_signals
+from imupose.train_data import (
+    RenderInterrupted,
+    build_datasets,
+    ignore_stop_signals,
+    stop_signals_deferred,
+)
 from imupose.train_eval import evaluate, format_tables
 
 
@@ -299,7 +304,9 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
     t_start = time.perf_counter()
     while step < cfg.steps and not stop["flag"]:
         sampler.set_position(epoch, batch_in_epoch * cfg.batch_size)
-        for batch in train_loader:
+        with stop_signals_deferred():  # workers start with the signals blocked
+            batches = iter(train_loader)
+        for batch in batches:
             model.train()
             batch = to_device(batch, env.device)
             heatmaps, fused = ddp_model(batch["images"], geometry_of(batch))
@@ -337,8 +344,9 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
 
             if step % cfg.val_every == 0 or step == cfg.steps:
                 if env.master:
-                    tables = evaluate(model, val_loader, data.skeleton, cfg, env.device,
-                                      quiet=quiet)
+                    with stop_signals_deferred():  # its loader's workers: as above
+                        tables = evaluate(model, val_loader, data.skeleton, cfg, env.device,
+                                          quiet=quiet)
                     for method, groups in tables.items():
                         for group, vals in groups.items():
                             val_log.write({"step": step, "method": method, "group": group,

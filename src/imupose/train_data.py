@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import signal
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -202,15 +203,40 @@ class RenderInterrupted(KeyboardInterrupt):
     Exception`` does not swallow it and the command line ends it as an interruption."""
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def ignore_stop_signals(worker_id: int) -> None:
     """DataLoader ``worker_init_fn``: workers ignore SIGINT/SIGTERM.
 
     A terminal's Ctrl-C or a scheduler's SIGTERM reaches the whole process group; a worker
     killed by it makes the main process fail with "DataLoader worker exited unexpectedly".
-    The main process alone decides to stop, then shuts its workers down.
+    The main process alone decides to stop, then shuts its workers down. Workers start with
+    the signals blocked (:func:`stop_signals_deferred`), so one arriving before this runs
+    stays pending and is dropped here.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
+
+
+@contextmanager
+def stop_signals_deferred():
+    """Block SIGINT/SIGTERM in this thread meanwhile; pending ones arrive on exit.
+
+    Wrap the start of DataLoader workers (``iter(loader)``) in it: a forked worker inherits
+    the blocked mask, so a signal to the process group cannot kill it before its
+    ``worker_init_fn`` (:func:`ignore_stop_signals`) runs.
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # Windows: no fork, no process groups
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _write_json(path: Path, obj) -> None:
@@ -268,7 +294,9 @@ def prerender(source, directory: str | os.PathLike, workers: int = 0,
     stopped = False
     bar = tqdm(total=n, initial=start, desc=desc, dynamic_ncols=True, disable=quiet)
     try:
-        for i, fields in loader:  # in order (shuffle=False): frames [0, count) are written
+        with stop_signals_deferred():
+            frames = iter(loader)  # starts the workers
+        for i, fields in frames:  # in order (shuffle=False): frames [0, count) are written
             for k, v in fields.items():
                 arrays[k][i] = v.numpy() if isinstance(v, torch.Tensor) else v
             count = int(i) + 1
