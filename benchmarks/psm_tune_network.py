@@ -46,7 +46,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 UPPER_ARMS = (("lshoulder", "lelbow"), ("rshoulder", "relbow"))
 
 
-def training_bundle(per_clip: int, seed: int, mocap_dir: str | None):
+def training_bundle(per_clip: int, seed: int, mocap_dir: str | None, clips=TRAIN_CLIPS):
     """The training clips rendered as the demo renders its clips, with SN / ORN heatmaps.
 
     Returns:
@@ -58,7 +58,7 @@ def training_bundle(per_clip: int, seed: int, mocap_dir: str | None):
 
     model = load_model(shipped_model_path(), device="cpu")
     step = max(1, 84 // per_clip)  # the demo's spacing of frames within a clip
-    scene = SceneConfig(clips=TRAIN_CLIPS, mocap_dir=mocap_dir, rig="h36m:S9", step=step,
+    scene = SceneConfig(clips=tuple(clips), mocap_dir=mocap_dir, rig="h36m:S9", step=step,
                         max_frames=per_clip, image_size=tuple(model.config.data.image_size),
                         heatmap_size=tuple(model.config.data.heatmap_size),
                         render_images=True, seed=seed)
@@ -81,11 +81,16 @@ def main() -> None:
                         "else data/mocap/cmu)")
     parser.add_argument("--weights", default="5,10,20,40,80")
     parser.add_argument("--paper-weights", default="2,5,10")
+    parser.add_argument("--quick", action="store_true", help="3 training clips x 1 frame, one "
+                        "weight of each kind: a check that it runs (CI), not a measurement")
     args = parser.parse_args()
+    clips = TRAIN_CLIPS[:3] if args.quick else TRAIN_CLIPS
+    if args.quick:
+        args.per_clip, args.weights, args.paper_weights = 1, "40", "5"
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
-    bundle, heatmaps = training_bundle(args.per_clip, args.seed, args.mocap_dir)
-    print(f"train scene: {len(TRAIN_CLIPS)} clips, {bundle.num_frames} frames, rendered "
+    bundle, heatmaps = training_bundle(args.per_clip, args.seed, args.mocap_dir, clips)
+    print(f"train scene: {len(clips)} clips, {bundle.num_frames} frames, rendered "
           f"{bundle.num_views} views, shipped network ({time.perf_counter() - start:.0f} s)")
     sk = bundle.skeleton
     imu = [tuple(sk.joint_names[i] for i in limb) for limb in bundle.imu_limb_indices]

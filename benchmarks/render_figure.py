@@ -36,7 +36,13 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--yaw-deg", type=float, default=30.0)
     parser.add_argument("--out", default=str(REPO / "docs" / "figures" / "render_views.png"))
+    parser.add_argument("--quick", action="store_true",
+                        help="64x64 crops into a temporary folder (CI): the figure is not kept")
     args = parser.parse_args()
+    if args.quick:
+        import tempfile
+
+        args.size, args.out = 64, str(Path(tempfile.mkdtemp()) / "render_views.png")
 
     cameras = make_rig("h36m:S9")
     rig = cameras_to_arrays(cameras)

@@ -31,10 +31,12 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--quick", action="store_true",
-                        help="2 frames, a check that it runs (CI), not a measurement")
+                        help="1 frame at 64x64 and 128x128, 1 thread: a check that it runs "
+                        "(CI), not a measurement")
     args = parser.parse_args()
+    sizes = ((64, 64), (128, 128)) if args.quick else ((128, 128), (256, 256))
     if args.quick:
-        args.frames = 2
+        args.frames, args.threads = 1, 1
     torch.set_num_threads(args.threads)
 
     cameras = make_rig("h36m:S9")
@@ -45,7 +47,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     print(f"torch threads: {args.threads}; {len(joints)} frames of {len(cameras)} views")
     print(f"{'crop':>9} {'dtype':>8} {'frames/s':>9} {'ms/frame':>9}")
-    for size in ((128, 128), (256, 256)):
+    for size in sizes:
         for dtype in (torch.float32, torch.float64):
             config = RenderConfig(dtype=dtype)
             render_views(joints[0], rig["K"], rig["dist"], rig["R"], rig["t"],
@@ -59,7 +61,7 @@ def main() -> None:
             dt = (time.perf_counter() - t0) / len(joints)
             name = str(dtype).replace("torch.", "")
             print(f"{size[0]:>4}x{size[1]:<4} {name:>8} {1 / dt:9.2f} {1000 * dt:9.1f}")
-    many = placed.joints[:1000]
+    many = placed.joints[: 100 if args.quick else 1000]
     t0 = time.perf_counter()
     joint_visibility(many, rig["K"], rig["dist"], rig["R"], rig["t"])
     dt = time.perf_counter() - t0
