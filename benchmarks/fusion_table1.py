@@ -37,14 +37,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1)")
     parser.add_argument("--quick", action="store_true",
-                        help="2 frames per clip, a check that it runs (CI), not a measurement")
+                        help="2 clips x 2 frames, a check that it runs (CI), not a measurement")
     args = parser.parse_args()
     if args.quick:
         args.frames = 2
     torch.set_num_threads(args.threads)
 
     start = time.perf_counter()
-    config = SceneConfig(clips=TEST_CLIPS, mocap_dir=args.mocap_dir, rig=args.rig,
+    clips = TEST_CLIPS[:2] if args.quick else TEST_CLIPS
+    config = SceneConfig(clips=clips, mocap_dir=args.mocap_dir, rig=args.rig,
                          step=args.step, max_frames=args.frames, seed=args.seed)
     data = build_synthetic_dataset(config)
     bundle = replace(data.bundle, limb_lengths_mm=None)  # priors, not the test frames

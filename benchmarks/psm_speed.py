@@ -42,6 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from imupose.data.bundle import load_bundle, save_bundle
+from imupose.data.splits import TEST_CLIPS
 from imupose.geometry.camera import apply_affine, project_points
 from imupose.psm import PSMConfig, estimate_limb_lengths, psm_poses, triangulate_heatmaps
 from imupose.psm.api import _fill_roots
@@ -290,7 +291,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--phase", help=argparse.SUPPRESS)
     parser.add_argument("--scene", help=argparse.SUPPRESS)
-    parser.add_argument("--quick", action="store_true", help="1 frame per clip, 1 dense frame, "
+    parser.add_argument("--quick", action="store_true", help="2 clips x 2 frames, 1 dense frame, "
                         "batch 4: a check that it runs (CI), not a measurement")
     args = parser.parse_args()
     if args.quick:
@@ -300,7 +301,7 @@ def main() -> None:
         return
     from psm_scene import build_scene, heatmap_source
 
-    data = build_scene(frames=1) if args.quick else build_scene()
+    data = build_scene(TEST_CLIPS[:2], frames=2) if args.quick else build_scene()
     b = data.bundle
     tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
     roots = _fill_roots(tri, b.skeleton.root)

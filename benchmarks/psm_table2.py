@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from psm_scene import build_scene, heatmap_source
 
+from imupose.data.splits import TEST_CLIPS
 from imupose.estimate import FUSERS, estimate, load_plugins
 from imupose.psm import PSMConfig, estimate_limb_lengths, estimate_psm, triangulate_heatmaps
 from imupose.tables import joint_group_table
@@ -63,13 +64,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (1: fastest on a shared 2-core machine)")
     parser.add_argument("--quick", action="store_true",
-                        help="2 frames per clip, a check that it runs (CI), not a measurement")
+                        help="2 clips x 2 frames, a check that it runs (CI), not a measurement")
     args = parser.parse_args()
     if args.quick:
         args.frames = 2
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
-    data = build_scene(step=args.step, frames=args.frames, seed=args.seed)
+    clips = TEST_CLIPS[:2] if args.quick else TEST_CLIPS
+    data = build_scene(clips, step=args.step, frames=args.frames, seed=args.seed)
     full = data.bundle
     sk = full.skeleton
     cfg = PSMConfig(orientation_weight=args.weight)

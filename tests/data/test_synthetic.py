@@ -71,7 +71,7 @@ def test_seed_reproducible_and_changes_with_seed(small):
 
 
 def test_config_errors():
-    with pytest.raises(ImuposeError, match="not shipped"):
+    with pytest.raises(ImuposeError, match=r"clip .999_99.: no 999_99\.bvh\[\.xz\|\.gz\] in "):
         build_synthetic_dataset(SceneConfig(clips=("999_99",)), progress=False)
     with pytest.raises(ImuposeError, match="GB"):
         build_synthetic_dataset(SceneConfig(clips=("002_03",), max_memory_gb=0.01),
@@ -104,5 +104,10 @@ def test_synth_command_writes_bundle_imu_and_images(tmp_path, capsys):
 def test_synth_command_user_errors(tmp_path, capsys):
     assert main(["synth", "--clips", "nope", "--out", str(tmp_path)]) == 2
     assert "nope" in capsys.readouterr().err
-    assert main(["synth", "--split", "test", "--out", str(tmp_path)]) == 2
-    assert "--mocap-dir" in capsys.readouterr().err
+    # --split reads the resolved folder (here an empty one): one line naming clip and folder.
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["synth", "--split", "test", "--mocap-dir", str(empty), "--out",
+                 str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "'002_03'" in err and str(empty) in err and "Traceback" not in err
