@@ -9,10 +9,12 @@ format          file                                     reader
 ``totalcapture`` Total Capture ``calibration.cal``       :func:`read_totalcapture_cal`
 ``qualisys``    Qualisys ``.qca.txt`` (XML)              :func:`read_qualisys_qca`
 ``panoptic``    CMU Panoptic ``calibration_*.json``      :func:`read_panoptic_json`
+``calib-toml``  anipose / Pose2Sim / FreeMoCap TOML      :func:`read_calib_toml`
 =============== ======================================== ==========================
 
-Without ``format`` the file name decides (``.qca.txt``/``.qca``, ``.cal``, ``.pkl``) and,
-for ``.json`` and other names, the content (its top-level keys, or XML vs. text header).
+Without ``format`` the file name decides (``.qca.txt``/``.qca``, ``.cal``, ``.pkl``,
+``.toml``) and, for ``.json`` and other names, the content (its top-level keys, XML, TOML
+camera tables or a text header).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from imupose.geometry._calib_io import read_text
 from imupose.geometry.calib_h36m import read_h36m_json, read_h36m_pkl
 from imupose.geometry.calib_panoptic import read_panoptic_json
 from imupose.geometry.calib_qualisys import read_qualisys_qca
+from imupose.geometry.calib_toml import looks_like_calib_toml, read_calib_toml
 from imupose.geometry.calib_totalcapture import read_totalcapture_cal
 from imupose.geometry.camera import Camera
 from imupose.geometry.rig_json import RIG_FORMAT, load_rig, save_rig
@@ -38,6 +41,7 @@ READERS = {
     "totalcapture": read_totalcapture_cal,
     "qualisys": read_qualisys_qca,
     "panoptic": read_panoptic_json,
+    "calib-toml": read_calib_toml,
 }
 
 __all__ = ["READERS", "detect_format", "load_rig", "read_calibration", "save_rig"]
@@ -75,11 +79,16 @@ def detect_format(path: str | PathLike) -> str:
         return "h36m-pkl"
     if name.endswith(".json"):
         return _json_format(path)
-    head = read_text(path).lstrip()
+    if name.endswith(".toml"):
+        return "calib-toml"
+    text = read_text(path)
+    head = text.lstrip()
     if head.startswith("<"):
         return "qualisys"
     if head.startswith("{"):
         return _json_format(path)
+    if head.startswith(("[", "#")) and looks_like_calib_toml(text):
+        return "calib-toml"
     first = head.splitlines()[0].split() if head else []
     if len(first) == 2 and all(p.isdigit() for p in first):
         return "totalcapture"
@@ -94,7 +103,8 @@ def read_calibration(path: str | PathLike, format: str | None = None, **kwargs) 
         path: the calibration file.
         format: one of :data:`READERS` (detected from name/content when ``None``).
         **kwargs: options of that format's reader, e.g. ``subject="S9"`` (Human3.6M),
-            ``camera_types="hd"`` (Panoptic), ``active_only`` (Qualisys).
+            ``camera_types="hd"`` (Panoptic), ``active_only`` (Qualisys), ``units``
+            (calibration TOML: ``"m"``, ``"mm"`` or ``"auto"``).
     Raises:
         InputFileError: the file is missing, unrecognised or malformed.
     """
