@@ -32,7 +32,7 @@ import numpy as np
 from imupose.errors import ImuposeError
 
 # Detection runs on an image at most this long (pixels) and is refined at full size:
-# findChessboardCornersSB costs ~4 s on a 1088x1920 photo and ~0.6 s at half size.
+# findChessboardCornersSB costs ~2-5 s on a 1088x1920 photo and ~0.3 s at half size.
 _DETECT_MAX_SIDE = 1000
 
 
@@ -172,24 +172,25 @@ def detect_board(image: np.ndarray, board: Board, min_corners: int = 6
 
 def _detect_checkerboard(grey: np.ndarray, board: Board) -> np.ndarray | None:
     size = (board.cols, board.rows)
-    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
     scale = min(1.0, _DETECT_MAX_SIDE / max(grey.shape))
     small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale,
                                                  interpolation=cv2.INTER_AREA)
+    if not cv2.checkChessboard(small, size):  # ~10 ms: skips most frames without a board
+        return None
+    # The exhaustive search finds tilted boards the default misses; the sub-pixel accuracy
+    # comes from cornerSubPix on the full-size image (CALIB_CB_ACCURACY would triple the cost).
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
     ok, corners = cv2.findChessboardCornersSB(small, size, flags=flags)
-    if ok and scale < 1.0:
-        # Back to full-size pixel coordinates (centres at integers), then refine there.
-        corners = (corners.reshape(-1, 2) + 0.5) / scale - 0.5
-        spacing = np.min(np.linalg.norm(np.diff(corners.reshape(board.rows, board.cols, 2),
-                                                axis=1), axis=-1))
-        win = int(np.clip(spacing / 4, 2, 15))
-        criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
-        corners = cv2.cornerSubPix(grey, corners.astype(np.float32).reshape(-1, 1, 2),
-                                   (win, win), (-1, -1), criteria)
-    elif not ok and scale < 1.0:
-        ok, corners = cv2.findChessboardCornersSB(grey, size, flags=flags)
     if not ok:
         return None
+    # Back to full-size pixel coordinates (centres at integers), then refine there.
+    corners = (corners.reshape(-1, 2) + 0.5) / scale - 0.5
+    spacing = np.min(np.linalg.norm(np.diff(corners.reshape(board.rows, board.cols, 2),
+                                            axis=1), axis=-1))
+    win = int(np.clip(spacing / 4, 2, 15))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+    corners = cv2.cornerSubPix(grey, corners.astype(np.float32).reshape(-1, 1, 2),
+                               (win, win), (-1, -1), criteria)
     return corners.reshape(-1, 2).astype(np.float64)
 
 
@@ -240,11 +241,16 @@ def render_board_view(board: Board, K: np.ndarray, R_board: np.ndarray, t_board:
                       background: int = 128) -> np.ndarray:
     """Image ``(H, W)`` uint8 of the board seen by a pinhole camera (no distortion).
 
+    A board seen from behind (its z axis, into the printed face, pointing at the camera)
+    shows the blank back of the sheet, as a real, opaque board would.
+
     Args:
         K: ``(3, 3)``. R_board, t_board: board frame -> camera (``x_cam = R x_board + t``).
         image_size: ``(W, H)``.
     """
     image, H_img = board.render(px_per_square)
+    if float(R_board[:, 2] @ t_board) <= 0:  # printed face turned away from the camera
+        image = np.full_like(image, 255)
     H_cam = K @ np.column_stack((R_board[:, 0], R_board[:, 1], t_board))  # board mm -> px
     # Render at twice the size and average 2x2 blocks: anti-aliased edges, as a lens gives.
     up = np.array([[2.0, 0, 0.5], [0, 2.0, 0.5], [0, 0, 1]])  # px -> 2x px (centres)
