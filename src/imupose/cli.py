@@ -29,6 +29,7 @@ _register("evaluate", "imupose.commands.evaluate", "MPJPE / PA-MPJPE / PCKh tabl
 _register("train", "imupose.commands.train", "train the 2D network (SN or ORN end to end)")
 _register("video", "imupose.commands.video", "3D poses from calibrated videos (+ overlay video)")
 _register("export", "imupose.commands.export", "export estimated poses (BVH, TRC, JSON, NPZ)")
+_register("calibrate", "imupose.commands.calibrate", "make or convert camera calibrations")
 _register("export-bundle", "imupose.commands.export_bundle",
           "export a dataset split + 2D model as multi-view bundles")
 
