@@ -1,0 +1,1 @@
+"""Making calibrations: intrinsics from boards, extrinsics from boards or from a person."""
