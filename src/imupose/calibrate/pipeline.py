@@ -154,7 +154,8 @@ def run_board_extrinsics(board: Board, cameras: list[Camera], sources: list[Sour
 
 
 def run_person_extrinsics(cameras: list[Camera], videos: list[str], *, offsets=None,
-                          backend: str = "imupose", height_mm: float | None = None,
+                          backend: str = "mediapipe", backend_options: dict | None = None,
+                          height_mm: float | None = None,
                           limb_lengths_mm: dict | None = None, max_frames: int | None = None,
                           max_lag: int = 10, progress: bool = True, **options):
     """Cameras (intrinsics kept) calibrated from the person in ``videos``, the
@@ -182,13 +183,14 @@ def run_person_extrinsics(cameras: list[Camera], videos: list[str], *, offsets=N
             raise CalibrationError(f"camera {cam.name}: {info.path} is {info.size[0]}x"
                                    f"{info.size[1]}, its intrinsics are for "
                                    f"{cam.image_size[0]}x{cam.image_size[1]}")
-    bk = make_backend(backend)
+    backend_options = backend_options or {}
+    bk = make_backend(backend, **backend_options)
     try:
         views = []
         for v, path in enumerate(videos):
             if v > 0:
                 bk.close()
-                bk = make_backend(backend)  # fresh tracking state per view
+                bk = make_backend(backend, **backend_options)  # fresh tracking per view
             n = infos[v].num_frames if max_frames is None else min(max_frames,
                                                                   infos[v].num_frames)
             views.append(detect_video(path, bk, n, progress))

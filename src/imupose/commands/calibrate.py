@@ -89,8 +89,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="person mode: the person's height (scale prior)")
     p.add_argument("--limb-lengths", default=None, metavar="JSON",
                    help="person mode: JSON {child joint name: limb length mm} (scale prior)")
-    p.add_argument("--backend", default="imupose",
-                   help="person mode: 2D detection backend (imupose, mediapipe)")
+    p.add_argument("--backend", choices=("mediapipe", "imupose"), default="mediapipe",
+                   help="person mode: 2D detection backend (default mediapipe, the optional "
+                        "extra imupose[mediapipe]; imupose needs --checkpoint)")
+    p.add_argument("--checkpoint", default=None, help="person mode: model of --backend imupose")
     p.add_argument("--max-frames", type=int, default=None,
                    help="person mode: use only the first N frames of each video")
     _common(p)
@@ -179,6 +181,7 @@ def _run_extrinsics(args) -> int:
             intrinsics = _renamed(intrinsics, args.names)
         cams, res, info = run_person_extrinsics(
             intrinsics, args.inputs, offsets=args.offsets, backend=args.backend,
+            backend_options={} if args.checkpoint is None else {"checkpoint": args.checkpoint},
             height_mm=args.height_mm, limb_lengths_mm=limbs, max_frames=args.max_frames,
             progress=not args.quiet)
         print(res.summary())
