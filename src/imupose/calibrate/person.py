@@ -229,6 +229,79 @@ def height_prior(skeleton: Skeleton, height_mm: float) -> dict[str, float]:
     return prior
 
 
+# --------------------------------------------------------------------------- sync
+
+
+def offsets_from_essential(joints_2d: list[np.ndarray], scores: list[np.ndarray], K, dist, *,
+                           max_lag: int = 10, reference: int = 0, min_score: float = 0.5,
+                           ransac_px: float = 3.0, min_matches: int = 30,
+                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Time offsets without a calibration: the lag at which each view's keypoints best fit
+    one rigid two-view geometry with the reference view.
+
+    For every lag ``k`` (frame ``i`` of the reference = frame ``i + k`` of view ``v``, the
+    convention of :mod:`imupose.video.sync`), an essential matrix is fitted to the matched
+    keypoints (RANSAC, seeded) and scored by the median Sampson distance of *all* matches
+    (pixels): a wrong lag pairs a joint with where it was a few frames earlier, which no
+    epipolar geometry explains. Needs only the intrinsics.
+
+    Args:
+        joints_2d: per view ``(T_v, J, 2)`` image pixels (NaN = missing); scores per view
+            ``(T_v, J)``. K: ``(V, 3, 3)``; dist ``(V, 5)``.
+    Returns:
+        ``offsets`` ``(V,)`` int (0 for the reference) and ``scores`` ``(V, 2 max_lag + 1)``
+        median Sampson px per lag (NaN: too few matches).
+    """
+    import cv2
+
+    V = len(joints_2d)
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.asarray(dist, dtype=np.float64)
+    norm = []
+    for v in range(V):
+        x = np.asarray(joints_2d[v], dtype=np.float64)
+        c = np.nan_to_num(np.asarray(scores[v], dtype=np.float64), nan=0.0)
+        ok = np.isfinite(x).all(-1) & (c >= min_score)  # (T, J)
+        xy = pixel_to_normalized(np.where(ok[..., None], x, 0.0).reshape(1, -1, 2),
+                                 K[v:v + 1], dist[v:v + 1]).reshape(x.shape)
+        norm.append(np.where(ok[..., None], xy, np.nan))
+    lags = np.arange(-int(max_lag), int(max_lag) + 1)
+    table = np.full((V, len(lags)), np.nan)
+    f = float(np.mean(K[:, [0, 1], [0, 1]]))
+    for v in range(V):
+        if v == reference:
+            continue
+        a, b = norm[reference], norm[v]
+        for n, k in enumerate(lags):
+            i = np.arange(len(a))
+            i = i[(i + k >= 0) & (i + k < len(b))]
+            xa, xb = a[i].reshape(-1, 2), b[i + k].reshape(-1, 2)
+            ok = np.isfinite(xa).all(-1) & np.isfinite(xb).all(-1)
+            if ok.sum() < max(min_matches, 8):
+                continue
+            xa, xb = xa[ok], xb[ok]
+            cv2.setRNGSeed(int(seed))
+            E, _ = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999,
+                                        threshold=ransac_px / f)
+            if E is None or E.shape[0] < 3:
+                continue
+            E = E[:3]
+            ha, hb = np.c_[xa, np.ones(len(xa))], np.c_[xb, np.ones(len(xb))]
+            Ea, Eb = ha @ E.T, hb @ E
+            num = np.sum(hb * Ea, axis=1) ** 2
+            den = Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Eb[:, 0] ** 2 + Eb[:, 1] ** 2
+            table[v, n] = float(np.median(np.sqrt(num / np.maximum(den, 1e-300)))) * f
+    offsets = np.zeros(V, dtype=np.int64)
+    for v in range(V):
+        if v != reference:
+            if not np.isfinite(table[v]).any():
+                raise PersonCalibrationError(
+                    f"view {v}: no lag within +-{max_lag} frames has {min_matches} confident "
+                    "keypoints in common with the reference view", camera=str(v))
+            offsets[v] = lags[np.nanargmin(table[v])]
+    return offsets, table
+
+
 # --------------------------------------------------------------------------- checks
 
 
@@ -536,6 +609,8 @@ def _world_frame(points_3d, R, skeleton, ankle_height_mm, floor_spread_mm):
         raise PersonCalibrationError("no frame with both the hips and the shoulders "
                                      "triangulated: cannot tell up from down")
     body_up = _unit((trunk / np.linalg.norm(trunk, axis=-1, keepdims=True)).mean(0))
+    # A floor direction may differ from the trunk's horizontal by the body's lean, no more.
+    max_tilt = np.sin(np.radians(15.0))
     stance = []
     for name in ("lankle", "rankle"):
         a = points_3d[:, skeleton.index(name)]  # (T, 3)
@@ -544,7 +619,11 @@ def _world_frame(points_3d, R, skeleton, ankle_height_mm, floor_spread_mm):
             speed[1:-1] = np.linalg.norm(a[2:] - a[:-2], axis=-1) / 2
         ok = np.isfinite(speed)
         if ok.sum() >= 3:
-            stance.append(a[ok & (speed <= np.percentile(speed[ok], 40))])
+            # planted feet: the slowest frames among the lower half of the ankle's track
+            h = a @ body_up
+            low = ok & (h <= np.median(h[ok]))
+            if low.sum() >= 3:
+                stance.append(a[low & (speed <= np.percentile(speed[low], 50))])
     stance = np.concatenate(stance) if stance else np.zeros((0, 3))
     up, source = body_up, "trunk"
     if len(stance) >= 3:
@@ -552,7 +631,7 @@ def _world_frame(points_3d, R, skeleton, ankle_height_mm, floor_spread_mm):
         _, s, Vt = np.linalg.svd(c, full_matrices=False)
         spread = s / np.sqrt(len(c))
         floor_dirs = [Vt[i] for i in range(2) if spread[i] >= floor_spread_mm
-                      and abs(Vt[i] @ body_up) < 0.5]
+                      and abs(Vt[i] @ body_up) < max_tilt]
         if len(floor_dirs) == 2:
             up, source = _unit(np.cross(floor_dirs[0], floor_dirs[1])), "ankle plane"
             up = up if up @ body_up > 0 else -up
