@@ -110,9 +110,13 @@ def test_extrinsics_from_the_board(tmp_path, capsys):
     save_rig(intr, [Camera(K, np.zeros(5), np.eye(3), np.zeros(3), (640, 480), c.name)
                     for c in cams])
     out = tmp_path / "calibration.toml"
+    truth = tmp_path / "truth.json"
+    save_rig(truth, cams)
     assert main(["calibrate", "extrinsics", "--board", SPEC, "--intrinsics", str(intr),
-                 *folders[::-1], "-o", str(out), "--world", "camera", "--quiet"]) == 0
-    assert "RMS" in capsys.readouterr().out
+                 *folders[::-1], "-o", str(out), "--world", "camera", "--quiet",
+                 "--reference", str(truth)]) == 0
+    printed = capsys.readouterr().out
+    assert "RMS" in printed and "cam1 (reference cam1): centre" in printed
     got = {c.name: c for c in read_calibration(out)}  # matched by name, order reversed
     rel_err = (got["cam3"].R @ got["cam1"].R.T) @ (cams[2].R @ cams[0].R.T).T
     assert np.degrees(np.arccos(min(1.0, (np.trace(rel_err) - 1) / 2))) < 1.0
@@ -121,6 +125,9 @@ def test_extrinsics_from_the_board(tmp_path, capsys):
     report = json.loads((tmp_path / "calibration_report.json").read_text())
     assert {c["name"] for c in report["cameras"]} == {"cam1", "cam2", "cam3"}
     assert all(c["rms_px"] < 1 for c in report["cameras"])
+    ref = report["reference"]
+    assert abs(ref["scale"] - 1) < 0.01  # the board gives metric scale
+    assert all(c["centre_mm"] < 40 and c["orientation_deg"] < 1 for c in ref["cameras"])
     assert (tmp_path / "calibration_extrinsics.png").stat().st_size > 10000
 
 

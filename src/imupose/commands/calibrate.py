@@ -95,6 +95,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="person mode: model of --backend imupose")
     p.add_argument("--max-frames", type=int, default=None,
                    help="person mode: use only the first N frames of each video")
+    p.add_argument("--reference", default=None, metavar="FILE",
+                   help="a reference calibration of the same cameras (any format): print the "
+                        "camera centre (mm) and orientation (deg) differences after a "
+                        "similarity alignment")
     _common(p)
 
     p = sub.add_parser("convert", help="convert a calibration between formats",
@@ -219,6 +223,8 @@ def _run_extrinsics(args) -> int:
         points = (board.object_points()[None] @ np.transpose(res.board_R[finite], (0, 2, 1))
                   + res.board_t[finite][:, None]).reshape(-1, 3)
         title = f"extrinsics from the board {board.spec}"
+    if args.reference is not None:
+        doc["reference"] = _compare_with_reference(cams, args.reference)
     path = write_calibration(args.output, cams, args.units)
     centres = np.stack([c.center for c in cams])
     fig = folder / f"{stem}_extrinsics.png"
@@ -228,6 +234,27 @@ def _run_extrinsics(args) -> int:
     report = write_report(folder / f"{stem}_report.json", doc)
     print(f"wrote {path}, {report} and {fig}")
     return 0
+
+
+def _compare_with_reference(cams, reference_path) -> dict:
+    import numpy as np
+
+    from imupose.calibrate.compare import compare_rigs
+    from imupose.calibrate.pipeline import match_sources
+    from imupose.calibrate.sources import Source
+    from imupose.geometry.readers import read_calibration
+
+    ref = match_sources(read_calibration(reference_path),
+                        [Source(c.name, "images", []) for c in cams])
+    err = compare_rigs(np.stack([c.R for c in cams]), np.stack([c.t for c in cams]),
+                       np.stack([c.R for c in ref]), np.stack([c.t for c in ref]))
+    print(f"against {reference_path} (similarity alignment, scale {err.scale:.4f}):")
+    for c, r, d, a in zip(cams, ref, err.center_mm, err.angle_deg):
+        print(f"  {c.name} (reference {r.name}): centre {d:.1f} mm, orientation {a:.2f} deg")
+    return {"file": str(reference_path), "scale": err.scale,
+            "cameras": [{"name": c.name, "reference": r.name, "centre_mm": float(d),
+                         "orientation_deg": float(a)}
+                        for c, r, d, a in zip(cams, ref, err.center_mm, err.angle_deg)]}
 
 
 def _renamed(cameras, names):
