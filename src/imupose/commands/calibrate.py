@@ -199,6 +199,9 @@ def _run_extrinsics(args) -> int:
                            for c, r in zip(cams, rms)]}
         points = res.points_3d.reshape(-1, 3)
         title = "extrinsics from the person"
+        fig_options = {"rms_px": res.rms_px, "errors_label": "error of every detection with "
+                       "score >= 0.5 (px; incl. the outliers\nand left/right swaps the "
+                       "calibration dropped); title: RMS of its inliers"}
     else:
         from imupose.calibrate.board import parse_board
         from imupose.calibrate.pipeline import run_board_extrinsics
@@ -223,13 +226,14 @@ def _run_extrinsics(args) -> int:
         points = (board.object_points()[None] @ np.transpose(res.board_R[finite], (0, 2, 1))
                   + res.board_t[finite][:, None]).reshape(-1, 3)
         title = f"extrinsics from the board {board.spec}"
+        fig_options = {}
     if args.reference is not None:
         doc["reference"] = _compare_with_reference(cams, args.reference)
     path = write_calibration(args.output, cams, args.units)
     centres = np.stack([c.center for c in cams])
     fig = folder / f"{stem}_extrinsics.png"
     fig.write_bytes(extrinsics_figure([c.name for c in cams], errors, centres, R, title,
-                                      points))
+                                      points, **fig_options))
     doc["figures"] = [str(fig)]
     report = write_report(folder / f"{stem}_report.json", doc)
     print(f"wrote {path}, {report} and {fig}")

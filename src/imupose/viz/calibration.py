@@ -64,7 +64,8 @@ def intrinsics_figure(result, board, arrow_scale: float | None = None) -> bytes:
 
 def extrinsics_figure(names: list[str], errors_px: list[np.ndarray], centres: np.ndarray,
                       R: np.ndarray, title: str = "extrinsics",
-                      points: np.ndarray | None = None) -> bytes:
+                      points: np.ndarray | None = None, rms_px: np.ndarray | None = None,
+                      errors_label: str = "reprojection error (px)") -> bytes:
     """Left: per-camera reprojection error distributions (box plots, px); right: the rig
     from above (camera centres and viewing directions, x-y plane of the world).
 
@@ -72,15 +73,17 @@ def extrinsics_figure(names: list[str], errors_px: list[np.ndarray], centres: np
         errors_px: per camera ``(n_v,)`` reprojection errors (px).
         centres: ``(V, 3)`` camera centres (mm); R: ``(V, 3, 3)`` world -> camera.
         points: optional ``(P, 3)`` world points seen (board corners, joints).
+        rms_px: ``(V,)`` RMS to print per camera (default: the RMS of ``errors_px``).
+        errors_label: y label of the box plots.
     """
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6))
     data = [np.asarray(e)[np.isfinite(e)] if len(e) else np.zeros(1) for e in errors_px]
     ax.boxplot(data, showfliers=True, flierprops={"markersize": 2})
     ax.set_xticks(np.arange(1, len(names) + 1), names, fontsize=8)
-    ax.set_ylabel("reprojection error (px)")
-    ax.set_title("per camera: " + ", ".join(
-        f"{n} {np.sqrt(np.mean(d ** 2)):.2f}" for n, d in zip(names, data)) + " px RMS",
-        fontsize=8)
+    ax.set_ylabel(errors_label, fontsize=8)
+    rms = [np.sqrt(np.mean(d ** 2)) for d in data] if rms_px is None else list(rms_px)
+    ax.set_title("RMS per camera: " + ", ".join(
+        f"{n} {r:.2f}" for n, r in zip(names, rms)) + " px", fontsize=8)
     if points is not None and len(points):
         p = points[np.isfinite(points).all(-1)]
         bx.plot(p[:, 0], p[:, 1], ".", ms=1, color="#999999")
