@@ -5,15 +5,10 @@ import pytest
 
 from imupose.calibrate.compare import compare_rigs, similarity_transform
 from imupose.calibrate.errors import CalibrationError
-from imupose.calibrate.person import (
-    PersonCalibrationError,
-    extrinsics_from_person,
-    height_prior,
-    limb_lengths,
-    offsets_from_essential,
-    rodrigues,
-    rotation_to_rvec,
-)
+from imupose.calibrate.person import PersonCalibrationError, extrinsics_from_person
+from imupose.calibrate.person_frame import height_prior, limb_lengths
+from imupose.calibrate.person_sync import offsets_from_essential
+from imupose.calibrate.sparse_ba import rodrigues, rotation_to_rvec
 from imupose.data.toy import toy_poses
 from imupose.geometry.camera import cameras_to_arrays, project_points
 from imupose.geometry.rigs import ring_rig

@@ -47,21 +47,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from imupose.calibrate.errors import CalibrationError
+from imupose.calibrate.person_frame import height_prior, limb_lengths, world_frame
+from imupose.calibrate.sparse_ba import (
+    bundle_adjust,
+    observation_errors_px,
+    triangulate_normalized,
+)
 from imupose.errors import ShapeError, check_shape
 from imupose.geometry.camera import pixel_to_normalized, project_points
 from imupose.skeleton import Skeleton
-
-# Limb length as a fraction of body height (Drillis & Contini 1966; Winter's Fig. 4.1),
-# keyed by (parent joint type, child joint type).
-HEIGHT_FRACTIONS: dict[tuple[str, str], float] = {
-    ("hip", "knee"): 0.245,
-    ("knee", "ankle"): 0.246,
-    ("shoulder", "elbow"): 0.186,
-    ("elbow", "wrist"): 0.146,
-}
 
 
 class PersonCalibrationError(CalibrationError):
@@ -145,161 +141,6 @@ class PersonCalibration:
                      f"{self.outliers} observations dropped as outliers, {self.swaps} "
                      "left/right label swaps fixed")
         return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- small helpers
-
-
-def rodrigues(rvecs: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` rotation vectors -> ``(N, 3, 3)`` matrices (angle = norm, axis = direction)."""
-    rvecs = np.asarray(rvecs, dtype=np.float64)
-    theta = np.linalg.norm(rvecs, axis=-1)[:, None, None]  # (N, 1, 1)
-    k = rvecs / np.maximum(theta[:, :, 0], 1e-300)
-    Kx = np.zeros((len(rvecs), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    Kx = Kx - Kx.transpose(0, 2, 1)
-    # Small angles: sin(x)/x and (1-cos x)/x^2 series keep the map smooth for the
-    # finite-difference Jacobian near the identity.
-    small = theta < 1e-8
-    s = np.where(small, theta, np.sin(theta))
-    c = np.where(small, theta**2 / 2, 1 - np.cos(theta))
-    return np.eye(3) + s * Kx + c * (Kx @ Kx)
-
-
-def rotation_to_rvec(R: np.ndarray) -> np.ndarray:
-    """``(N, 3, 3)`` rotations -> ``(N, 3)`` rotation vectors (OpenCV's Rodrigues)."""
-    import cv2
-
-    return np.stack([cv2.Rodrigues(np.asarray(r, dtype=np.float64))[0][:, 0] for r in R])
-
-
-def triangulate_normalized(xy: np.ndarray, w: np.ndarray, R: np.ndarray,
-                           t: np.ndarray) -> np.ndarray:
-    """Weighted DLT of normalised observations.
-
-    Args:
-        xy: ``(V, P, 2)`` undistorted normalised coordinates. w: ``(V, P)`` weights
-            (0 = not seen). R: ``(V, 3, 3)``, t: ``(V, 3)`` (any units).
-    Returns:
-        ``(P, 3)``; NaN where fewer than two views have weight, or where the point falls
-        behind a camera that sees it.
-    """
-    V, P = w.shape
-    Pm = np.concatenate((R, t[:, :, None]), axis=2)  # (V, 3, 4)
-    x = np.nan_to_num(xy)
-    rows = np.stack((x[..., 0:1] * Pm[:, None, 2] - Pm[:, None, 0],
-                     x[..., 1:2] * Pm[:, None, 2] - Pm[:, None, 1]), axis=2)  # (V, P, 2, 4)
-    rows = rows * w[:, :, None, None]
-    A = rows.transpose(1, 0, 2, 3).reshape(P, 2 * V, 4)
-    X = np.full((P, 3), np.nan)
-    ok = (w > 0).sum(0) >= 2
-    if ok.any():
-        _, _, Vt = np.linalg.svd(A[ok])
-        h = Vt[:, -1]  # (P_ok, 4)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            X[ok] = h[:, :3] / h[:, 3:4]
-    depth = np.einsum("vij,pj->vpi", R, np.nan_to_num(X))[..., 2] + t[:, None, 2]  # (V, P)
-    behind = ((depth <= 0) & (w > 0)).any(0)
-    X[behind] = np.nan
-    return X
-
-
-def limb_lengths(points_3d: np.ndarray, skeleton: Skeleton) -> np.ndarray:
-    """``(J,)`` median over frames of the length of the limb ending at each joint (root NaN)."""
-    out = np.full(skeleton.num_joints, np.nan)
-    for p, c in skeleton.limbs:
-        d = np.linalg.norm(points_3d[:, c] - points_3d[:, p], axis=-1)
-        d = d[np.isfinite(d)]
-        if d.size:
-            out[c] = float(np.median(d))
-    return out
-
-
-def height_prior(skeleton: Skeleton, height_mm: float) -> dict[str, float]:
-    """``{child joint name: mm}`` for the skeleton's limbs in :data:`HEIGHT_FRACTIONS`."""
-    prior = {}
-    for p, c in skeleton.limbs:
-        key = (skeleton.joint_type(p), skeleton.joint_type(c))
-        if key in HEIGHT_FRACTIONS:
-            prior[skeleton.joint_names[c]] = HEIGHT_FRACTIONS[key] * float(height_mm)
-    if not prior:
-        raise PersonCalibrationError(
-            f"height_mm: skeleton {skeleton.name!r} has none of the limbs a height prior "
-            "covers (hip-knee, knee-ankle, shoulder-elbow, elbow-wrist); give limb_lengths_mm")
-    return prior
-
-
-# --------------------------------------------------------------------------- sync
-
-
-def offsets_from_essential(joints_2d: list[np.ndarray], scores: list[np.ndarray], K, dist, *,
-                           max_lag: int = 10, reference: int = 0, min_score: float = 0.5,
-                           ransac_px: float = 3.0, min_matches: int = 30,
-                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Time offsets without a calibration: the lag at which each view's keypoints best fit
-    one rigid two-view geometry with the reference view.
-
-    For every lag ``k`` (frame ``i`` of the reference = frame ``i + k`` of view ``v``, the
-    convention of :mod:`imupose.video.sync`), an essential matrix is fitted to the matched
-    keypoints (RANSAC, seeded) and scored by the median Sampson distance of *all* matches
-    (pixels): a wrong lag pairs a joint with where it was a few frames earlier, which no
-    epipolar geometry explains. Needs only the intrinsics.
-
-    Args:
-        joints_2d: per view ``(T_v, J, 2)`` image pixels (NaN = missing); scores per view
-            ``(T_v, J)``. K: ``(V, 3, 3)``; dist ``(V, 5)``.
-    Returns:
-        ``offsets`` ``(V,)`` int (0 for the reference) and ``scores`` ``(V, 2 max_lag + 1)``
-        median Sampson px per lag (NaN: too few matches).
-    """
-    import cv2
-
-    V = len(joints_2d)
-    K = np.asarray(K, dtype=np.float64)
-    dist = np.asarray(dist, dtype=np.float64)
-    norm = []
-    for v in range(V):
-        x = np.asarray(joints_2d[v], dtype=np.float64)
-        c = np.nan_to_num(np.asarray(scores[v], dtype=np.float64), nan=0.0)
-        ok = np.isfinite(x).all(-1) & (c >= min_score)  # (T, J)
-        xy = pixel_to_normalized(np.where(ok[..., None], x, 0.0).reshape(1, -1, 2),
-                                 K[v:v + 1], dist[v:v + 1]).reshape(x.shape)
-        norm.append(np.where(ok[..., None], xy, np.nan))
-    lags = np.arange(-int(max_lag), int(max_lag) + 1)
-    table = np.full((V, len(lags)), np.nan)
-    f = float(np.mean(K[:, [0, 1], [0, 1]]))
-    for v in range(V):
-        if v == reference:
-            continue
-        a, b = norm[reference], norm[v]
-        for n, k in enumerate(lags):
-            i = np.arange(len(a))
-            i = i[(i + k >= 0) & (i + k < len(b))]
-            xa, xb = a[i].reshape(-1, 2), b[i + k].reshape(-1, 2)
-            ok = np.isfinite(xa).all(-1) & np.isfinite(xb).all(-1)
-            if ok.sum() < max(min_matches, 8):
-                continue
-            xa, xb = xa[ok], xb[ok]
-            cv2.setRNGSeed(int(seed))
-            E, _ = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999,
-                                        threshold=ransac_px / f)
-            if E is None or E.shape[0] < 3:
-                continue
-            E = E[:3]
-            ha, hb = np.c_[xa, np.ones(len(xa))], np.c_[xb, np.ones(len(xb))]
-            Ea, Eb = ha @ E.T, hb @ E
-            num = np.sum(hb * Ea, axis=1) ** 2
-            den = Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Eb[:, 0] ** 2 + Eb[:, 1] ** 2
-            table[v, n] = float(np.median(np.sqrt(num / np.maximum(den, 1e-300)))) * f
-    offsets = np.zeros(V, dtype=np.int64)
-    for v in range(V):
-        if v != reference:
-            if not np.isfinite(table[v]).any():
-                raise PersonCalibrationError(
-                    f"view {v}: no lag within +-{max_lag} frames has {min_matches} confident "
-                    "keypoints in common with the reference view", camera=str(v))
-            offsets[v] = lags[np.nanargmin(table[v])]
-    return offsets, table
 
 
 # --------------------------------------------------------------------------- checks
@@ -507,154 +348,6 @@ def _initial_poses(xy, w, pairs, names, min_matches):
     return R, t, parent, edge_inliers
 
 
-# --------------------------------------------------------------------------- bundle adjustment
-
-
-def _sparsity(obs_v, obs_p, V, n_points, fixed):
-    from scipy.sparse import lil_matrix
-
-    cam_col = np.full(V, -1)
-    free = [v for v in range(V) if v != fixed]
-    cam_col[free] = 6 * np.arange(len(free))
-    n_cam = 6 * len(free)
-    N = len(obs_v)
-    A = lil_matrix((2 * N, n_cam + 3 * n_points), dtype=np.int8)
-    rows = np.arange(N)
-    for k in range(2):
-        for i in range(3):
-            A[2 * rows + k, n_cam + 3 * obs_p + i] = 1
-        has = cam_col[obs_v] >= 0
-        for i in range(6):
-            A[2 * rows[has] + k, cam_col[obs_v[has]] + i] = 1
-    return A.tocsr(), cam_col, n_cam
-
-
-def _bundle_adjust(R, t, X, obs_v, obs_p, obs_xy, obs_w, f, fixed, loss, loss_scale_px,
-                   max_nfev, progress, desc, ftol=1e-6):
-    """Refine cameras ``R, t`` ``(V, ...)`` and points ``X`` ``(n_points, 3)`` (step 4)."""
-    from scipy.optimize import least_squares
-
-    V = len(R)
-    A, cam_col, n_cam = _sparsity(obs_v, obs_p, V, len(X), fixed)
-    rvec = rotation_to_rvec(R)
-    free = [v for v in range(V) if v != fixed]
-    x0 = np.concatenate((np.concatenate((rvec[free], t[free]), 1).ravel(), X.ravel()))
-    sqrt_w = np.sqrt(obs_w)[:, None] * f[obs_v]  # (N, 2): pixels per normalised unit
-
-    def unpack(x):
-        rv, tt = rvec.copy(), t.copy()
-        cams = x[:n_cam].reshape(-1, 6)
-        rv[free], tt[free] = cams[:, :3], cams[:, 3:]
-        return rodrigues(rv), tt, x[n_cam:].reshape(-1, 3)
-
-    def residuals(x):
-        Rs, ts, Xs = unpack(x)
-        Xc = np.einsum("nij,nj->ni", Rs[obs_v], Xs[obs_p]) + ts[obs_v]
-        proj = Xc[:, :2] / Xc[:, 2:3]
-        return ((proj - obs_xy) * sqrt_w).ravel()
-
-    bar = tqdm(desc=desc, unit="iter", disable=not progress, leave=False)
-
-    def callback(intermediate_result):
-        bar.update(1)
-        bar.set_postfix(cost=f"{intermediate_result.fun @ intermediate_result.fun / 2:.4g}")
-
-    try:
-        res = least_squares(residuals, x0, jac_sparsity=A, method="trf", loss=loss,
-                            f_scale=loss_scale_px, x_scale="jac", tr_solver="lsmr",
-                            ftol=ftol, max_nfev=max_nfev, callback=callback)
-    finally:
-        bar.close()
-    return (*unpack(res.x), res.nfev)
-
-
-def _observation_errors_px(R, t, X, obs_v, obs_p, obs_xy, f):
-    """``(N,)`` undistorted reprojection error, pixels (normalised error x focal length)."""
-    Xc = np.einsum("nij,nj->ni", R[obs_v], X[obs_p]) + t[obs_v]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.linalg.norm((Xc[:, :2] / Xc[:, 2:3] - obs_xy) * f[obs_v], axis=-1)
-    return np.where(Xc[:, 2] > 0, err, np.inf)
-
-
-# --------------------------------------------------------------------------- world frame
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
-
-
-def _mean_of(points_3d, skeleton, names) -> np.ndarray | None:
-    """``(T, 3)`` mean over the named joints that exist and are triangulated (NaN if none)."""
-    idx = [skeleton.index(n) for n in names if n in skeleton.joint_names]
-    if not idx:
-        return None
-    p = points_3d[:, idx]  # (T, n, 3)
-    ok = np.isfinite(p).all(-1, keepdims=True)
-    n = ok.sum(1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0, np.where(ok, p, 0.0).sum(1) / n, np.nan)
-
-
-def _world_frame(points_3d, R, skeleton, ankle_height_mm, floor_spread_mm):
-    """``(A (3, 3), o (3,), up_source)``: new coordinates ``A (x - o)`` (module doc, step 6)."""
-    root = _mean_of(points_3d, skeleton, ("root", "lhip", "rhip"))
-    top = _mean_of(points_3d, skeleton, ("neck", "lshoulder", "rshoulder", "head"))
-    if root is None or top is None:
-        raise PersonCalibrationError(
-            f"skeleton {skeleton.name!r}: needs a hip or root joint and a neck, shoulder or "
-            "head joint to tell up from down")
-    trunk = top - root
-    trunk = trunk[np.isfinite(trunk).all(-1)]
-    if not len(trunk):
-        raise PersonCalibrationError("no frame with both the hips and the shoulders "
-                                     "triangulated: cannot tell up from down")
-    body_up = _unit((trunk / np.linalg.norm(trunk, axis=-1, keepdims=True)).mean(0))
-    # A floor direction may differ from the trunk's horizontal by the body's lean, no more.
-    max_tilt = np.sin(np.radians(15.0))
-    stance = []
-    for name in ("lankle", "rankle"):
-        a = points_3d[:, skeleton.index(name)]  # (T, 3)
-        speed = np.full(len(a), np.nan)
-        if len(a) >= 3:
-            speed[1:-1] = np.linalg.norm(a[2:] - a[:-2], axis=-1) / 2
-        ok = np.isfinite(speed)
-        if ok.sum() >= 3:
-            # planted feet: the slowest frames among the lower half of the ankle's track
-            h = a @ body_up
-            low = ok & (h <= np.median(h[ok]))
-            if low.sum() >= 3:
-                stance.append(a[low & (speed <= np.percentile(speed[low], 50))])
-    stance = np.concatenate(stance) if stance else np.zeros((0, 3))
-    up, source = body_up, "trunk"
-    if len(stance) >= 3:
-        c = stance - stance.mean(0)
-        _, s, Vt = np.linalg.svd(c, full_matrices=False)
-        spread = s / np.sqrt(len(c))
-        floor_dirs = [Vt[i] for i in range(2) if spread[i] >= floor_spread_mm
-                      and abs(Vt[i] @ body_up) < max_tilt]
-        if len(floor_dirs) == 2:
-            up, source = _unit(np.cross(floor_dirs[0], floor_dirs[1])), "ankle plane"
-            up = up if up @ body_up > 0 else -up
-        elif len(floor_dirs) == 1:
-            d = floor_dirs[0]
-            up, source = _unit(body_up - (body_up @ d) * d), "trunk + 1 floor direction"
-    heights = (stance if len(stance) else points_3d[:, [skeleton.index("lankle"),
-                                                        skeleton.index("rankle")]].reshape(-1, 3))
-    heights = heights[np.isfinite(heights).all(-1)] @ up
-    if not heights.size:
-        raise PersonCalibrationError("no ankle was triangulated: cannot place the floor")
-    floor = float(np.median(heights)) - ankle_height_mm
-    centre = np.nanmean(root, axis=0)
-    origin = centre - (centre @ up - floor) * up
-    view = R[0][2]  # first camera's optical axis in the world
-    fwd = view - (view @ up) * up
-    if np.linalg.norm(fwd) < 1e-6:  # camera looking straight down: use its x axis
-        fwd = R[0][0] - (R[0][0] @ up) * up
-    y = _unit(fwd)
-    x = np.cross(y, up)
-    return np.stack((x, y, up)), origin, source
-
-
 # --------------------------------------------------------------------------- main entry
 
 
@@ -750,7 +443,7 @@ def extrinsics_from_person(
         local = np.full(P, -1)
         local[pts] = np.arange(pts.size)
         obs_v, obs_p = np.nonzero(use)
-        R, t, Xl, _ = _bundle_adjust(R, t, X[pts], obs_v, local[obs_p], xy[obs_v, obs_p],
+        R, t, Xl, _ = bundle_adjust(R, t, X[pts], obs_v, local[obs_p], xy[obs_v, obs_p],
                                      w[obs_v, obs_p], f, fixed, loss, loss_scale_px, max_nfev,
                                      progress, f"bundle adjustment {r + 1}/{rounds}")
         rounds_run += 1
@@ -763,7 +456,7 @@ def extrinsics_from_person(
                 keep = seen.copy()
                 X = triangulate_normalized(xy, w, R, t)
                 continue
-        err = _observation_errors_px(R, t, Xl, obs_v, local[obs_p], xy[obs_v, obs_p], f)
+        err = observation_errors_px(R, t, Xl, obs_v, local[obs_p], xy[obs_v, obs_p], f)
         limit = max(min_outlier_px, outlier_factor * float(np.median(err[np.isfinite(err)])))
         bad = ~(err <= limit)
         if r == rounds - 1 or not bad.any():
@@ -790,7 +483,7 @@ def extrinsics_from_person(
     points, t = points * s, t * s
 
     # 6. world frame: new = A (old - o); cameras R' = R A^T, t' = R o + t
-    A, o, up_source = _world_frame(points, R, skeleton, ankle_height_mm, floor_spread_mm)
+    A, o, up_source = world_frame(points, R, skeleton, ankle_height_mm, floor_spread_mm)
     t = np.einsum("vij,j->vi", R, o) + t
     R = R @ A.T
     points = (points - o) @ A.T
