@@ -79,6 +79,11 @@ def extrinsics_figure(names: list[str], errors_px: list[np.ndarray], centres: np
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6))
     data = [np.asarray(e)[np.isfinite(e)] if len(e) else np.zeros(1) for e in errors_px]
     ax.boxplot(data, showfliers=True, flierprops={"markersize": 2})
+    top = max(float(np.percentile(d, 98)) for d in data) * 1.3
+    if top < max(float(d.max()) for d in data):  # a few gross outliers: keep the boxes visible
+        ax.set_ylim(0, top)
+        ax.text(0.99, 0.98, f"y clipped at {top:.3g} px", transform=ax.transAxes, ha="right",
+                va="top", fontsize=7, color="#777777")
     ax.set_xticks(np.arange(1, len(names) + 1), names, fontsize=8)
     ax.set_ylabel(errors_label, fontsize=8)
     rms = [np.sqrt(np.mean(d ** 2)) for d in data] if rms_px is None else list(rms_px)
