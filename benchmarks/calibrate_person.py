@@ -155,16 +155,18 @@ def run_real(args) -> None:
           "(the subject's height is not given with the data; the similarity alignment "
           "takes the scale out and its factor is printed)\n")
     rows, reproj = [], []
+    # Sync from the 16 limb and trunk joints: the 33 landmarks add face and hand points that
+    # MediaPipe also places, unreliably, when they are hidden, which blurs the fit per lag.
+    _, tracks, scores = keypoint_set(landmarks, "totalcapture16")
+    found, table = offsets_from_essential(tracks, scores, ref["K"], ref["dist"], max_lag=10)
+    lags = np.arange(-10, 11)
+    print("offsets from the essential-matrix fit (median Sampson px; lags -10..10):")
+    for v in range(1, len(names)):
+        print(f"  {names[v]} {found[v]:+d} ({table[v, lags == found[v]][0]:.2f} px; at the known "
+              f"{KNOWN_OFFSETS[v]:+d}: {table[v, lags == KNOWN_OFFSETS[v]][0]:.2f} px)   "
+              + " ".join(f"{x:.1f}" for x in table[v]))
     for kp in ("totalcapture16", "mediapipe33"):
         skeleton, tracks, scores = keypoint_set(landmarks, kp)
-        found, table = offsets_from_essential(tracks, scores, ref["K"], ref["dist"],
-                                              max_lag=10)
-        lags = np.arange(-10, 11)
-        print(f"offsets from the essential-matrix fit, {kp}: "
-              + ", ".join(f"{names[v]} {found[v]:+d} ({table[v, lags == found[v]][0]:.2f} "
-                          f"px; at the known {KNOWN_OFFSETS[v]:+d}: "
-                          f"{table[v, lags == KNOWN_OFFSETS[v]][0]:.2f} px)"
-                          for v in range(1, len(names))))
         for label, offsets in (("known", KNOWN_OFFSETS), ("essential", tuple(found))):
             pts, sc = synchronised(tracks, scores, offsets)
             t0 = time.perf_counter()

@@ -2,7 +2,7 @@ r"""Camera extrinsics from a person moving through the volume (no board, no clic
 
 Every camera sees the same body joints at the same instants, so each (instant, joint) is one
 3D point seen by several cameras -- a point cloud of body joints plays the part of a board.
-With the intrinsics known (``K``, ``dist``; fixed by default):
+With the intrinsics known (``K``, ``dist``; kept fixed, not refined):
 
 1. **Observations.** Keypoints with a score ``>= min_score`` inside their image are undistorted
    to normalised coordinates (:func:`~imupose.geometry.camera.pixel_to_normalized`).
@@ -18,24 +18,32 @@ With the intrinsics known (``K``, ``dist``; fixed by default):
    fixed as the gauge) and every 3D point, ``scipy.optimize.least_squares`` (``trf`` with a
    sparse Jacobian pattern, robust loss ``soft_l1`` of scale ``loss_scale_px``). Residuals
    are ``sqrt(score)`` times the undistorted reprojection error in pixels (normalised error
-   times the focal length). After each round, observations whose error exceeds
-   ``max(min_outlier_px, outlier_factor * median)`` are dropped, and the adjustment runs
-   again (at most ``rounds`` rounds, fewer when nothing is dropped).
+   times the focal length). After the first round the detector's left/right label swaps
+   are fixed against the rig found so far (:func:`imupose.video.flips.find_swaps`, per
+   camera, instant and limb group; ``fix_swaps``); after each later round, observations
+   whose error exceeds ``max(min_outlier_px, outlier_factor * median)`` are dropped and
+   the adjustment runs again (at most ``rounds`` rounds, fewer when nothing is dropped).
+   The implementation is :mod:`imupose.calibrate.sparse_ba`.
 5. **Scale.** The reconstruction is only known up to scale: the person gives it. With
    ``limb_lengths_mm`` (``{child joint name: mm}``, the skeleton's limb ``parent -> child``),
    the scale is the median over those limbs of prior / measured (measured = median over the
    sequence). With ``height_mm``, the prior lengths are the classic fractions of body height
    (Drillis & Contini 1966, as tabulated in Winter, *Biomechanics and Motor Control of Human
    Movement*): thigh 0.245, shank 0.246, upper arm 0.186, forearm 0.146. Keypoint detectors
-   do not place joints where anatomists do, so expect a few per cent of scale error from
-   ``height_mm``; measured limb lengths are better.
-6. **World frame** (the repository's: Z up, floor at z = 0, mm). Up is the mean trunk
-   direction (root -> neck) made orthogonal to the floor directions that the ankles span:
-   ankle positions at their slowest (stance) frames lie on a plane ``ankle_height_mm`` above
-   the floor; each principal direction of them with a spread (std) of at least
-   ``floor_spread_mm`` is a floor direction (two such: up is the plane's normal). The floor
+   do not place joints where anatomists do (with the Qualisys calibration, MediaPipe's
+   thighs and shanks on the Pose2Sim demo are 367-394 mm, the fractions' values for a
+   1.53-1.61 m person), so ``height_mm`` fixes the scale only to ~10 %; limb lengths
+   measured with the same detector do better.
+6. **World frame** (the repository's: Z up, floor at z = 0, mm;
+   :mod:`imupose.calibrate.person_frame`). Up is the mean trunk direction (hips -> shoulders)
+   made orthogonal to the floor directions that the ankles span: ankle positions of planted
+   feet (the slower half of the frames in the lower half of each ankle's track) lie on a
+   plane ``ankle_height_mm`` above the floor; each principal direction of them with a spread
+   (std) of at least ``floor_spread_mm`` and within 15 deg of the trunk's horizontal is a
+   floor direction (two such: up is the plane's normal). A person who stands still or leans
+   leaves up as the trunk's mean direction, a few degrees off vertical. The floor
    is ``ankle_height_mm`` below the stance ankles' median height; the origin is the mean
-   root position dropped onto the floor; +Y is the first camera's viewing direction
+   hip centre dropped onto the floor; +Y is the first camera's viewing direction
    along the floor, X = Y x Z.
 
 The camera model is the repository's (docs/video.md, DESIGN.md): ``x_cam = R x_world + t``,
