@@ -230,3 +230,8 @@ def test_person_mode_wiring(tmp_path, monkeypatch, capsys):
     assert report["kind"] == "extrinsics-person" and len(report["cameras"]) == 4
     assert all(c["rms_px"] < 0.5 for c in report["cameras"])
     assert (tmp_path / "person_extrinsics.png").exists()
+    # without --offsets: found from the keypoints (the shift of video 2 included)
+    assert main(["calibrate", "extrinsics", "--person", "--intrinsics", str(intr), *videos,
+                 "--limb-lengths", str(limbs), "-o", str(tmp_path / "p2.toml"),
+                 "--quiet"]) == 0
+    assert "offsets [0, 2, 0, 0] (estimated from the keypoints" in capsys.readouterr().out

@@ -162,13 +162,15 @@ def run_person_extrinsics(cameras: list[Camera], videos: list[str], *, offsets=N
     :class:`~imupose.calibrate.person.PersonCalibration` and an info dict (offsets used).
 
     ``offsets`` (frame ``f`` of video 0 is frame ``f + offsets[v]`` of video ``v``): when
-    ``None``, estimated from the 2D joint speeds (:mod:`imupose.video.sync`, lags up to
-    ``max_lag``)."""
+    ``None``, the lag (up to ``max_lag``) at which each video's keypoints best fit one
+    epipolar geometry with video 0
+    (:func:`~imupose.calibrate.person_sync.offsets_from_essential`; intrinsics only)."""
     from imupose.calibrate.person import extrinsics_from_person
+    from imupose.calibrate.person_sync import offsets_from_essential
     from imupose.detect.base import make_backend
     from imupose.video.io import probe_video
     from imupose.video.pipeline import detect_video
-    from imupose.video.sync import aligned_frames, estimate_offsets
+    from imupose.video.sync import aligned_frames
 
     srcs = [Source(Path(v).name.split(".")[0], "video", [Path(v)]) for v in videos]
     if len(srcs) < 2:
@@ -198,17 +200,19 @@ def run_person_extrinsics(cameras: list[Camera], videos: list[str], *, offsets=N
         bk.close()
     skeleton = bk.skeleton
     sync_note = "given"
-    if off is None:  # no calibration yet: the speed method needs none
-        off = estimate_offsets([d.joints_2d for d in views], [d.confidence for d in views],
-                               method="speed", max_lag=max_lag).offsets
-        sync_note = "estimated from joint speeds"
+    K = np.stack([c.K for c in cams])
+    dist = np.stack([c.dist for c in cams])
+    if off is None:  # no extrinsics yet: the lag whose keypoints fit one epipolar geometry
+        off, _ = offsets_from_essential([d.joints_2d for d in views],
+                                        [d.confidence for d in views], K, dist,
+                                        max_lag=max_lag)
+        off = np.asarray(off, dtype=np.int64)
+        sync_note = "estimated from the keypoints (essential-matrix fit)"
     frames = aligned_frames(off - off[0], [len(d.joints_2d) for d in views])  # (N, V)
     if len(frames) == 0:
         raise CalibrationError("no instant has a frame in every video with these offsets")
     pts = np.stack([d.joints_2d[frames[:, v]] for v, d in enumerate(views)])  # (V, N, J, 2)
     sc = np.stack([d.confidence[frames[:, v]] for v, d in enumerate(views)])  # (V, N, J)
-    K = np.stack([c.K for c in cams])
-    dist = np.stack([c.dist for c in cams])
     sizes = np.array([c.image_size for c in cams])
     res = extrinsics_from_person(pts, sc, K, dist, sizes, skeleton=skeleton,
                                  height_mm=height_mm, limb_lengths_mm=limb_lengths_mm,

@@ -79,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="any calibration imupose reads (its K and distortion are used)")
     p.add_argument("--offsets", type=_ints, default=None, metavar="O1,O2,...",
                    help="frame f of the first input is frame f + O_v of input v (first 0); "
-                        "person mode estimates them from joint speeds when not given")
+                        "person mode finds them from the keypoints when not given")
     p.add_argument("--step", type=int, default=None,
                    help="board mode: examine every STEP-th instant (default: at most 200)")
     p.add_argument("--world", choices=("board", "camera"), default="board",
