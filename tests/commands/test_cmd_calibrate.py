@@ -156,6 +156,23 @@ def test_errors_are_one_line(tmp_path, monkeypatch, capsys, args, message):
     assert message in err and "\n" not in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("text, message", [
+    ("{not json", "line 1 column 2: expected valid JSON"),
+    ("[1, 2]", "top level: expected an object"),
+    ('{"knee": -3}', "'knee': expected a positive limb length"),
+])
+def test_bad_limb_lengths_file(tmp_path, capsys, text, message):
+    limbs = tmp_path / "limbs.json"
+    limbs.write_text(text)
+    intr = tmp_path / "i.json"
+    save_rig(intr, [Camera(K, np.zeros(5), np.eye(3), np.zeros(3), (640, 480), f"c{v}")
+                    for v in range(2)])
+    assert main(["calibrate", "extrinsics", "--person", "--intrinsics", str(intr), "a.mp4",
+                 "b.mp4", "--limb-lengths", str(limbs), "-o", str(tmp_path / "x.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "limbs.json" in err and message in err
+
+
 def test_board_never_found_names_the_camera(tmp_path, capsys):
     folder = tmp_path / "cam07"
     folder.mkdir()

@@ -160,7 +160,6 @@ def _run_intrinsics(args) -> int:
 
 
 def _run_extrinsics(args) -> int:
-    import json
 
     import numpy as np
 
@@ -177,10 +176,7 @@ def _run_extrinsics(args) -> int:
         if (args.height_mm is None) == (args.limb_lengths is None):
             raise ImuposeError("--person needs exactly one scale prior: --height-mm or "
                                "--limb-lengths")
-        limbs = None
-        if args.limb_lengths is not None:
-            with open(args.limb_lengths, encoding="utf-8") as f:
-                limbs = json.load(f)
+        limbs = None if args.limb_lengths is None else _read_limb_lengths(args.limb_lengths)
         if args.names is not None:
             intrinsics = _renamed(intrinsics, args.names)
         cams, res, info = run_person_extrinsics(
@@ -238,6 +234,29 @@ def _run_extrinsics(args) -> int:
     report = write_report(folder / f"{stem}_report.json", doc)
     print(f"wrote {path}, {report} and {fig}")
     return 0
+
+
+def _read_limb_lengths(path) -> dict[str, float]:
+    """``{child joint name: limb length mm}`` from a JSON file, or one InputFileError."""
+    import json
+    import math
+
+    from imupose.errors import InputFileError
+    from imupose.geometry._calib_io import read_text
+
+    try:
+        doc = json.loads(read_text(path))
+    except json.JSONDecodeError as e:
+        raise InputFileError(path, f"line {e.lineno} column {e.colno}", "valid JSON",
+                             e.msg) from None
+    if not isinstance(doc, dict) or not doc:
+        raise InputFileError(path, "top level", "an object {child joint name: length mm}",
+                             type(doc).__name__)
+    for k, v in doc.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                math.isfinite(v) and v > 0):
+            raise InputFileError(path, repr(k), "a positive limb length in mm", repr(v))
+    return {str(k): float(v) for k, v in doc.items()}
 
 
 def _compare_with_reference(cams, reference_path) -> dict:
