@@ -148,9 +148,14 @@ def test_convert_round_trip(tmp_path, capsys):
     (["convert", str(QCA), "x.yaml"], "x.yaml: expected an output ending in .toml"),
     (["intrinsics", "--board", "checkerboard:4x7", "x", "-o", "y.toml"],
      "--board 'checkerboard:4x7': expected"),
+    (["intrinsics", "--board", SPEC, "nothing_here/", "-o", "y.toml"],
+     "nothing_here: file: expected an existing image, folder or video"),
+    (["intrinsics", "--board", SPEC, "fake.mp4", "-o", "y.toml"],
+     "fake.mp4: contents: expected a video OpenCV can decode"),
 ])
 def test_errors_are_one_line(tmp_path, monkeypatch, capsys, args, message):
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "fake.mp4").write_text("not a video")
     assert main(["calibrate", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err and "Traceback" not in err

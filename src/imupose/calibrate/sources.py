@@ -48,9 +48,13 @@ class Source:
         if self.kind == "images":
             return len(self.paths)
         cap = cv2.VideoCapture(str(self.path))
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        cap.release()
-        return n
+        try:
+            if not cap.isOpened():
+                raise InputFileError(self.path, "contents", "a video OpenCV can decode",
+                                     "unreadable")
+            return int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)  # the header's count
+        finally:
+            cap.release()
 
     def image_size(self) -> tuple[int, int]:
         """``(W, H)`` of the first frame."""
