@@ -207,7 +207,7 @@ def run_person_extrinsics(cameras: list[Camera], videos: list[str], *, offsets=N
                                         [d.confidence for d in views], K, dist,
                                         max_lag=max_lag)
         off = np.asarray(off, dtype=np.int64)
-        sync_note = "estimated from the keypoints (essential-matrix fit)"
+        sync_note = "estimated from the keypoints: essential-matrix fit"
     frames = aligned_frames(off - off[0], [len(d.joints_2d) for d in views])  # (N, V)
     if len(frames) == 0:
         raise CalibrationError("no instant has a frame in every video with these offsets")
