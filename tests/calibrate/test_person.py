@@ -173,3 +173,18 @@ def test_similarity_alignment_and_rodrigues():
     np.testing.assert_allclose(rotation_to_rvec(rodrigues(r)), np.where(
         np.linalg.norm(r, axis=1, keepdims=True) <= np.pi, r, rotation_to_rvec(rodrigues(r))),
         atol=1e-9)
+
+
+def test_left_right_swaps_of_the_detector_are_fixed():
+    rig, X, uv, sizes = _scene(T=30)
+    swapped = uv.copy()
+    frames = np.arange(0, 30, 3)  # cam1 labels the legs the wrong way round in 10 frames
+    for side in ("hip", "knee", "ankle"):
+        a, b = SK.index("l" + side), SK.index("r" + side)
+        swapped[1, frames, a], swapped[1, frames, b] = uv[1, frames, b], uv[1, frames, a]
+    res = _calibrate(rig, X, swapped, sizes)
+    assert res.swaps == len(frames)  # one (camera, instant, legs) group each
+    err = compare_rigs(res.R, res.t, rig["R"], rig["t"])
+    assert err.center_mm.max() < 0.5 and res.outliers == 0
+    no_fix = _calibrate(rig, X, swapped, sizes, fix_swaps=False)
+    assert no_fix.swaps == 0 and no_fix.outliers > 0
