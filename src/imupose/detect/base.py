@@ -15,7 +15,7 @@ backend may keep state between calls (tracking the person from the previous fram
 :meth:`Backend.reset` forgets it, and the video pipeline uses one backend per view.
 
 Backends are created by name through :func:`make_backend` (``"mediapipe"``,
-``"imupose"``); a backend whose optional dependency is missing raises
+``"mediapipe-heatmaps"``, ``"imupose"``); a backend whose optional dependency is missing raises
 :class:`BackendUnavailable` naming the extra to install.
 """
 
@@ -34,6 +34,7 @@ from imupose.skeleton import Skeleton
 # name -> "module:Class"; imported lazily so a missing optional extra breaks only its entry.
 BACKENDS: dict[str, str] = {
     "mediapipe": "imupose.detect.mediapipe_backend:MediaPipeBackend",
+    "mediapipe-heatmaps": "imupose.detect.heatmap_backend:MediaPipeHeatmapBackend",
     "imupose": "imupose.detect.imupose_backend:ImuposeBackend",
 }
 
