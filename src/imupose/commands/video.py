@@ -1,8 +1,10 @@
 """``imupose video CALIB VIDEO... [--imu FILE] -o OUT``: 3D poses from calibrated videos.
 
 Reads the calibration (any format imupose reads), decodes the videos, runs a 2D backend
-per view (``--backend mediapipe``: MediaPipe Pose, the optional extra
-``imupose[mediapipe]``; ``--backend imupose --checkpoint PATH``: imupose's own network),
+per view (``--backend mediapipe``: MediaPipe Pose keypoints as Gaussians, the optional
+extra ``imupose[mediapipe]``; ``--backend mediapipe-heatmaps``: BlazePose's own heatmaps,
+the extra ``imupose[heatmaps]``; ``--backend imupose --checkpoint PATH``: imupose's own
+network), fuses the heatmaps with IMU directions with ``--fuse`` (ORN),
 estimates the time offsets between the videos, estimates 3D per instant (``--method``)
 and writes ``OUT/poses.npz``, ``OUT/poses.json``, ``OUT/summary.txt`` and
 ``OUT/overlay.mp4``. See docs/video.md.
@@ -41,8 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True, help="output directory")
     parser.add_argument("--imu", help="IMU limb directions per frame (.npz/.json, see "
                         "docs/video.md); enables --method orpsm")
-    parser.add_argument("--backend", choices=("mediapipe", "imupose"), default="mediapipe",
-                        help="2D detector (default: mediapipe, the optional extra)")
+    parser.add_argument("--backend", choices=("mediapipe", "mediapipe-heatmaps", "imupose"),
+                        default="mediapipe", help="2D detector (default: mediapipe, the "
+                        "optional extra; mediapipe-heatmaps: BlazePose's real heatmaps)")
+    parser.add_argument("--fuse", action="store_true", help="fuse the heatmaps with the "
+                        "IMU directions of --imu (ORN) before the 3D method; writes "
+                        "OUT/fusion_frame.png")
     parser.add_argument("--checkpoint", help="model file of --backend imupose")
     parser.add_argument("--method", choices=("triangulate", "psm", "orpsm"),
                         default="triangulate", help="3D method (default: triangulate)")
@@ -77,8 +83,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.method == "orpsm" and not args.imu:
         raise ImuposeError("--method orpsm needs IMU limb directions: pass --imu FILE")
+    if args.fuse and not args.imu:
+        raise ImuposeError("--fuse needs IMU limb directions: pass --imu FILE")
     if args.backend == "mediapipe":
         backend_options = {"heatmap_size": args.heatmap_size}
+    elif args.backend == "mediapipe-heatmaps":
+        backend_options = {}
     else:
         backend_options = {"checkpoint": args.checkpoint, "device": args.device}
     config = VideoConfig(
@@ -87,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         offsets=args.offsets, max_offset=args.max_offset, min_confidence=args.min_confidence,
         fix_swaps=not args.keep_swaps, overlay=not args.no_overlay,
         overlay_height=args.overlay_height,
-        save_bundle=args.save_bundle, progress=not args.no_progress,
+        save_bundle=args.save_bundle, fuse=args.fuse, progress=not args.no_progress,
     )
     result = run_video(args.calibration, args.videos, config, imu_file=args.imu)
     paths = write_outputs(result, args.output)

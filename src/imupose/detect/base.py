@@ -75,9 +75,12 @@ class Backend(ABC):
         name: registry name.
         skeleton: the joints of the heatmap channels.
         heatmap_size: ``(w, h)`` of the returned heatmaps.
+        domain_warning: set when the backend knows it is out of its domain on real video
+            (e.g. a network trained only on synthetic renders); the video pipeline prints it.
     """
 
     name: str = ""
+    domain_warning: str | None = None
     skeleton: Skeleton
     heatmap_size: tuple[int, int]
 

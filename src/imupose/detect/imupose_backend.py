@@ -8,6 +8,11 @@ integers). Without a previous box (first frame, or the person was lost) the whol
 is the crop, and the network runs a second time in the box that first pass found, so
 every frame is seen at the training scale. ``initial_box`` seeds the first frame.
 
+A network trained only on synthetic renders (its checkpoint's ``trained_on``, see
+:func:`imupose.models.checkpoint.training_domain`) is out of its domain on real video:
+``domain_warning`` says so, and the video pipeline prints it (on the Pose2Sim demo such a
+model gave a 208 px median reprojection error and 0.9-1.0 m shanks).
+
 The heatmaps are the network's ``(J, H/4, W/4)`` output clamped at 0 (a bundle's
 heatmaps are non-negative), with ``heatmap_from_image = scale_affine(crop affine,
 image_size, heatmap_size)``.
@@ -67,6 +72,15 @@ class ImuposeBackend(Backend):
         self.margin, self.min_confidence = float(margin), float(min_confidence)
         self._initial = None if initial_box is None else np.asarray(initial_box, np.float64)
         self._box = self._initial
+        self.trained_on = getattr(model, "trained_on", {"source": "unknown",
+                                                        "domain": "unknown"})
+        self.domain_warning = None
+        if self.trained_on["domain"] == "synthetic":
+            self.domain_warning = (
+                f"the imupose network was trained only on synthetic renders (data.source "
+                f"{self.trained_on['source']!r}); on real video it is out of its domain and "
+                "its 2D joints are unreliable: use --backend mediapipe-heatmaps or "
+                "mediapipe, or a model trained on real images")
 
     def _run(self, image: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
         import cv2

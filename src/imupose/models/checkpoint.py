@@ -6,6 +6,8 @@ A checkpoint is a ``torch.save``'d dict::
     config: the TrainConfig as a plain dict (model, data, fusion sections rebuild the net)
     skeleton: preset name;  limb_lengths: (L,) prior IMU limb lengths, mm
     model: state dict (float32, or float16 in a shipped file: cast back on load)
+    trained_on: {"source": data.source, "domain": "synthetic" | "real"} -- what the 2D
+        network has seen (older files lack it: :func:`training_domain` reads the config)
     optional (training only): optimizer, scheduler, step, epoch, batch_in_epoch, rng
 
 Writes go to ``PATH.tmp.<pid>`` then ``os.replace`` onto ``PATH`` (atomic on POSIX), so a
@@ -27,6 +29,20 @@ from imupose.train_config import TrainConfig, from_dict, to_dict
 
 FORMAT = "imupose-pose-net"
 VERSION = 1
+# data.source -> the image domain the network was trained on
+SOURCE_DOMAINS = {"synthetic": "synthetic", "rendered": "synthetic", "totalcapture": "real",
+                  "h36m": "real"}
+
+
+def training_domain(obj: dict) -> dict:
+    """``{"source", "domain"}`` of a checkpoint dict: its ``trained_on`` entry, else
+    derived from ``config.data.source`` (``"unknown"`` when neither says)."""
+    rec = obj.get("trained_on")
+    if isinstance(rec, dict) and rec.get("domain") in ("synthetic", "real"):
+        return {"source": str(rec.get("source", "unknown")), "domain": rec["domain"]}
+    data = obj.get("config", {}).get("data", {}) if isinstance(obj.get("config"), dict) else {}
+    source = data.get("source", "synthetic") if isinstance(data, dict) else "unknown"
+    return {"source": str(source), "domain": SOURCE_DOMAINS.get(source, "unknown")}
 
 
 def build_fusion(cfg: TrainConfig, skeleton: Skeleton, mode: str | None = None):
@@ -76,7 +92,9 @@ def save_checkpoint(path, model: SN, cfg: TrainConfig, skeleton: Skeleton,
         state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
     obj = {"format": FORMAT, "version": VERSION, "config": to_dict(cfg),
            "skeleton": skeleton.name, "limb_lengths": np.asarray(limb_lengths).tolist(),
-           "model": state}
+           "model": state,
+           "trained_on": {"source": cfg.data.source,
+                          "domain": SOURCE_DOMAINS.get(cfg.data.source, "unknown")}}
     for key, value in training_state.items():
         obj[key] = value.state_dict() if hasattr(value, "state_dict") else value
     _atomic_save(obj, path)
@@ -113,7 +131,8 @@ def load_model(path, device: str | torch.device = "cpu", fusion: bool | None = N
         fusion: force ORN (True) or SN (False) around the same 2D weights; None: as trained.
     Returns:
         the model (SN or ORN, with ``.skeleton``), carrying ``.config`` (TrainConfig) and
-        ``.limb_lengths`` ``(L,)`` mm (the training prior for fusion).
+        ``.limb_lengths`` ``(L,)`` mm (the training prior for fusion) and ``.trained_on``
+        (:func:`training_domain`).
     Raises:
         InputFileError: unreadable file, wrong format, invalid config, or weights that do
             not fit the network the config describes (missing/unexpected keys, shapes).
@@ -143,4 +162,5 @@ def load_model(path, device: str | torch.device = "cpu", fusion: bool | None = N
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
     model.config = cfg
     model.limb_lengths = np.asarray(obj["limb_lengths"], dtype=np.float64)
+    model.trained_on = training_domain(obj)
     return model.to(device).eval()

@@ -9,19 +9,22 @@ Steps (:func:`run_video`):
 3. Estimate the integer time offsets between the videos from the decoded 2D joints
    (:mod:`imupose.video.sync`), or take them from the caller, and keep the instants that
    every video has; relabel the detector's left/right swaps (:mod:`imupose.video.flips`).
-4. Build a bundle (DESIGN.md format; IMU limb directions from ``--imu``) and estimate 3D
-   per instant with :func:`imupose.estimate.estimate` (``triangulate``, ``psm``,
-   ``orpsm``).
+4. Build a bundle (DESIGN.md format; IMU limb directions from ``--imu``), fuse its
+   heatmaps with the IMU directions first when ``fuse`` (ORN, :mod:`imupose.fusion`), and
+   estimate 3D per instant with :func:`imupose.estimate.estimate` (``triangulate``,
+   ``psm``, ``orpsm``). Implausible results are flagged (:mod:`imupose.video.plausibility`).
 5. Write ``poses.npz`` / ``poses.json`` (poses, skeleton, offsets, frames, 2D detections,
    reprojection errors, limb lengths), ``summary.txt`` and ``overlay.mp4``
    (:mod:`imupose.video.overlay`); ``bundle.npz`` on request (re-estimate it with
-   ``imupose estimate``).
+   ``imupose estimate``); with ``fuse``, ``fusion_frame.png`` (Fig. 4 on a real frame,
+   :mod:`imupose.video.fusion_frame`).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +42,7 @@ from imupose.video.flips import GROUPS, apply_swaps, find_swaps
 from imupose.video.imu_file import read_imu_file
 from imupose.video.io import VideoInfo, check_videos, match_videos, probe_video, read_frames
 from imupose.video.overlay import write_overlay
+from imupose.video.plausibility import plausibility_flags
 from imupose.video.stats import (
     format_table,
     limb_lengths,
@@ -66,6 +70,9 @@ class VideoConfig:
         fix_swaps: relabel left/right swaps of the detector (:mod:`imupose.video.flips`).
         overlay, overlay_height, overlay_columns: the overlay video.
         save_bundle: also write ``bundle.npz``.
+        fuse, fuse_options: ORN fusion of the heatmaps with the IMU directions (needs an
+            IMU file) before the 3D method; options of the ``"orn"`` fuser.
+        max_median_px: a view's median reprojection error above this is flagged.
         progress: tqdm bars.
     """
 
@@ -84,6 +91,9 @@ class VideoConfig:
     overlay_height: int = 720
     overlay_columns: int | None = None
     save_bundle: bool = False
+    fuse: bool = False
+    fuse_options: dict = field(default_factory=dict)
+    max_median_px: float = 25.0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -123,6 +133,8 @@ class VideoResult:
     method: str
     config: VideoConfig
     swaps: np.ndarray | None = None  # (N, V, G) left/right relabelling (video.flips)
+    fused_heatmaps: np.ndarray | None = None  # (N, V, J, h, w) with config.fuse
+    notes: list[str] = field(default_factory=list)  # warnings and plausibility flags
 
     @property
     def skeleton(self):
@@ -187,6 +199,9 @@ def run_video(
         def backend_factory():
             return make_backend(config.backend, **config.backend_options)
     backend = backend_factory()  # first, so a missing optional extra fails at once
+    notes = [backend.domain_warning] if getattr(backend, "domain_warning", None) else []
+    if notes and config.progress:
+        warnings.warn(notes[0], stacklevel=2)
     try:
         infos = [probe_video(v) for v in videos]
         check_videos(cameras, infos, config.max_offset, config.size_tolerance_px)
@@ -199,7 +214,7 @@ def run_video(
     finally:
         backend.close()
     return estimate_from_detections(cameras, videos, infos, views, backend.skeleton, config,
-                                    imu_file, out_dir)
+                                    imu_file, out_dir, notes)
 
 
 def estimate_from_detections(
@@ -211,11 +226,15 @@ def estimate_from_detections(
     config: VideoConfig,
     imu_file: str | os.PathLike | None = None,
     out_dir: str | os.PathLike | None = None,
+    notes: list[str] | None = None,
 ) -> VideoResult:
     """Steps 3-5 of the module doc on the 2D detections of every view (one per video,
     ``cameras[v]`` its camera) -- e.g. to try several methods on one detection pass."""
     V = len(videos)
     sync = None
+    notes = list(notes or [])
+    if config.fuse and imu_file is None:
+        raise ImuposeError("--fuse needs IMU limb directions: pass --imu FILE")
     if config.offsets is not None:
         offsets = np.asarray(config.offsets, dtype=np.int64)
         if offsets.shape != (V,) or offsets[config.reference] != 0:
@@ -228,6 +247,7 @@ def estimate_from_detections(
                                 cameras, config.max_offset, config.sync, config.reference,
                                 config.min_confidence)
         offsets = sync.offsets
+        notes += sync.warnings([c.name for c in cameras])
     frames = aligned_frames(offsets - offsets[config.reference],
                             [len(d.heatmaps) for d in views])  # (N, V)
     heatmaps = np.stack([d.heatmaps[frames[:, v]] for v, d in enumerate(views)], 1)
@@ -247,13 +267,17 @@ def estimate_from_detections(
     bundle = Bundle.from_cameras(skeleton, heatmaps, cameras, affines,
                                  frame_ids=frames[:, config.reference].astype(np.int64),
                                  **optional)
-    est = estimate(bundle, config.method, progress=config.progress, **config.method_options)
+    est = estimate(bundle, config.method, fuse=config.fuse, fuse_options=config.fuse_options,
+                   progress=config.progress, **config.method_options)
     poses = est["poses_3d"]
     reproj = reprojection_errors(poses, est["joints_2d"], est["confidence_2d"], bundle.K,
                                  bundle.dist, bundle.R, bundle.t, config.min_confidence)
     result = VideoResult(cameras, videos, infos, sync, offsets, frames, bundle, poses,
-                         est["joints_2d"], est["confidence_2d"], reproj, config.method, config,
-                         swaps)
+                         est["joints_2d"], est["confidence_2d"], reproj,
+                         config.method + ("+fuse" if config.fuse else ""), config, swaps,
+                         est.get("fused_heatmaps"))
+    result.notes = notes + plausibility_flags(result.reprojection_table(), result.limb_table(),
+                                              config.max_median_px)
     if out_dir is not None:
         write_outputs(result, out_dir)
     return result
@@ -270,9 +294,15 @@ def summary_text(result: VideoResult) -> str:
     lines.append(f"time offsets against {names[ref]} ({how}; frame i of {names[ref]} = frame "
                  "i + offset of the view):")
     frac = result.sync.fractional_offsets if result.sync is not None else result.offsets
-    lines += [f"  {n}: {int(o):+d}" + (f"   (sub-frame estimate {f:+.2f})" if result.sync
-                                       is not None and i != ref else "")
-              for i, (n, o, f) in enumerate(zip(names, result.offsets, frac))]
+    ci = (result.sync.interval if result.sync is not None and result.sync.interval is not None
+          else np.full((len(names), 2), np.nan))
+    for i, (n, o, f) in enumerate(zip(names, result.offsets, frac)):
+        line = f"  {n}: {int(o):+d}"
+        if result.sync is not None and i != ref:
+            line += f"   (sub-frame estimate {f:+.2f}"
+            line += (f", 95 % interval {ci[i, 0]:+.2f}..{ci[i, 1]:+.2f})"
+                     if np.isfinite(ci[i]).all() else ")")
+        lines.append(line)
     if result.swaps is not None:
         counts = result.swaps.sum(0)  # (V, G)
         lines.append("left/right swaps fixed (instants per view, " + "/".join(GROUPS) + "): "
@@ -284,6 +314,9 @@ def summary_text(result: VideoResult) -> str:
               "", "limb lengths over the sequence (mm):",
               format_table(result.limb_table(), ["limb", "median_mm", "std_mm", "p10_mm",
                                                  "p90_mm", "spread_mm"])]
+    if result.notes:
+        lines += ["", "WARNINGS (results the evidence may not support):"]
+        lines += [f"  - {n}" for n in result.notes]
     return "\n".join(lines)
 
 
@@ -317,6 +350,8 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
         arrays["sync_lags"], arrays["sync_scores"] = result.sync.lags, result.sync.scores
         arrays["sync_method"] = np.array(result.sync.method)
         arrays["sync_fractional_offsets"] = result.sync.fractional_offsets
+        if result.sync.interval is not None:
+            arrays["sync_interval"] = result.sync.interval
     paths["poses.npz"] = str(out / "poses.npz")
     write_npz(paths["poses.npz"], arrays)
     doc = {
@@ -328,6 +363,7 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
         "reprojection": [{k: _json_safe(v) for k, v in r.items()}
                          for r in result.reprojection_table()],
         "limb_lengths": [{k: _json_safe(v) for k, v in r.items()} for r in result.limb_table()],
+        "warnings": list(result.notes),
         "frames": [
             {"frames": [int(f) for f in result.frames[n]],
              "joints_3d": [[round(float(c), 2) for c in p] if np.isfinite(p).all() else None
@@ -341,6 +377,10 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
     paths["summary.txt"] = str(out / "summary.txt")
     with open(paths["summary.txt"], "w", encoding="utf-8") as f:
         f.write(summary_text(result) + "\n")
+    if result.fused_heatmaps is not None:
+        from imupose.video.fusion_frame import write_fusion_frame
+
+        paths["fusion_frame.png"] = write_fusion_frame(result, out / "fusion_frame.png")
     if result.config.save_bundle:
         paths["bundle.npz"] = str(out / "bundle.npz")
         save_bundle(paths["bundle.npz"], result.bundle)

@@ -1,4 +1,4 @@
-r"""Integer time offsets between unsynchronised videos, from their 2D joint tracks.
+r"""Time offsets between unsynchronised videos (to a fraction of a frame), from 2D tracks.
 
 Convention: ``offsets[v] = k`` means frame ``i`` of the reference view and frame
 ``i + k`` of view ``v`` show the same instant (``offsets[reference] = 0``). Each view is
@@ -17,7 +17,25 @@ compared with the reference over the lags ``-max_lag .. max_lag``:
   mean over joints of the Pearson correlation of ``s_ref(i, j)`` and ``s_v(i + k, j)``,
   weighted by the number of valid pairs; the largest wins.
 
-A lag needs at least ``min_overlap`` frames in common.
+A lag needs at least ``min_overlap`` frames in common. All integer lags are scored on the
+*same* reference frames (those that have a partner at every lag), so that the scores of
+two lags compare the same instants.
+
+**Sub-frame offset** (``"epipolar"``; :func:`subframe_offset`): around the best integer
+lag ``k``, the view's joint tracks are interpolated linearly in time (in undistorted
+normalised coordinates) at lags ``tau`` in ``[k - 1, k + 1]`` (steps of 0.02 frame, refined
+by a parabola through the three lowest). The cost is the sum over *all* confident joints
+of all reference frames that have partners over the whole window of the truncated squared
+epipolar distance ``min(d, cap)^2`` (``cap`` = 3 x the median distance at ``k``, at least
+2 px: a misdetection counts as ``cap^2`` at every lag and so cannot move the minimum).
+Its argmin is the estimate (a minimum at the window's edge moves the window there, up to
+three times); the integer offset used to pair frames is its rounding. A 95 %
+interval comes from a moving-block bootstrap over reference frames (blocks of 10 frames,
+200 resamples: neighbouring frames are not independent). ``SyncResult.warnings`` flags
+views whose interval straddles a half frame, i.e. where two integer offsets are near a
+tie. Cutting ``c`` frames from the start of a view's video moves its estimate by ``c``
+(up to the few frames that the cut removes from the evidence;
+``tests/video/test_video_sync.py`` and ``benchmarks/heatmap_backend.py`` check it).
 """
 
 from __future__ import annotations
@@ -42,6 +60,10 @@ class SyncResult:
         scores: ``(V, len(lags))`` score per view and lag (NaN = not enough overlap; the
             reference row is NaN). Lower is better for ``"epipolar"``, higher for
             ``"speed"``.
+        fractional: ``(V,)`` sub-frame offsets (module doc; ``"speed"``: the vertex of the
+            parabola through the scores at the best lag and its neighbours).
+        interval: ``(V, 2)`` 95 % bootstrap interval of ``fractional`` (NaN for
+            ``"speed"`` and for the reference).
     """
 
     offsets: np.ndarray
@@ -49,23 +71,49 @@ class SyncResult:
     scores: np.ndarray
     method: str
     reference: int
+    fractional: np.ndarray | None = None
+    interval: np.ndarray | None = None
 
     @property
     def fractional_offsets(self) -> np.ndarray:
-        """``(V,)`` sub-frame offsets: the vertex of the parabola through the scores at the
-        best lag and its two neighbours (the integer offset where a neighbour is missing).
-        Informative only -- the pipeline pairs whole frames."""
-        out = self.offsets.astype(np.float64)
-        for v in range(len(out)):
-            if v == self.reference:
+        """``(V,)`` sub-frame offsets (the pipeline pairs whole frames: ``offsets``)."""
+        if self.fractional is not None:
+            return self.fractional
+        return parabola_offsets(self.offsets, self.lags, self.scores, self.reference)
+
+    def warnings(self, names: list[str] | None = None, margin: float = 0.0) -> list[str]:
+        """One line per view whose 95 % interval (grown by ``margin`` frames) contains a
+        half-integer offset: two integer offsets are near a tie there."""
+        if self.interval is None:
+            return []
+        out = []
+        for v, (lo, hi) in enumerate(self.interval):
+            if v == self.reference or not np.isfinite([lo, hi]).all():
                 continue
-            i = int(np.flatnonzero(self.lags == self.offsets[v])[0])
-            if 0 < i < len(self.lags) - 1:
-                a, b, c = self.scores[v, i - 1:i + 2]
-                curv = a - 2 * b + c
-                if np.isfinite([a, b, c]).all() and curv != 0:
-                    out[v] += float(np.clip(0.5 * (a - c) / curv, -0.5, 0.5))
+            if np.floor(lo - margin + 0.5) != np.floor(hi + margin + 0.5):
+                name = names[v] if names else f"view {v}"
+                k0, k1 = int(np.floor(lo - margin + 0.5)), int(np.floor(hi + margin + 0.5))
+                out.append(f"{name}: sub-frame offset {self.fractional[v]:+.2f} (95 % "
+                           f"interval {lo:+.2f}..{hi:+.2f}) is near a tie between integer "
+                           f"offsets {k0:+d} and {k1:+d}; frames are paired at "
+                           f"{int(self.offsets[v]):+d}")
         return out
+
+
+def parabola_offsets(offsets, lags, scores, reference) -> np.ndarray:
+    """``(V,)``: the vertex of the parabola through the scores at the best lag and its two
+    neighbours (the integer offset where a neighbour is missing)."""
+    out = np.asarray(offsets).astype(np.float64)
+    for v in range(len(out)):
+        if v == reference:
+            continue
+        i = int(np.flatnonzero(lags == offsets[v])[0])
+        if 0 < i < len(lags) - 1:
+            a, b, c = scores[v, i - 1:i + 2]
+            curv = a - 2 * b + c
+            if np.isfinite([a, b, c]).all() and curv != 0:
+                out[v] += float(np.clip(0.5 * (a - c) / curv, -0.5, 0.5))
+    return out
 
 
 def _check_tracks(joints_2d, confidence):
@@ -96,6 +144,28 @@ def essential_matrix(cam_a: Camera, cam_b: Camera) -> np.ndarray:
     return tx @ R_ab
 
 
+def _normalized_epipolar(na: np.ndarray, nb: np.ndarray, E: np.ndarray,
+                         f: float) -> np.ndarray:
+    """Symmetric epipolar distance (px, ``f`` = mean focal length) of undistorted
+    normalised points ``na``/``nb`` ``(..., 2)``."""
+    ha = np.concatenate((na, np.ones_like(na[..., :1])), axis=-1)  # (..., 3)
+    hb = np.concatenate((nb, np.ones_like(nb[..., :1])), axis=-1)
+    la = ha @ E.T  # epipolar lines in b
+    lb = hb @ E  # epipolar lines in a
+    r = np.abs((hb * la).sum(-1))
+    return 0.5 * f * (r / np.linalg.norm(la[..., :2], axis=-1)
+                      + r / np.linalg.norm(lb[..., :2], axis=-1))
+
+
+def _mean_focal(cam_a: Camera, cam_b: Camera) -> float:
+    return 0.25 * float(cam_a.K[0, 0] + cam_a.K[1, 1] + cam_b.K[0, 0] + cam_b.K[1, 1])
+
+
+def _normalized_track(x: np.ndarray, cam: Camera) -> np.ndarray:
+    """``(T, J, 2)`` pixels -> undistorted normalised coordinates (NaN stays NaN)."""
+    return pixel_to_normalized(x.reshape(-1, 2), cam.K, cam.dist).reshape(x.shape)
+
+
 def epipolar_distance(x_a: np.ndarray, x_b: np.ndarray, cam_a: Camera,
                       cam_b: Camera) -> np.ndarray:
     """Symmetric epipolar distance (pixels) of image points ``x_a``/``x_b`` ``(..., 2)``
@@ -103,22 +173,26 @@ def epipolar_distance(x_a: np.ndarray, x_b: np.ndarray, cam_a: Camera,
     shape = x_a.shape[:-1]
     na = pixel_to_normalized(x_a.reshape(-1, 2), cam_a.K, cam_a.dist)  # (P, 2)
     nb = pixel_to_normalized(x_b.reshape(-1, 2), cam_b.K, cam_b.dist)
-    ha = np.concatenate((na, np.ones_like(na[:, :1])), axis=1)  # (P, 3)
-    hb = np.concatenate((nb, np.ones_like(nb[:, :1])), axis=1)
-    E = essential_matrix(cam_a, cam_b)
-    la = ha @ E.T  # (P, 3) epipolar lines in b
-    lb = hb @ E  # (P, 3) epipolar lines in a
-    r = np.abs((hb * la).sum(-1))
-    d = 0.5 * (r / np.linalg.norm(la[:, :2], axis=-1) + r / np.linalg.norm(lb[:, :2], axis=-1))
-    f = 0.25 * (cam_a.K[0, 0] + cam_a.K[1, 1] + cam_b.K[0, 0] + cam_b.K[1, 1])
-    return (d * f).reshape(shape)
+    d = _normalized_epipolar(na, nb, essential_matrix(cam_a, cam_b), _mean_focal(cam_a, cam_b))
+    return d.reshape(shape)
+
+
+def _common_frames(T_ref: int, T_v: int, lo_lag: int, hi_lag: int) -> np.ndarray:
+    """Reference frames ``i`` with a view frame ``i + k`` for every ``k`` in
+    ``[lo_lag, hi_lag]``."""
+    return np.arange(max(0, -lo_lag), max(max(0, -lo_lag), min(T_ref, T_v - hi_lag)))
 
 
 def _epipolar_scores(x_ref, c_ref, x_v, c_v, cam_ref, cam_v, lags, min_conf, min_overlap):
     scores = np.full(len(lags), np.nan)
-    for n, k in enumerate(lags):
-        a, b = _lag_pairs(len(x_ref), len(x_v), int(k))
-        if a.stop - a.start < min_overlap:
+    i = _common_frames(len(x_ref), len(x_v), int(lags[0]), int(lags[-1]))
+    if len(i) < min_overlap:  # short videos: each lag on its own overlap
+        pairs = [_lag_pairs(len(x_ref), len(x_v), int(k)) for k in lags]
+        pairs = [(np.arange(a.start, a.stop), np.arange(b.start, b.stop)) for a, b in pairs]
+    else:
+        pairs = [(i, i + int(k)) for k in lags]
+    for n, (a, b) in enumerate(pairs):
+        if len(a) < min_overlap:
             continue
         ok = (c_ref[a] >= min_conf) & (c_v[b] >= min_conf)  # (n, J)
         if ok.sum() < min_overlap:
@@ -126,6 +200,58 @@ def _epipolar_scores(x_ref, c_ref, x_v, c_v, cam_ref, cam_v, lags, min_conf, min
         d = epipolar_distance(x_ref[a][ok], x_v[b][ok], cam_ref, cam_v)
         scores[n] = np.nanmedian(d)
     return scores
+
+
+def subframe_offset(x_ref, c_ref, x_v, c_v, cam_ref: Camera, cam_v: Camera, k: int,
+                    min_conf: float = 0.5, step: float = 0.02, num_boot: int = 200,
+                    block: int = 10, seed: int = 0) -> tuple[float, np.ndarray]:
+    """Sub-frame offset of view ``v`` around integer lag ``k`` (module doc).
+
+    Args:
+        x_ref, x_v: ``(T, J, 2)`` image pixels; c_ref, c_v: ``(T, J)`` confidences.
+    Returns:
+        the offset (frames; NaN without evidence) and its ``(2,)`` 95 % interval.
+    """
+    i = _common_frames(len(x_ref), len(x_v), k - 1, k + 2)  # floor/ceil over the window
+    if len(i) < 2:
+        return float("nan"), np.full(2, np.nan)
+    na, nv = _normalized_track(x_ref, cam_ref), _normalized_track(x_v, cam_v)
+    ok_v = np.isfinite(nv).all(-1) & (c_v >= min_conf)  # (T_v, J)
+    # a pair counts only where the view is confident at every frame the window reads
+    ok = (c_ref[i] >= min_conf) & np.isfinite(na[i]).all(-1)
+    for m in range(k - 1, k + 3):
+        ok &= ok_v[i + m]
+    if ok.sum() < 2:
+        return float("nan"), np.full(2, np.nan)
+    taus = k + np.arange(-1.0, 1.0 + step / 2, step)  # (S,)
+    fl = np.floor(taus).astype(int)
+    alpha = (taus - fl)[:, None, None, None]  # (S, 1, 1, 1)
+    lo = nv[i[None, :] + fl[:, None]]  # (S, n, J, 2)
+    hi = nv[np.minimum(i[None, :] + fl[:, None] + 1, len(nv) - 1)]
+    interp = (1 - alpha) * lo + alpha * np.where(alpha > 0, hi, lo)
+    E, f = essential_matrix(cam_ref, cam_v), _mean_focal(cam_ref, cam_v)
+    d = _normalized_epipolar(np.broadcast_to(na[i], interp.shape), interp, E, f)  # (S, n, J)
+    centre = int(np.argmin(np.abs(taus - k)))
+    cap = max(2.0, 3.0 * float(np.median(d[centre][ok])))
+    per_frame = np.where(ok, np.minimum(d, cap) ** 2, 0.0).sum(-1)  # (S, n)
+
+    def argmin(cost: np.ndarray) -> float:
+        s = int(np.argmin(cost))
+        if 0 < s < len(cost) - 1:
+            a, b, c = cost[s - 1:s + 2]
+            curv = a - 2 * b + c
+            if curv > 0:
+                return float(taus[s] + step * np.clip(0.5 * (a - c) / curv, -0.5, 0.5))
+        return float(taus[s])
+
+    best = argmin(per_frame.sum(1))
+    n = per_frame.shape[1]
+    rng = np.random.default_rng(seed)
+    block = max(1, min(block, n))
+    starts = rng.integers(0, n - block + 1, size=(num_boot, -(-n // block)))
+    idx = (starts[..., None] + np.arange(block)).reshape(num_boot, -1)[:, :n]  # (B, n)
+    boot = np.array([argmin(per_frame[:, b].sum(1)) for b in idx])
+    return best, np.percentile(boot, [2.5, 97.5])
 
 
 def joint_speeds(joints_2d: np.ndarray, confidence: np.ndarray,
@@ -208,7 +334,24 @@ def estimate_offsets(
                                "frames of confident joints in common with the reference")
         best = np.nanargmin(scores[v]) if method == "epipolar" else np.nanargmax(scores[v])
         offsets[v] = lags[best]
-    return SyncResult(offsets, lags, scores, method, reference)
+    if method != "epipolar":
+        return SyncResult(offsets, lags, scores, method, reference)
+    fractional = offsets.astype(np.float64)
+    interval = np.full((V, 2), np.nan)
+    for v in range(V):
+        if v == reference:
+            continue
+        k = int(offsets[v])
+        for _ in range(3):  # a minimum at the window's edge: centre the window on it
+            f, ci = subframe_offset(x[reference], c[reference], x[v], c[v],
+                                    cameras[reference], cameras[v], k, min_confidence)
+            if not np.isfinite(f) or abs(f - k) < 1.0 - 1e-9:
+                break
+            k = int(np.floor(f + 0.5))
+        if np.isfinite(f) and abs(f) <= max_lag:
+            fractional[v], interval[v] = f, ci
+            offsets[v] = int(np.floor(f + 0.5))
+    return SyncResult(offsets, lags, scores, method, reference, fractional, interval)
 
 
 def aligned_frames(offsets: np.ndarray, num_frames: list[int]) -> np.ndarray:

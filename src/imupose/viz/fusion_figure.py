@@ -101,3 +101,68 @@ def plot_fusion_example(
         ax.set_yticks([])
     axes[0].legend(loc="lower right", fontsize=8, framealpha=0.6)
     return fig
+
+
+def plot_fusion_on_frame(
+    crop: np.ndarray,
+    initial: np.ndarray,
+    fused: np.ndarray,
+    responses: np.ndarray,
+    joint_name: str = "",
+    view_names: list[str] | None = None,
+    source_view: int = 0,
+    title: str = "",
+):
+    """Fig. 4 on a real frame: the person crop with the network heatmap over it, the
+    network heatmap, the per-view lines and the fused heatmap (no ground truth exists).
+
+    Args:
+        crop: ``(s h, s w, 3)`` RGB uint8, the image region of the heatmap at ``s`` times
+            its resolution (heatmap pixel ``p`` at crop pixel ``s p + (s - 1) / 2``).
+        initial, fused: ``(h, w)`` heatmaps of the joint in the source view.
+        responses: ``(V, h, w)`` :func:`per_view_responses`.
+    Returns:
+        The matplotlib figure.
+    """
+    V = len(responses)
+    view_names = view_names or [f"view {v}" for v in range(V)]
+    fig, axes = plt.subplots(1, 4, figsize=(15, 4.6), constrained_layout=True)
+    H, W = initial.shape
+    extent = (-0.5, W - 0.5, H - 0.5, -0.5)
+    vmax = max(float(initial.max()), float(fused.max()), 1e-6)
+    axes[0].imshow(crop, extent=extent)
+    axes[0].imshow(initial, cmap="magma", vmin=0, vmax=vmax, alpha=0.55, extent=extent,
+                   interpolation="bilinear")
+    axes[0].set_title(f"real frame, {view_names[source_view]}: network heatmap of "
+                      f"{joint_name}", fontsize=9)
+    axes[1].imshow(initial, cmap="magma", vmin=0, vmax=vmax, extent=extent,
+                   interpolation="nearest")
+    axes[1].set_title("network heatmap (BlazePose, sigmoid)", fontsize=9)
+    ax = axes[2]
+    ax.imshow(crop.mean(-1), cmap="gray", extent=extent, alpha=0.35)
+    for v in range(V):
+        r = responses[v]
+        if r.max() <= 0:
+            continue
+        colour = matplotlib.colors.to_rgb(_COLOURS[v % len(_COLOURS)])
+        rgba = np.zeros((H, W, 4))
+        rgba[..., :3] = colour
+        rgba[..., 3] = np.clip(r / r.max(), 0, 1) * 0.85
+        ax.imshow(rgba, extent=extent, interpolation="nearest")
+        ax.plot([], [], color=colour, lw=4, label=f"from {view_names[v]}")
+    ax.set_title("max over depth of the linked joint, per view", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
+    axes[3].imshow(fused, cmap="magma", vmin=0, vmax=vmax, extent=extent,
+                   interpolation="nearest")
+    axes[3].set_title("fused heatmap (cross-view ORN)", fontsize=9)
+    for a, h in ((axes[0], initial), (axes[1], initial), (axes[3], fused)):
+        a.plot(*_argmax_xy(h), marker="o", mfc="none", color="deepskyblue", ms=10, mew=1.5,
+               ls="none")
+    for a in axes:
+        a.set_xlim(-0.5, W - 0.5)
+        a.set_ylim(H - 0.5, -0.5)
+        a.set_xticks([])
+        a.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
