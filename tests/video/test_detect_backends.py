@@ -178,6 +178,9 @@ def test_imupose_backend_from_checkpoint(tiny_checkpoint):
     backend = make_backend("imupose", checkpoint=tiny_checkpoint)
     d = backend.detect(image)
     assert d.heatmaps.shape == (16, 24, 16) and (d.heatmaps >= 0).all()
+    # trained on the synthetic world only: out of its domain on real video
+    assert backend.trained_on["domain"] == "synthetic"
+    assert "synthetic renders" in backend.domain_warning
     np.testing.assert_allclose(d.heatmap_from_image[0, 0], d.heatmap_from_image[1, 1])
     with pytest.raises(BackendUnavailable, match="checkpoint"):
         make_backend("imupose")

@@ -9,7 +9,7 @@ import pytest
 from _video_scene import TrackBackend, projected, rig, write_video
 
 from imupose.data.toy import toy_poses
-from imupose.errors import InputFileError
+from imupose.errors import ImuposeError, InputFileError
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.video import VideoConfig, run_video
 from imupose.video.flips import apply_swaps, find_swaps
@@ -144,3 +144,48 @@ def test_size_mismatch_through_the_pipeline(tmp_path):
                                       sizes=[(96, 64), (160, 120)])
     with pytest.raises(InputFileError, match="cam02.avi: frame size"):
         run_video(cams, videos, VideoConfig(progress=False), backend_factory=factory)
+
+
+def test_fuse_writes_the_real_frame_figure(tmp_path):
+    cams, videos, factory, truth = _setup(tmp_path, [0, 0, 0], num_frames=4)
+    idx = TOTALCAPTURE16.imu_limb_indices
+    d = truth[:, idx[:, 1]] - truth[:, idx[:, 0]]
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    imu = tmp_path / "imu.npz"
+    np.savez(imu, limb_dirs=d, imu_limbs=np.array(TOTALCAPTURE16.imu_limbs),
+             frame_ids=np.arange(4))
+    cfg = VideoConfig(offsets=(0, 0, 0), max_offset=1, overlay=False, progress=False,
+                      fuse=True, fuse_options={"num_depths": 16})
+    res = run_video(cams, videos, cfg, imu_file=imu, backend_factory=factory,
+                    out_dir=tmp_path / "out")
+    assert res.method == "triangulate+fuse"
+    assert res.fused_heatmaps.shape == res.bundle.heatmaps.shape
+    assert (tmp_path / "out" / "fusion_frame.png").stat().st_size > 1000
+    with pytest.raises(ImuposeError, match="--imu"):
+        run_video(cams, videos, cfg, backend_factory=factory)
+
+
+def test_plausibility_flags():
+    from imupose.video.plausibility import plausibility_flags
+
+    reproj = [{"view": "cam01", "median_px": 12.0}, {"view": "cam02", "median_px": 208.0},
+              {"view": "all", "median_px": 110.0}]
+    limbs = [{"limb": "rknee-rankle", "median_mm": 950.0},
+             {"limb": "lknee-lankle", "median_mm": 400.0},
+             {"limb": "root-belly", "median_mm": 268.0}]  # trunk: not checked
+    flags = plausibility_flags(reproj, limbs)
+    assert len(flags) == 2
+    assert flags[0].startswith("cam02") and "rknee-rankle" in flags[1]
+    assert plausibility_flags(reproj[:1], limbs[1:]) == []
+
+
+def test_checkpoint_training_domain():
+    from imupose.models.checkpoint import training_domain
+
+    assert training_domain({"config": {"data": {"source": "rendered"}}})["domain"] == \
+        "synthetic"
+    assert training_domain({"config": {"data": {"source": "h36m"}}})["domain"] == "real"
+    rec = {"trained_on": {"source": "h36m", "domain": "real"},
+           "config": {"data": {"source": "synthetic"}}}
+    assert training_domain(rec) == {"source": "h36m", "domain": "real"}
+    assert training_domain({"config": {"data": {"source": "other"}}})["domain"] == "unknown"

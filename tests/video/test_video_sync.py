@@ -94,3 +94,34 @@ def test_aligned_frames():
     assert (f[:, 1] == f[:, 0] - 1).all() and (f[:, 2] == f[:, 0] + 4).all()
     with pytest.raises(ImuposeError, match="no frame in common"):
         aligned_frames(np.array([0, 20]), [10, 10])
+
+
+@pytest.mark.parametrize("view,cut", [(1, 1), (2, 3), (3, 7), (1, 5)])
+def test_cutting_frames_moves_the_offset_by_exactly_that(view, cut):
+    lags = [0, -1, 4, -3]
+    cams, xs, cs = _tracks(lags, num_frames=90)
+    base = estimate_offsets(xs, cs, cams, max_lag=12)
+    xs2, cs2 = list(xs), list(cs)
+    xs2[view], cs2[view] = xs[view][cut:], cs[view][cut:]
+    r = estimate_offsets(xs2, cs2, cams, max_lag=12)
+    assert base.offsets[view] - r.offsets[view] == cut
+    assert abs(base.fractional[view] - r.fractional[view] - cut) < 0.02
+    others = [v for v in range(4) if v != view]
+    np.testing.assert_array_equal(base.fractional[others], r.fractional[others])
+
+
+def test_subframe_interval_and_tie_warning():
+    cams, xs, cs = _tracks([0, 0], num_frames=60, noise_px=0.1)
+    # view 1 a quarter / half a frame late (linear interpolation of its own track): frame
+    # i of view 0 = frame i - 0.25 of view 1
+    quarter = 0.75 * xs[1][:-1] + 0.25 * xs[1][1:]
+    r = estimate_offsets([xs[0][:-1], quarter], [cs[0][:-1], cs[1][:-1]], cams, max_lag=3)
+    assert abs(r.fractional[1] + 0.25) < 0.05
+    lo, hi = r.interval[1]
+    assert lo <= r.fractional[1] <= hi and hi - lo < 0.2
+    assert r.offsets[1] == 0 and r.warnings() == []
+    half = 0.5 * (xs[1][:-1] + xs[1][1:])
+    r = estimate_offsets([xs[0][:-1], half], [cs[0][:-1], cs[1][:-1]], cams, max_lag=3)
+    assert abs(r.fractional[1] + 0.5) < 0.05
+    warn = r.warnings(["a", "b"], margin=0.05)
+    assert len(warn) == 1 and warn[0].startswith("b:") and "tie" in warn[0]

@@ -24,9 +24,9 @@ heatmap per landmark, *logits* (sigmoid gives a per-pixel probability);
 ``4 (c, r) - 0.5`` (pixel centres at integers), i.e. at the normalised crop coordinate
 ``(c, r) / 64`` that MediaPipe's ``RefineLandmarksFromHeatmapCalculator`` uses -- *not*
 at the centre ``4 (c, r) + 1.5`` of its 4x4 block (the ``scale_affine`` convention of
-:mod:`imupose.geometry.camera`). Measured on real frames of the Pose2Sim demo: the
-heatmap peaks agree with the landmark outputs to a mean of ~0.1 crop px with ``-0.5``,
-and are 2 px off with ``+1.5`` (``benchmarks/heatmap_backend.py`` prints the check).
+:mod:`imupose.geometry.camera`). Measured on 30 real frames of the Pose2Sim demo (33 landmarks each,
+``benchmarks/heatmap_backend.py``): heatmap peaks (7x7 soft-argmax) minus landmark outputs
+average (+0.45, -0.53) crop px with ``-0.5`` and (+2.45, +1.47) px with ``+1.5``.
 
 Affines are ``(2, 3)`` image pixel -> crop pixel, pixel centres at integer coordinates,
 as everywhere in imupose; :func:`warp_crop` applies one with :func:`cv2.warpAffine`.
