@@ -135,6 +135,21 @@ def limb_table(results: dict) -> str:
     return format_table(rows, list(rows[0]))
 
 
+def refit(result, method: str):
+    """``result`` (a fused VideoResult) re-estimated with ``method`` on its fused heatmaps
+    (no second fusion pass): a VideoResult with the new poses and reprojection errors."""
+    from imupose.estimate import estimate
+    from imupose.video.stats import reprojection_errors
+
+    b = replace(result.bundle, heatmaps=result.fused_heatmaps)
+    est = estimate(b, method)
+    reproj = reprojection_errors(est["poses_3d"], est["joints_2d"], est["confidence_2d"], b.K,
+                                 b.dist, b.R, b.t, result.config.min_confidence)
+    return replace(result, poses_3d=est["poses_3d"], joints_2d=est["joints_2d"],
+                   confidence_2d=est["confidence_2d"], reprojection_px=reproj,
+                   method=method + "+fuse")
+
+
 def simulated_imu_file(result, path: str, noise_deg: float, seed: int = 0) -> None:
     """IMU limb directions from ``result``'s poses plus ``noise_deg`` of random tilt."""
     sk = result.skeleton
@@ -179,12 +194,16 @@ def synthetic_fusion(num_frames: int) -> None:
           "\nBlazePose heatmap backend on the rendered crops; MPJPE (mm) against the known "
           "3D joints (MediaPipe's joint definitions differ from the mocap's: absolute "
           "errors include that offset)")
+    t0 = time.perf_counter()
+    fused = replace(bundle, heatmaps=estimate(bundle, "triangulate", fuse=True)
+                    ["fused_heatmaps"])
+    print(f"ORN fusion: {N} instants x {V} views in {time.perf_counter() - t0:.0f} s")
     rows = []
     for method in ("triangulate", "psm"):
-        for fuse in (False, True):
-            est = estimate(bundle, method, fuse=fuse)
+        for label, b in (("", bundle), (" + fuse", fused)):
+            est = estimate(b, method)
             err = np.linalg.norm(est["poses_3d"] - bundle.joints_3d, axis=-1)  # (N, J)
-            rows.append({"method": method + (" + fuse" if fuse else ""),
+            rows.append({"method": method + label,
                          "IMU joints": float(np.nanmean(err[:, imu_joints])),
                          "other joints": float(np.nanmean(np.delete(err, imu_joints, 1))),
                          "all": float(np.nanmean(err))})
@@ -291,12 +310,16 @@ def main(argv=None) -> int:
     imu = os.path.join(tmp, "imu_simulated.npz")
     simulated_imu_file(ransac, imu, noise_deg=5.0)
     fused = {}
-    for b in BACKENDS:
-        for m in ("triangulate", "psm"):
-            fused[b, m] = estimate_from_detections(
-                cameras, videos, infos, dets[b], TOTALCAPTURE16,
-                replace(base, method=m, fuse=True, offsets=tuple(
-                    int(o) for o in res[b, m].offsets)), imu_file=imu)
+    for b in BACKENDS:  # fuse once per backend (the slow part), then both 3D methods
+        t0 = time.perf_counter()
+        fused[b, "triangulate"] = estimate_from_detections(
+            cameras, videos, infos, dets[b], TOTALCAPTURE16,
+            replace(base, fuse=True, offsets=tuple(int(o) for o in res[b, "psm"].offsets)),
+            imu_file=imu)
+        fused[b, "psm"] = refit(fused[b, "triangulate"], "psm")
+        n = len(fused[b, "psm"].frames)
+        print(f"ORN fusion of {b}: {n} instants x {len(videos)} views in "
+              f"{time.perf_counter() - t0:.0f} s")
     print("\n## With --fuse: IMU directions SIMULATED (limb directions of the keypoint "
           "backend's RANSAC triangulation of this demo + 5 deg noise; the demo has no IMUs)")
     for m in ("triangulate", "psm"):

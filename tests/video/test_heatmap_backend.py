@@ -149,3 +149,20 @@ def test_model_outputs_and_no_person():
         d = backend.detect(rgb[..., ::-1].copy())
         assert d.heatmaps.shape == (16, 64, 64) and not d.found and d.heatmaps.max() == 0
         assert backend.heatmap_size == (64, 64)
+
+
+def test_blur_keeps_peaks_and_positions():
+    from imupose.detect.heatmap_backend import blur_heatmaps
+
+    pts = np.array([[20.3, 30.6], [40.0, 12.5]])
+    maps = _gauss(pts, sigma=1.0) * np.array([0.8, 0.5])[:, None, None]
+    maps = np.concatenate((maps, np.zeros((1, 64, 64))))
+    out = blur_heatmaps(maps, 1.0)
+    assert out.dtype == np.float32 and out.shape == maps.shape
+    np.testing.assert_allclose(out.max(axis=(1, 2)), maps.max(axis=(1, 2)), rtol=1e-5)
+    xy, _ = _decode(out[:2])
+    np.testing.assert_allclose(xy, pts, atol=0.05)
+    # a Gaussian of std 1 blurred by std 1 has std sqrt(2)
+    ref = _gauss(pts[:1], sigma=np.sqrt(2.0))[0]
+    np.testing.assert_allclose(out[0] / out[0].max(), ref / ref.max(), atol=5e-3)
+    np.testing.assert_array_equal(blur_heatmaps(maps, 0.0), maps.astype(np.float32))

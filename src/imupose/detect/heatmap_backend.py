@@ -24,6 +24,15 @@ Per image (:mod:`imupose.detect.blazepose` for the networks and the crop geometr
    peak is scaled to the smallest peak of its landmarks (a composite is as sure as its least
    sure part, as in the keypoint backend).
 
+4. **Smoothing** (``blur_sigma``, default 1 heatmap px): every joint map is convolved with
+   a Gaussian and rescaled to its former peak (:func:`blur_heatmaps`). BlazePose's peaks
+   are 1-3 heatmap px wide (the composites narrower still: the mean of ``n`` independent
+   points is ``sqrt(n)`` times sharper), and PSM's coarse grid samples them between
+   peaks: on the Pose2Sim demo PSM's belly and head then jump by 200-360 mm in some frames
+   and the trunk segments' length spread reaches ~100 mm; with ``sigma = 1`` the spreads
+   fall to 11-23 mm (``benchmarks/heatmap_backend.py``). ``blur_sigma=0`` keeps the
+   network's maps.
+
 ``heatmap_from_image`` is ``crop_to_heatmap o roi_affine`` (rotation included), so decoded
 peaks go back to image pixels through its inverse like every other backend's. The person
 box is the bounding box of the 33 landmarks in the image.
@@ -37,6 +46,7 @@ speed). The backend is stateful per video (tracking): the pipeline uses one per 
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 from scipy.signal import fftconvolve
 
 from imupose.detect.base import Backend, BackendUnavailable, Detection, check_image, points_box
@@ -97,6 +107,19 @@ def mean_heatmap(maps: np.ndarray) -> np.ndarray:
     return (p * (peaks.min() / top) if top > 0 else np.zeros_like(p)).astype(np.float32)
 
 
+def blur_heatmaps(maps: np.ndarray, sigma: float) -> np.ndarray:
+    """``(J, h, w)`` maps convolved with a Gaussian of std ``sigma`` px (zero padding),
+    each rescaled to its former peak; ``sigma <= 0`` returns them unchanged."""
+    maps = np.asarray(maps, dtype=np.float32)
+    if sigma <= 0:
+        return maps
+    out = gaussian_filter(maps, (0, sigma, sigma), mode="constant")
+    top = out.max(axis=(1, 2), keepdims=True)
+    scale = np.divide(maps.max(axis=(1, 2), keepdims=True), top, out=np.zeros_like(top),
+                      where=top > 0)
+    return (out * scale).astype(np.float32)
+
+
 def skeleton_heatmaps(heatmaps_39: np.ndarray, skeleton: Skeleton = TOTALCAPTURE16
                       ) -> np.ndarray:
     """BlazePose's ``(39, h, w)`` (or ``(33, h, w)``) landmark heatmaps -> ``(J, h, w)``
@@ -116,12 +139,14 @@ class MediaPipeHeatmapBackend(Backend):
         min_presence: below this person-presence the track is dropped and the detector
             runs again.
         track: crop from the previous image's landmarks (True) or detect in every image.
+        blur_sigma: smoothing of the joint maps, heatmap px (module doc, step 4).
     """
 
     name = "mediapipe-heatmaps"
 
     def __init__(self, num_threads: int | None = None, min_detection_score: float = 0.5,
-                 min_presence: float = 0.5, track: bool = True) -> None:
+                 min_presence: float = 0.5, track: bool = True,
+                 blur_sigma: float = 1.0) -> None:
         try:
             self.model = BlazePose(num_threads)
         except ModelUnavailable as e:
@@ -130,6 +155,7 @@ class MediaPipeHeatmapBackend(Backend):
         self.heatmap_size = (HEATMAP_SIZE, HEATMAP_SIZE)
         self.min_detection_score, self.min_presence = min_detection_score, min_presence
         self.track = bool(track)
+        self.blur_sigma = float(blur_sigma)
         self._roi: tuple[np.ndarray, np.ndarray] | None = None  # alignment points p0, p1
 
     def _from_detector(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -160,7 +186,8 @@ class MediaPipeHeatmapBackend(Backend):
         A, xy, _vis, heat, _presence = out
         image_xy = apply_affine(xy, invert_affine(A))  # (39, 2) image px
         self._roi = (image_xy[33], image_xy[34])
-        return Detection(skeleton_heatmaps(heat, self.skeleton), compose(crop_to_heatmap(), A),
+        hm = blur_heatmaps(skeleton_heatmaps(heat, self.skeleton), self.blur_sigma)
+        return Detection(hm, compose(crop_to_heatmap(), A),
                          points_box(image_xy[:NUM_LANDMARKS]))
 
     def reset(self) -> None:
