@@ -106,6 +106,25 @@ def affine_check(video: str, num: int = 30) -> None:
               f"median |error| {np.median(np.linalg.norm(e, axis=1)):.2f} px")
 
 
+def speed(videos, num_frames: int, rounds: int = 2) -> None:
+    """Views x frames per second of each backend (decoded frames in memory: detection
+    only), the backends alternating so that both see the same machine load."""
+    frames = [list(read_frames(v, 0, num_frames)) for v in videos]
+    times = {b: 0.0 for b in BACKENDS}
+    for _ in range(rounds):
+        for b in BACKENDS:
+            t0 = time.perf_counter()
+            for view in frames:
+                with make_backend(b) as backend:
+                    for f in view:
+                        backend.detect(f)
+            times[b] += time.perf_counter() - t0
+    n = rounds * sum(len(v) for v in frames)
+    print(f"\n## Speed, detection only ({n} views x frames each, backends alternating)")
+    for b in BACKENDS:
+        print(f"{b:20s}: {n / times[b]:.1f} views x frames per second")
+
+
 def view_table(results: dict, names: list[str]) -> str:
     """Per view: median / p90 reprojection of each labelled result, side by side."""
     rows = []
@@ -263,6 +282,8 @@ def main(argv=None) -> int:
                                               "figures"))
     ap.add_argument("--synthetic-frames", type=int, default=12)
     ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--speed-only", type=int, metavar="FRAMES",
+                    help="only time both backends, alternating, on FRAMES frames per view")
     args = ap.parse_args(argv)
     data = Path(args.data)
     videos = [str(p) for p in sorted((data / "videos").glob("cam*.mp4"))]
@@ -270,6 +291,9 @@ def main(argv=None) -> int:
     cameras = [all_cams[i] for i in match_videos(all_cams, videos)]
     infos = [probe_video(v) for v in videos]
     names = [c.name for c in cameras]
+    if args.speed_only:
+        speed(videos, args.speed_only)
+        return 0
     affine_check(videos[0])
 
     dets, rates = {}, {}
