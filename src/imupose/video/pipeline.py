@@ -200,7 +200,7 @@ def run_video(
             return make_backend(config.backend, **config.backend_options)
     backend = backend_factory()  # first, so a missing optional extra fails at once
     notes = [backend.domain_warning] if getattr(backend, "domain_warning", None) else []
-    if notes and config.progress:
+    if notes:  # at once (stderr), and again in the summary
         warnings.warn(notes[0], stacklevel=2)
     try:
         infos = [probe_video(v) for v in videos]
