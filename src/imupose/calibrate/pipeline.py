@@ -33,6 +33,7 @@ from imupose.calibrate.intrinsics import (
 from imupose.calibrate.sources import Source, iter_frames
 from imupose.errors import ImuposeError
 from imupose.geometry.camera import Camera
+from imupose.io_safety import write_text
 
 # A video is sampled so that at most this many frames are examined for the board.
 MAX_EXAMINED_FRAMES = 200
@@ -266,10 +267,7 @@ def _json_safe(x):
 
 
 def write_report(path: Path, doc: dict) -> Path:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(doc), indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, json.dumps(_json_safe(doc), indent=1) + "\n")
 
 
 def report_paths(output: str | os.PathLike, report_dir: str | os.PathLike | None

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 
+from imupose.io_safety import write_bytes
+
 HELP = "calibrate cameras (intrinsics, extrinsics from a board or a person) or convert"
 
 
@@ -117,8 +119,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return {"intrinsics": _run_intrinsics, "extrinsics": _run_extrinsics,
-            "convert": _run_convert}[args.calibrate_command](args)
+    from imupose.io_safety import command_inputs
+
+    inputs = [getattr(args, k, None) for k in ("input", "intrinsics", "reference",
+                                               "limb_lengths", "checkpoint")]
+    inputs += list(getattr(args, "inputs", None) or [])
+    # No output (calibration, report, figures) may replace an input of the command.
+    with command_inputs(*inputs):
+        return {"intrinsics": _run_intrinsics, "extrinsics": _run_extrinsics,
+                "convert": _run_convert}[args.calibrate_command](args)
 
 
 def _run_intrinsics(args) -> int:
@@ -144,7 +153,7 @@ def _run_intrinsics(args) -> int:
     figures = []
     for r in results:
         fig = folder / f"{stem}_{r.name}_intrinsics.png"
-        fig.write_bytes(intrinsics_figure(r, board))
+        write_bytes(fig, intrinsics_figure(r, board))
         figures.append(str(fig))
     report = write_report(folder / f"{stem}_report.json",
                           {"kind": "intrinsics", "board": board.spec,
@@ -228,7 +237,7 @@ def _run_extrinsics(args) -> int:
     path = write_calibration(args.output, cams, args.units)
     centres = np.stack([c.center for c in cams])
     fig = folder / f"{stem}_extrinsics.png"
-    fig.write_bytes(extrinsics_figure([c.name for c in cams], errors, centres, R, title,
+    write_bytes(fig, extrinsics_figure([c.name for c in cams], errors, centres, R, title,
                                       points, **fig_options))
     doc["figures"] = [str(fig)]
     report = write_report(folder / f"{stem}_report.json", doc)

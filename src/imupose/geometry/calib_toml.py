@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from os import PathLike
 from pathlib import Path
 
@@ -42,6 +41,7 @@ import numpy as np
 from imupose.errors import InputFileError
 from imupose.geometry._calib_io import as_array, make_camera, read_text
 from imupose.geometry.camera import Camera
+from imupose.io_safety import write_text
 
 try:  # Python >= 3.11
     import tomllib
@@ -221,9 +221,4 @@ def write_calib_toml(path: str | PathLike, cameras: list[Camera], units: str = "
             aniposelib does not care) or ``"mm"``. Recorded as ``[metadata] units``.
         metadata: extra ``[metadata]`` entries (numbers, strings, booleans, lists).
     """
-    path = Path(path)
-    text = calib_toml_text(cameras, units, metadata)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, calib_toml_text(cameras, units, metadata))
