@@ -252,7 +252,7 @@ def _frames_done(directory: Path, n: int) -> int:
         if int(info["frames"]) != n or not 0 <= k <= n:
             return 0
         for name in _CACHE_FIELDS:  # the arrays must be there with n frames
-            if np.load(directory / f"{name}.npy", mmap_mode="r").shape[0] != n:
+            if np.load(directory / f"{name}.npy", mmap_mode="r", allow_pickle=False).shape[0] != n:
                 return 0
         return k
     except (OSError, ValueError, KeyError, TypeError):
@@ -280,7 +280,7 @@ def prerender(source, directory: str | os.PathLike, workers: int = 0,
     for k in _CACHE_FIELDS:
         a = np.asarray(getattr(first, k))
         path = directory / f"{k}.npy"
-        arrays[k] = (np.load(path, mmap_mode="r+") if start else
+        arrays[k] = (np.load(path, mmap_mode="r+", allow_pickle=False) if start else
                      np.lib.format.open_memmap(path, mode="w+", dtype=a.dtype,
                                                shape=(n,) + a.shape))
     if start and not quiet:
