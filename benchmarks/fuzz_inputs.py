@@ -258,9 +258,10 @@ def mutate_npz(data: bytes, rng: random.Random) -> bytes:
     elif op == 6 and a.dtype.kind == "f" and a.size:
         b = a.copy()
         flat = b.reshape(-1)
-        for _ in range(rng.randint(1, 5)):
-            flat[rng.randrange(flat.size)] = rng.choice([np.nan, np.inf, -np.inf, 1e38, -1e38,
-                                                         0.0, 1e300])
+        with np.errstate(all="ignore"):  # 1e38 into float16 overflows: the point of it
+            for _ in range(rng.randint(1, 5)):
+                flat[rng.randrange(flat.size)] = rng.choice([np.nan, np.inf, -np.inf, 1e38,
+                                                             -1e38, 0.0, 1e300])
         arrays[key] = b
     elif op == 7:
         arrays[key] = rng.choice([np.array(1.0), np.zeros((0,)), np.zeros((0, 3)),
