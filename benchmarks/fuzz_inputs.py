@@ -684,7 +684,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="every N-th bundle/calibration input also via the CLI (20)")
     parser.add_argument("--timeout", type=float, default=20.0, help="seconds per input (20)")
     parser.add_argument("--save-failures", type=Path, default=None, metavar="DIR")
+    parser.add_argument("--quick", action="store_true",
+                        help="CI size: 320 inputs (20 per format), every 10th through the CLI")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.inputs, args.cli_every = 320, 10
     t0 = time.perf_counter()
     formats, failures = fuzz(args.inputs, args.seed, args.cli_every, args.timeout,
                              save_failures=args.save_failures, progress=True)

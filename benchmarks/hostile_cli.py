@@ -132,13 +132,16 @@ def run(src: str, work: Path, argv: list[str]) -> tuple[int, str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--src", default=str(ROOT / "src"), help="the imupose src/ to run")
+    parser.add_argument("--quick", action="store_true",
+                        help="CI size: every sixth case, no training run")
     args = parser.parse_args(argv)
+    cases = [c for i, c in enumerate(CASES) if not args.quick or (i % 6 == 0 and c[1])]
     with tempfile.TemporaryDirectory(prefix="imupose-hostile-cli-") as tmp:
         work = Path(tmp)
         write_fixtures(work)
         print(f"source: {args.src}")
         print("| case | exit | stderr |\n| --- | --- | --- |")
-        for name, case in CASES:
+        for name, case in cases:
             if case is None:
                 run(args.src, work, ["train", "cfg_resume8.yaml", "--quiet"])
                 rc, msg = run(args.src, work, ["train", "cfg_resume16.yaml", "--quiet",

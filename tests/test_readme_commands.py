@@ -83,8 +83,12 @@ CHECKS: dict[str, str] = {
     r"^imupose COMMAND --help$": "run: test_every_subcommand_has_help",
     r"^imupose (estimate|evaluate|synth|video|export|export-bundle)( |$)":
         "run: test_every_subcommand_has_help",
+    r"^imupose calibrate ": "tests/commands/test_cmd_calibrate.py::test_intrinsics_from_a_folder",
+    r"^imupose CMD: error: ":
+        "tests/commands/test_cmd_hostile.py::test_real_process_prints_one_line",
     r"^python benchmarks/report_screenshot\.py ": "run: test_report_screenshot",
     r"^python benchmarks/\w+\.py$": "run: test_benchmark_quick_mode",
+    r"^python benchmarks/hostile_cli\.py \[--src OTHER/src\]$": "run: test_benchmark_quick_mode",
 }
 
 
@@ -129,7 +133,8 @@ def test_pip_extras_named_in_the_readme_exist():
 def test_every_subcommand_has_help(tmp_path):
     from imupose.cli import COMMANDS
 
-    named = {c.split()[1] for c in readme_commands() if c.startswith("imupose ")} - {"COMMAND"}
+    named = ({c.split()[1] for c in readme_commands() if c.startswith("imupose ")}
+             - {"COMMAND", "CMD:"})
     assert named <= set(COMMANDS), named - set(COMMANDS)
     for name in COMMANDS:
         r = _imupose(name, "--help", cwd=tmp_path)
