@@ -1,11 +1,16 @@
 """Intrinsics of the four Pose2Sim demo cameras from their checkerboard photos, against the
 Qualisys calibration of the same cameras; and which distortion set the photos support.
 
-    python benchmarks/calibrate_intrinsics_demo.py [--data DIR] [--out DIR]
+    python benchmarks/calibrate_intrinsics_demo.py [--data DIR] [--out DIR] [--quick]
 
-DIR is the Pose2Sim demo folder (default ../shared/data/real/pose2sim-demo: seven photos
-per camera of a 4x7-corner, 60 mm checkerboard under calibration/intrinsics/, and
-Calib.qca.txt). Prints, per camera:
+DIR is a Pose2Sim demo folder: seven photos per camera of a 4x7-corner, 60 mm
+checkerboard under calibration/intrinsics/, and Calib.qca.txt. The default is the
+repository's data/real/pose2sim-demo, whose photos are a half-size grayscale copy of the
+originals (its README): intrinsics found on photos smaller than the Qualisys image are
+scaled back to the Qualisys resolution (fx, fy x s; cx, cy x s + (s - 1) / 2 for pixel
+centres, s = 2) before the comparison, and the RMS figures are in the photos' pixels.
+For the full-size figures below (docs/calibration.md) point --data at the original demo
+folder. ``--quick`` (CI): the first four photos per camera. Prints, per camera:
 
 * our fx, fy, cx, cy and theirs (Qualisys, read by imupose.geometry.read_calibration), the
   differences in px and %, both distortion vectors, our RMS reprojection error;
@@ -14,7 +19,7 @@ Calib.qca.txt). Prints, per camera:
   divided by 64 (what Pose2Sim's Calib_qualisys.toml holds), no distortion, and ours.
 
 Writes the coverage figures and a JSON of the numbers under --out (default
-/tmp/calibrate_intrinsics_demo).
+calibrate_intrinsics_demo in the temporary folder).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -41,13 +47,17 @@ from imupose.geometry.camera import distort  # noqa: E402
 from imupose.geometry.readers import read_calibration  # noqa: E402
 from imupose.viz.calibration import intrinsics_figure  # noqa: E402
 
+DEFAULT_DATA = ROOT / "data" / "real" / "pose2sim-demo"
+QUICK_PHOTOS = 4
 
-def demo_dir() -> Path:
-    """../shared/data/real/pose2sim-demo next to the repository (or a worktree's parent's)."""
-    for base in (ROOT.parent, ROOT.parent.parent):
-        if (base / "shared").is_dir():
-            return base / "shared" / "data" / "real" / "pose2sim-demo"
-    return ROOT.parent / "shared" / "data" / "real" / "pose2sim-demo"
+
+def scale_intrinsics(K: np.ndarray, s: float) -> np.ndarray:
+    """``K`` of an image ``s`` times larger (pixel centres at integer coordinates)."""
+    K = np.array(K, float)
+    K[0, 0] *= s
+    K[1, 1] *= s
+    K[:2, 2] = K[:2, 2] * s + (s - 1) / 2
+    return K
 
 
 def distortion_gap_px(dist_a, dist_b, K, size) -> float:
@@ -62,17 +72,24 @@ def distortion_gap_px(dist_a, dist_b, K, size) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", default=str(demo_dir()))
-    ap.add_argument("--out", default="/tmp/calibrate_intrinsics_demo")
+    ap.add_argument("--data", default=str(DEFAULT_DATA))
+    ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) /
+                                         "calibrate_intrinsics_demo"))
+    ap.add_argument("--quick", action="store_true",
+                    help=f"the first {QUICK_PHOTOS} photos per camera (CI)")
     args = ap.parse_args()
     data, out = Path(args.data), Path(args.out)
+    if not (data / "calibration" / "intrinsics").is_dir():
+        print(f"error: {data / 'calibration' / 'intrinsics'}: no folder of checkerboard "
+              "photos (--data: a Pose2Sim demo folder)", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     board = parse_board("checkerboard:4x7:60")
     qualisys = {c.name: c for c in read_calibration(data / "Calib.qca.txt")}
-    rows, fixed_rows, doc = [], [], {}
+    rows, fixed_rows, doc, scales = [], [], {}, set()
     for cam_dir in sorted((data / "calibration" / "intrinsics").glob("int_cam*_img")):
         name = cam_dir.name.split("_")[1]  # int_cam01_img -> cam01
-        files = sorted(cam_dir.glob("*.jpg"))
+        files = sorted(cam_dir.glob("*.jpg"))[:QUICK_PHOTOS if args.quick else None]
         t0 = time.perf_counter()
         images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
         dets = [detect_board(im, board) for im in images]
@@ -81,17 +98,23 @@ def main() -> int:
         res = calibrate_intrinsics(board, dets, size, [f.name for f in files], name=name)
         (out / f"{name}_coverage.png").write_bytes(intrinsics_figure(res, board))
         q = qualisys[name]
-        ours = [res.K[0, 0], res.K[1, 1], res.K[0, 2], res.K[1, 2]]
+        # s > 1: the photos are a downscaled copy; Qualisys' K at the photos' resolution
+        # for the fits below, ours at Qualisys' resolution for the table.
+        s = q.image_size[0] / size[0]
+        scales.add(s)
+        qK = scale_intrinsics(q.K, 1 / s)
+        K_up = scale_intrinsics(res.K, s)
+        ours = [K_up[0, 0], K_up[1, 1], K_up[0, 2], K_up[1, 2]]
         ref = [q.K[0, 0], q.K[1, 1], q.K[0, 2], q.K[1, 2]]
         diff = np.subtract(ours, ref)
         rows.append((name, int(res.used.sum()), len(files), ours, ref, diff,
                      100 * diff / np.array(ref), res.dist, q.dist, res.rms_px, t_detect,
-                     res.std_px))
+                     np.asarray(res.std_px) * s))
         sets = {"qca": q.dist, "qca/64 (toml)": q.dist / 64 * np.array([1, 1, 1, 1, 0]),
                 "none": np.zeros(5)}
-        fixed = {k: rms_with_fixed_intrinsics(board, dets, q.K, d)[0] for k, d in sets.items()}
+        fixed = {k: rms_with_fixed_intrinsics(board, dets, qK, d)[0] for k, d in sets.items()}
         fixed["ours"] = rms_with_fixed_intrinsics(board, dets, res.K, res.dist)[0]
-        free_k = {k: rms_with_fixed_distortion(board, dets, size, d, q.K)[0]
+        free_k = {k: rms_with_fixed_distortion(board, dets, size, d, qK)[0]
                   for k, d in sets.items()}
         free_k["ours"] = res.rms_px
         shift = {k: distortion_gap_px(d, res.dist, res.K, size) for k, d in sets.items()}
@@ -100,8 +123,13 @@ def main() -> int:
                      "qualisys_dist": q.dist.tolist(), "fixed_intrinsics_rms_px": fixed,
                      "fixed_distortion_free_K_rms_px": free_k,
                      "distortion_gap_to_ours_px": shift,
-                     "detect_s": t_detect}
-    print("Intrinsics from the checkerboard photos (ours) vs the Qualisys calibration\n")
+                     "detect_s": t_detect, "photo_scale_to_qualisys": s}
+    print("Intrinsics from the checkerboard photos (ours) vs the Qualisys calibration")
+    if scales != {1.0}:
+        print(f"photos {size[0]}x{size[1]}, Qualisys {q.image_size[0]}x{q.image_size[1]}: our "
+              f"fx fy cx cy scaled x{max(scales):g} (cx, cy + {(max(scales) - 1) / 2:g} px, pixel "
+              "centres) to Qualisys' resolution; RMS figures in the photos' pixels")
+    print()
     print(f"{'cam':5} {'views':>5}  {'':9} {'fx':>8} {'fy':>8} {'cx':>7} {'cy':>7}  "
           f"{'RMS px':>6}")
     for name, n_used, n, ours, ref, diff, pct, *_rest in rows:
@@ -136,7 +164,7 @@ def main() -> int:
         print(f"{name:5} " + " ".join(f"{shift[k]:14.2f}" for k in keys[:-1]))
     print("\n1-sigma uncertainty of our fx fy cx cy (px, OpenCV): " + "; ".join(
         f"{r[0]} " + " ".join(f"{s:.1f}" for s in r[11]) for r in rows))
-    print("\ndetection time per camera (7 photos): "
+    print(f"\ndetection time per camera ({len(files)} photos): "
           + ", ".join(f"{r[0]} {r[10]:.1f} s" for r in rows))
     (out / "intrinsics_demo.json").write_text(json.dumps(doc, indent=1))
     print(f"figures and numbers in {out}")

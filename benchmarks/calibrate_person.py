@@ -50,8 +50,7 @@ from imupose.video.flips import apply_swaps, find_swaps  # noqa: E402
 from imupose.video.stats import format_table  # noqa: E402
 from imupose.video.sync import aligned_frames  # noqa: E402
 
-DEFAULT_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / \
-    "pose2sim-demo"
+DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "pose2sim-demo"
 KNOWN_OFFSETS = (0, -1, 4, -1)  # cam02..04 against cam01 (data README)
 
 # MediaPipe's 33 landmarks as a skeleton: the limb joints get the repository's names (so the

@@ -1,6 +1,8 @@
 """Calibration TOML round trips, and Pose2Sim's Calib_qualisys.toml against Calib.qca.txt.
 
-    python benchmarks/calibrate_toml_roundtrip.py [--rigs 50] [--points 1000]
+    python benchmarks/calibrate_toml_roundtrip.py [--rigs 50] [--points 1000] [--quick]
+
+``--quick`` (CI): 5 rigs, 200 points per camera.
 
 1. Random rigs (2-12 cameras, random names, sizes, intrinsics, distortion, poses up to 10 m
    away) -> imupose's writer (translation in m and in mm) -> read back three ways:
@@ -91,7 +93,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rigs", type=int, default=50)
     ap.add_argument("--points", type=int, default=1000)
+    ap.add_argument("--quick", action="store_true", help="5 rigs, 200 points (CI)")
     args = ap.parse_args()
+    if args.quick:
+        args.rigs, args.points = 5, 200
     rng = np.random.default_rng(0)
     worst = {"anipose (m)": 0.0, "anipose (mm)": 0.0, "Pose2Sim (m)": 0.0,
              "imupose (m)": 0.0, "imupose (mm)": 0.0}

@@ -2,8 +2,13 @@
 
     python benchmarks/heatmap_backend.py [--data DIR] [--cache-dir DIR] [--figures DIR]
                                          [--synthetic-frames N] [--skip-synthetic]
+    python benchmarks/heatmap_backend.py --quick   # CI: the first 10 frames, items 1-4 and 6
 
-Needs the optional extras ``mediapipe`` and ``heatmaps`` (docs/video.md). Prints:
+``--data`` defaults to the repository's ``data/real/pose2sim-demo`` (BSD-3-Clause, see its
+README). Needs the optional extras ``mediapipe`` and ``heatmaps`` (docs/video.md); without
+them ``--quick`` says so and exits 0. ``--quick`` measures on the first 10 frames of each
+video (3 for the affine check, fusion of the heatmap backend only, one sync cut, no
+synthetic world) with the detections and the figure in a temporary folder. Prints:
 
 1. the heatmap-affine check: BlazePose's heatmap peaks against its landmark outputs on
    real frames, for the two candidate pixel conventions;
@@ -26,6 +31,7 @@ frame). Detections are cached in ``--cache-dir`` (delete it to re-measure the sp
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import shutil
 import sys
@@ -49,7 +55,9 @@ from imupose.video.pipeline import (
 from imupose.video.stats import format_table
 from imupose.video.sync import estimate_offsets
 
-DEFAULT_DATA = Path("/work/shared/data/real/pose2sim-demo")
+DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "pose2sim-demo"
+QUICK_FRAMES = 10  # the offset search needs 10 frames in common
+EXTRAS = {"mediapipe": "mediapipe", "heatmaps": "ai_edge_litert"}  # extra -> module
 FIELDS = ("heatmaps", "heatmap_from_image", "boxes", "joints_2d", "confidence")
 BACKENDS = ("mediapipe", "mediapipe-heatmaps")
 
@@ -58,7 +66,7 @@ def detections(backend: str, videos, infos, cache_dir: Path) -> tuple[list, floa
     """Per-view detections (cached) and the views x frames per second when measured."""
     cache = cache_dir / f"{backend}.npz"
     if cache.is_file():
-        with np.load(cache) as z:
+        with np.load(cache, allow_pickle=False) as z:
             return [ViewDetections(*(z[f"{f}_{v}"] for f in FIELDS))
                     for v in range(len(videos))], None
     views, t0 = [], time.perf_counter()
@@ -191,10 +199,9 @@ def synthetic_fusion(num_frames: int) -> None:
     from imupose.detect.blazepose import compose
     from imupose.estimate import estimate
 
-    mocap = DEFAULT_DATA.parents[1] / "mocap" / "cmu"
     t0 = time.perf_counter()
-    ds = build_synthetic_dataset(SceneConfig(
-        clips=(TEST_CLIPS[0],), mocap_dir=str(mocap) if mocap.is_dir() else None,
+    ds = build_synthetic_dataset(SceneConfig(  # mocap_dir None: imupose.data.mocap's rule
+        clips=(TEST_CLIPS[0],), mocap_dir=None,
         max_frames=3 * num_frames, step=3, render_images=True), progress=False)
     N, V = ds.images.shape[:2]
     hms = np.zeros((N, V, 16, 64, 64), np.float32)
@@ -230,10 +237,12 @@ def synthetic_fusion(num_frames: int) -> None:
     print(format_table(rows, list(rows[0])))
 
 
-def cut_sync(videos, cameras, views, cuts=((1, 3), (2, 7), (3, 5), (2, 12))) -> None:
-    """Cut k frames from view v's video (frames dropped before the backend re-runs)."""
+def cut_sync(videos, cameras, views, cuts=((1, 3), (2, 7), (3, 5), (2, 12)),
+             max_lag: int = 15, min_overlap: int = 10) -> None:
+    """Cut k frames from view v's video (frames dropped before the backend re-runs; the
+    video read as far as ``views`` were detected)."""
     base = estimate_offsets([d.joints_2d for d in views], [d.confidence for d in views],
-                            cameras, 15)
+                            cameras, max_lag, min_overlap=min_overlap)
     names = [c.name for c in cameras]
     print("\n## Sync to a fraction of a frame (mediapipe-heatmaps; cut k frames from the "
           "start of one view and re-detect)")
@@ -250,7 +259,7 @@ def cut_sync(videos, cameras, views, cuts=((1, 3), (2, 7), (3, 5), (2, 12))) -> 
             import cv2
 
             path = os.path.join(tmp, f"{names[v]}.avi")
-            frames = list(read_frames(videos[v], 0, None))[k:]
+            frames = list(read_frames(videos[v], 0, len(views[v].joints_2d)))[k:]
             w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"FFV1"), 60.0,
                                 frames[0].shape[1::-1])
             for f in frames:
@@ -261,7 +270,7 @@ def cut_sync(videos, cameras, views, cuts=((1, 3), (2, 7), (3, 5), (2, 12))) -> 
             x = [d.joints_2d for d in views]
             c = [d.confidence for d in views]
             x[v], c[v] = cut.joints_2d, cut.confidence
-            r = estimate_offsets(x, c, cameras, 15)
+            r = estimate_offsets(x, c, cameras, max_lag, min_overlap=min_overlap)
             others = np.delete(np.arange(len(views)), [0, v])
             rows.append({"view": names[v], "cut k": k,
                          "integer shift": int(base.offsets[v] - r.offsets[v]),
@@ -284,17 +293,40 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--speed-only", type=int, metavar="FRAMES",
                     help="only time both backends, alternating, on FRAMES frames per view")
+    ap.add_argument("--quick", action="store_true", help=f"the first {QUICK_FRAMES} frames, "
+                    "no synthetic world, detections and figure in a temporary folder (CI)")
     args = ap.parse_args(argv)
+    missing = [e for e, m in EXTRAS.items() if importlib.util.find_spec(m) is None]
+    if missing:
+        print(f"heatmap_backend: skipped, needs the optional extras {', '.join(missing)} "
+              f"(module {', '.join(EXTRAS[e] for e in missing)} not installed; docs/video.md)")
+        return 0 if args.quick else 2
+    quick_tmp = None
+    if args.quick:
+        quick_tmp = tempfile.mkdtemp(prefix="heatmap_backend_")
+        args.cache_dir = args.figures = quick_tmp  # never reuse a full run's detections
+        args.skip_synthetic = True
+    try:
+        return run(args)
+    finally:
+        if quick_tmp:
+            shutil.rmtree(quick_tmp, ignore_errors=True)
+
+
+def run(args) -> int:
     data = Path(args.data)
     videos = [str(p) for p in sorted((data / "videos").glob("cam*.mp4"))]
     all_cams = read_calibration(data / "Calib.qca.txt")
     cameras = [all_cams[i] for i in match_videos(all_cams, videos)]
     infos = [probe_video(v) for v in videos]
+    if args.quick:
+        infos = [replace(i, num_frames=min(i.num_frames, QUICK_FRAMES)) for i in infos]
+        print(f"--quick: the first {QUICK_FRAMES} frames of each video")
     names = [c.name for c in cameras]
     if args.speed_only:
         speed(videos, args.speed_only)
         return 0
-    affine_check(videos[0])
+    affine_check(videos[0], 3 if args.quick else 30)
 
     dets, rates = {}, {}
     for b in BACKENDS:
@@ -334,7 +366,9 @@ def main(argv=None) -> int:
     imu = os.path.join(tmp, "imu_simulated.npz")
     simulated_imu_file(ransac, imu, noise_deg=5.0)
     fused = {}
-    for b in BACKENDS:  # fuse once per backend (the slow part), then both 3D methods
+    # fuse once per backend (the slow part; --quick: the heatmap backend only), then both
+    # 3D methods
+    for b in BACKENDS[1:] if args.quick else BACKENDS:
         t0 = time.perf_counter()
         fused[b, "triangulate"] = estimate_from_detections(
             cameras, videos, infos, dets[b], TOTALCAPTURE16,
@@ -350,20 +384,24 @@ def main(argv=None) -> int:
         sel = {}
         for b in BACKENDS:
             sel[f"{short[b]} {m[:4]}"] = res[b, m]
-            sel[f"{short[b]} {m[:4]}+f"] = fused[b, m]
+            if (b, m) in fused:
+                sel[f"{short[b]} {m[:4]}+f"] = fused[b, m]
         print(f"\n## Reprojection error per view (px), {m}, without / with fusion")
         print(view_table(sel, names))
         print(f"\n## Limb-length spread p90 - p10 (mm), {m}, without / with fusion")
         print(limb_table(sel))
     # IMU joints: angle between the estimated limbs and the simulated IMU directions
     sk = TOTALCAPTURE16
-    with np.load(imu) as z:
+    with np.load(imu, allow_pickle=False) as z:
         dirs = z["limb_dirs"]
         limbs = [(sk.joint_names.index(a), sk.joint_names.index(c)) for a, c in z["imu_limbs"]]
     print("\n## IMU limbs: median angle (deg) to the simulated IMU directions")
     rows = []
     for b in BACKENDS:
-        for label, r in (("", res[b, "psm"]), (" + fuse", fused[b, "psm"])):
+        runs = [("", res[b, "psm"])]
+        if (b, "psm") in fused:
+            runs.append((" + fuse", fused[b, "psm"]))
+        for label, r in runs:
             X = r.poses_3d
             common = np.intersect1d(r.frames[:, 0], ransac.frames[:, 0])
             ia = np.searchsorted(r.frames[:, 0], common)
@@ -384,7 +422,11 @@ def main(argv=None) -> int:
     print(f"\nwrote {fig}")
     shutil.rmtree(tmp)
 
-    cut_sync(videos, cameras, dets["mediapipe-heatmaps"])
+    if args.quick:
+        cut_sync(videos, cameras, dets["mediapipe-heatmaps"], cuts=((1, 2),), max_lag=3,
+                 min_overlap=6)
+    else:
+        cut_sync(videos, cameras, dets["mediapipe-heatmaps"])
     if not args.skip_synthetic:
         synthetic_fusion(args.synthetic_frames)
     return 0
