@@ -122,7 +122,7 @@ def test_debug_shows_the_traceback(tmp_path, clean_bundle_path, where):
 @pytest.mark.parametrize("exc, message", [
     (RuntimeError("boom\n  second line"), "RuntimeError: boom second line (an internal error: "
                                           "rerun with --debug"),
-    (PermissionError(13, "Permission denied", "/srv/x.npz"), "/srv/x.npz: Permission denied"),
+    (PermissionError(13, "Permission denied", "/nope/x.npz"), "/nope/x.npz: Permission denied"),
     (IsADirectoryError(21, "Is a directory", "/tmp"), "/tmp: Is a directory"),
     (MemoryError(), "out of memory"),
     (RecursionError("maximum recursion depth exceeded"), "nested too deeply"),
