@@ -78,18 +78,7 @@ def plot_fusion_example(
         ax.set_title(title, fontsize=10)
     ax = axes[1]
     ax.imshow(np.zeros((H, W)), cmap="gray", vmin=0, vmax=1)
-    for v in range(V):
-        r = responses[v]
-        if r.max() <= 0:
-            continue
-        colour = matplotlib.colors.to_rgb(_COLOURS[v % len(_COLOURS)])
-        rgba = np.zeros((H, W, 4))
-        rgba[..., :3] = colour
-        rgba[..., 3] = np.clip(r / r.max(), 0, 1) * 0.85
-        ax.imshow(rgba, interpolation="nearest")
-        ax.plot([], [], color=colour, lw=4, label=f"from {view_names[v]}")
-    ax.set_title("max over depth of the linked joint, per view", fontsize=10)
-    ax.legend(loc="lower right", fontsize=8, framealpha=0.6)
+    _draw_view_responses(ax, responses, view_names, None, fontsize=10)
     for ax, h in ((axes[0], initial), (axes[1], responses.mean(0)), (axes[2], fused)):
         ax.plot(*truth_xy, marker="+", color="lime", ms=14, mew=2, ls="none",
                 label="ground truth")
@@ -140,18 +129,7 @@ def plot_fusion_on_frame(
     axes[1].set_title("network heatmap (BlazePose, sigmoid)", fontsize=9)
     ax = axes[2]
     ax.imshow(crop.mean(-1), cmap="gray", extent=extent, alpha=0.35)
-    for v in range(V):
-        r = responses[v]
-        if r.max() <= 0:
-            continue
-        colour = matplotlib.colors.to_rgb(_COLOURS[v % len(_COLOURS)])
-        rgba = np.zeros((H, W, 4))
-        rgba[..., :3] = colour
-        rgba[..., 3] = np.clip(r / r.max(), 0, 1) * 0.85
-        ax.imshow(rgba, extent=extent, interpolation="nearest")
-        ax.plot([], [], color=colour, lw=4, label=f"from {view_names[v]}")
-    ax.set_title("max over depth of the linked joint, per view", fontsize=9)
-    ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
+    _draw_view_responses(ax, responses, view_names, extent, fontsize=9)
     axes[3].imshow(fused, cmap="magma", vmin=0, vmax=vmax, extent=extent,
                    interpolation="nearest")
     axes[3].set_title("fused heatmap (cross-view ORN)", fontsize=9)
@@ -166,3 +144,22 @@ def plot_fusion_on_frame(
     if title:
         fig.suptitle(title, fontsize=10)
     return fig
+
+
+def _draw_view_responses(ax, responses: np.ndarray, view_names: list[str], extent,
+                         fontsize: int) -> None:
+    """Overlay each view's ``(V, H, W)`` response on ``ax`` in its own colour, opacity by
+    the response normalised to its max (views without response are left out)."""
+    H, W = responses.shape[-2:]
+    for v in range(len(responses)):
+        r = responses[v]
+        if r.max() <= 0:
+            continue
+        colour = matplotlib.colors.to_rgb(_COLOURS[v % len(_COLOURS)])
+        rgba = np.zeros((H, W, 4))
+        rgba[..., :3] = colour
+        rgba[..., 3] = np.clip(r / r.max(), 0, 1) * 0.85
+        ax.imshow(rgba, extent=extent, interpolation="nearest")
+        ax.plot([], [], color=colour, lw=4, label=f"from {view_names[v]}")
+    ax.set_title("max over depth of the linked joint, per view", fontsize=fontsize)
+    ax.legend(loc="lower right", fontsize=fontsize - 2, framealpha=0.6)
