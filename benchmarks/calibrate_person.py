@@ -32,6 +32,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -276,7 +277,8 @@ def run_synthetic(args) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(DEFAULT_DATA))
-    ap.add_argument("--cache", default="/tmp/imupose_pose2sim_mediapipe33.npz",
+    ap.add_argument("--cache", default=str(Path(tempfile.gettempdir())
+                                           / "imupose_pose2sim_mediapipe33.npz"),
                     help="MediaPipe landmarks of the demo videos (written on the first run)")
     ap.add_argument("--height-mm", type=float, default=1720.0)
     ap.add_argument("--frames", type=int, default=100, help="synthetic frames per rig")

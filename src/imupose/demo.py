@@ -389,7 +389,7 @@ def write_outputs(result: DemoResult, out_dir: str | Path, rerun: bool = False) 
     if rerun:
         from imupose.viz.rerun_log import log_demo_rerun
 
-        messages.append(log_demo_rerun(out / "demo.rrd", result))
+        messages.append(log_demo_rerun(out / "demo.rrd", result, BEST))
     return messages
 
 

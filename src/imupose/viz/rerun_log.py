@@ -21,14 +21,13 @@ def _rgb(hex_colour: str) -> list[int]:
     return [int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)]
 
 
-def log_demo_rerun(path: str | Path, result) -> str:
-    """Write the recording of a :class:`imupose.demo.DemoResult`; returns a message."""
+def log_demo_rerun(path: str | Path, result, method: str) -> str:
+    """Write the recording of a :class:`imupose.demo.DemoResult` with the poses of
+    ``method`` (a key of ``result.poses``); returns a message."""
     try:
         import rerun as rr
     except ImportError:
         return f"--rerun: skipped, rerun-sdk is not installed ({INSTALL_HINT})"
-    from imupose.demo import BEST
-
     b, ds = result.bundle, result.dataset
     sk = b.skeleton
     limbs = np.array(sk.limbs)  # (J-1, 2)
@@ -49,7 +48,7 @@ def log_demo_rerun(path: str | Path, result) -> str:
             rr.set_time_sequence("frame", n)
         rr.log("world/ground_truth", rr.LineStrips3D(
             b.joints_3d[n][limbs], colors=[_rgb(GT_COLOUR)] * len(limbs)))
-        est = result.poses[BEST][n]
+        est = result.poses[method][n]
         ok = np.isfinite(est[limbs]).all(axis=(1, 2))
         rr.log("world/orn_orpsm", rr.LineStrips3D(est[limbs][ok], colors=colours[ok]))
         for v in range(b.num_views):
