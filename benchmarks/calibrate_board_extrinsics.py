@@ -41,7 +41,7 @@ from imupose.calibrate.synthetic_board import (  # noqa: E402
     true_corners,
 )
 from imupose.geometry.camera import Camera, cameras_to_arrays  # noqa: E402
-from imupose.geometry.rigs import look_at  # noqa: E402
+from imupose.synthetic.camera_rigs import look_at  # noqa: E402
 
 FLIP_X = np.diag([1.0, -1.0, -1.0])
 

@@ -12,7 +12,8 @@ centres, s = 2) before the comparison, and the RMS figures are in the photos' pi
 For the full-size figures below (docs/calibration.md) point --data at the original demo
 folder. ``--quick`` (CI): the first four photos per camera. Prints, per camera:
 
-* our fx, fy, cx, cy and theirs (Qualisys, read by imupose.geometry.read_calibration), the
+* our fx, fy, cx, cy and theirs (Qualisys, read by imupose.formats.calibration.read_calibration),
+  the
   differences in px and %, both distortion vectors, our RMS reprojection error;
 * the RMS reprojection error of the detected corners with the intrinsics *fixed* (each
   photo's board pose fitted alone) for: the qca's own distortion, the qca's distortion
@@ -43,8 +44,8 @@ from imupose.calibrate.intrinsics import (  # noqa: E402
     rms_with_fixed_distortion,
     rms_with_fixed_intrinsics,
 )
+from imupose.formats.calibration.readers import read_calibration  # noqa: E402
 from imupose.geometry.camera import distort  # noqa: E402
-from imupose.geometry.readers import read_calibration  # noqa: E402
 from imupose.viz.calibration import intrinsics_figure  # noqa: E402
 
 DEFAULT_DATA = ROOT / "data" / "real" / "pose2sim-demo"

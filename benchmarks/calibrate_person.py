@@ -43,7 +43,7 @@ from imupose.calibrate.person import extrinsics_from_person  # noqa: E402
 from imupose.calibrate.person_frame import limb_lengths  # noqa: E402
 from imupose.calibrate.person_sync import offsets_from_essential  # noqa: E402
 from imupose.detect.mediapipe_backend import LANDMARK_NAMES, landmarks_to_skeleton  # noqa: E402
-from imupose.geometry import read_calibration  # noqa: E402
+from imupose.formats.calibration import read_calibration  # noqa: E402
 from imupose.geometry.camera import cameras_to_arrays, project_points  # noqa: E402
 from imupose.geometry.triangulate import reprojection_error, triangulate  # noqa: E402
 from imupose.skeleton import TOTALCAPTURE16, Skeleton  # noqa: E402
@@ -211,9 +211,9 @@ def run_real(args) -> None:
 
 def synthetic_person(rig_spec: str, frames: int, seed: int):
     """``(cameras, (T, J, 3) world mm)``: a shipped CMU clip placed in the rig."""
-    from imupose.data.bvh import load_motion
-    from imupose.data.motion import PlacementConfig, place_motion
-    from imupose.data.rigs import capture_center, make_rig
+    from imupose.formats.bvh import load_motion
+    from imupose.synthetic.motion import PlacementConfig, place_motion
+    from imupose.synthetic.rigs import capture_center, make_rig
 
     cams = make_rig(rig_spec)
     clip = Path(__file__).resolve().parents[1] / "src" / "imupose" / "assets" / "mocap" / \

@@ -33,10 +33,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from imupose.geometry.calib_toml import tomllib, write_calib_toml  # noqa: E402
+from imupose.formats.calibration.anipose_toml import tomllib, write_calib_toml  # noqa: E402
+from imupose.formats.calibration.readers import read_calibration  # noqa: E402
 from imupose.geometry.camera import Camera  # noqa: E402
-from imupose.geometry.readers import read_calibration  # noqa: E402
-from imupose.geometry.rigs import look_at  # noqa: E402
+from imupose.synthetic.camera_rigs import look_at  # noqa: E402
 
 ASSETS = ROOT / "src" / "imupose" / "assets" / "calibration"
 

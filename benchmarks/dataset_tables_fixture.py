@@ -31,16 +31,16 @@ from fixtures_h36m import h36m_entries, write_h36m_toolbox  # noqa: E402
 from fixtures_totalcapture import write_release  # noqa: E402
 
 from imupose.cli import main as cli  # noqa: E402
-from imupose.data.bundle import load_bundle  # noqa: E402
-from imupose.data.protocols import (  # noqa: E402
+from imupose.datasets.protocols import (  # noqa: E402
     TOTALCAPTURE,
     action_table,
     joint_type_table,
     totalcapture_table3,
 )
-from imupose.estimate import FUSERS, load_plugins  # noqa: E402
-from imupose.evaluate import read_estimate  # noqa: E402
+from imupose.formats.bundle import load_bundle  # noqa: E402
 from imupose.metrics import joint_errors, pa_joint_errors  # noqa: E402
+from imupose.pipelines.evaluate import read_estimate  # noqa: E402
+from imupose.pipelines.methods import FUSERS  # noqa: E402
 from imupose.skeleton import H36M17  # noqa: E402
 
 
@@ -56,7 +56,6 @@ def call(*argv: str, quiet: bool = True) -> str:
 
 
 def methods() -> list[tuple[str, list[str]]]:
-    load_plugins()
     rows = [("Triangulate", ["--method", "triangulate"]), ("PSM", ["--method", "psm"]),
             ("ORPSM", ["--method", "orpsm"])]
     if FUSERS:

@@ -1,7 +1,7 @@
 """Accuracy and speed of heatmap decoding and triangulation on clean Gaussian heatmaps.
 
 Prints: the sub-pixel decoding error of each refinement on Gaussians at random fractional
-positions (64x64, sigma 2), and the MPJPE of ``imupose.estimate(..., "triangulate")`` on
+positions (64x64, sigma 2), and the MPJPE of ``imupose.pipelines.estimate(..., "triangulate")`` on
 a bundle of clean heatmaps rendered at the projections of known poses (real Human3.6M S9
 cameras, 2000 mm root crops), with the time per frame.
 
@@ -16,12 +16,12 @@ import time
 import numpy as np
 import torch
 
-from imupose.data.toy import clean_bundle, toy_poses
-from imupose.estimate import estimate
-from imupose.geometry.rigs import h36m_cameras
 from imupose.heatmaps import REFINEMENTS, decode_heatmaps, gaussian_heatmaps
 from imupose.metrics import mpjpe, pa_mpjpe
+from imupose.pipelines.estimate import estimate
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 
 def main() -> None:

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.fusion import FusionConfig, OrientationFusion, imu_limb_lengths
 from imupose.geometry.camera import apply_affine
-from imupose.geometry.rigs import h36m_cameras
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 from imupose.viz.fusion_figure import per_view_responses, plot_fusion_example
 
 

@@ -36,10 +36,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.fusion import FusionConfig, OrientationFusion
-from imupose.geometry.rigs import h36m_cameras
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 # The measured setting; --quick shrinks it (passed on to the per-method processes).
 SIZE, DEPTHS, BACKBONE = 64, 100, ("resnet50", 256)

@@ -19,10 +19,10 @@ from dataclasses import replace
 
 import torch
 
-from imupose.data.splits import TEST_CLIPS
-from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
-from imupose.estimate import estimate
-from imupose.evaluate import evaluate
+from imupose.pipelines.estimate import estimate
+from imupose.pipelines.evaluate import evaluate
+from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
+from imupose.synthetic.splits import TEST_CLIPS
 
 
 def main() -> None:

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from imupose.detect import make_backend
-from imupose.geometry import read_calibration
+from imupose.formats.calibration import read_calibration
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.video.io import match_videos, probe_video, read_frames
 from imupose.video.pipeline import (
@@ -165,7 +165,7 @@ def limb_table(results: dict) -> str:
 def refit(result, method: str):
     """``result`` (a fused VideoResult) re-estimated with ``method`` on its fused heatmaps
     (no second fusion pass): a VideoResult with the new poses and reprojection errors."""
-    from imupose.estimate import estimate
+    from imupose.pipelines.estimate import estimate
     from imupose.video.stats import reprojection_errors
 
     b = replace(result.bundle, heatmaps=result.fused_heatmaps)
@@ -194,13 +194,13 @@ def simulated_imu_file(result, path: str, noise_deg: float, seed: int = 0) -> No
 
 
 def synthetic_fusion(num_frames: int) -> None:
-    from imupose.data.splits import TEST_CLIPS
-    from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
     from imupose.detect.blazepose import compose
-    from imupose.estimate import estimate
+    from imupose.pipelines.estimate import estimate
+    from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
+    from imupose.synthetic.splits import TEST_CLIPS
 
     t0 = time.perf_counter()
-    ds = build_synthetic_dataset(SceneConfig(  # mocap_dir None: imupose.data.mocap's rule
+    ds = build_synthetic_dataset(SceneConfig(  # mocap_dir None: imupose.synthetic.mocap's rule
         clips=(TEST_CLIPS[0],), mocap_dir=None,
         max_frames=3 * num_frames, step=3, render_images=True), progress=False)
     N, V = ds.images.shape[:2]

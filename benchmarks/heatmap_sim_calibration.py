@@ -19,17 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from imupose.data.bvh import load_motion
-from imupose.data.heatmap_sim import (
-    HeatmapSimConfig,
-    occluded_fraction,
-    rates_from_targets,
-    simulate_heatmaps,
-)
-from imupose.data.mocap import clip_files
-from imupose.data.motion import PlacementConfig, place_motion
-from imupose.data.render import joint_visibility
-from imupose.data.rigs import capture_center, make_rig
+from imupose.formats.bvh import load_motion
 from imupose.geometry.camera import (
     apply_affine,
     cameras_to_arrays,
@@ -41,6 +31,16 @@ from imupose.geometry.camera import (
 )
 from imupose.heatmaps import decode_heatmaps
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.heatmap_sim import (
+    HeatmapSimConfig,
+    occluded_fraction,
+    rates_from_targets,
+    simulate_heatmaps,
+)
+from imupose.synthetic.mocap import clip_files
+from imupose.synthetic.motion import PlacementConfig, place_motion
+from imupose.synthetic.render import joint_visibility
+from imupose.synthetic.rigs import capture_center, make_rig
 
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "imupose" / "assets" / "mocap"
 TYPES = ("hip", "knee", "ankle", "shoulder", "elbow", "wrist")

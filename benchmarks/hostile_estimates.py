@@ -1,7 +1,7 @@
 """Hostile and broken bundles through ``imupose estimate``: exit code, message, error in mm.
 
 Builds small bundles of clean Gaussian heatmaps at the projections of known poses
-(:func:`imupose.data.toy.clean_bundle`, 4 Human3.6M S9 cameras, 64x64 heatmaps), breaks
+(:func:`imupose.synthetic.toy.clean_bundle`, 4 Human3.6M S9 cameras, 64x64 heatmaps), breaks
 each one in one way (a frame with all-zero heatmaps, heatmaps scaled by 1e38, a camera
 turned 180 deg, two views 1-50 mm apart with 0.1 heatmap-pixel detection noise, a
 flipped IMU, an absurd limb length, a grid of
@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose.data.bundle import save_bundle
-from imupose.data.toy import clean_bundle, toy_poses
+from imupose.formats.bundle import save_bundle
 from imupose.geometry.camera import Camera, apply_affine
-from imupose.geometry.rigs import h36m_cameras
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 FRAMES = 6
 

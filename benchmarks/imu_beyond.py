@@ -1,7 +1,7 @@
 """Beyond the paper: IMU calibration from video, sensor reliability, temporal smoothing.
 
 Four experiments on the synthetic world (real CMU motion, real Human3.6M S9 rig, heatmaps
-from :mod:`imupose.data.heatmap_sim`, virtual IMUs of :mod:`imupose.imu.simulate`):
+from :mod:`imupose.synthetic.heatmap_sim`, virtual IMUs of :mod:`imupose.imu.simulate`):
 
 A. Calibration from a vision-only pass (:mod:`imupose.imu.calibration_from_video`) vs
    sequence length. Vision = RANSAC triangulation of the decoded simulated heatmaps of
@@ -23,7 +23,7 @@ D. Temporal smoothing (:mod:`imupose.temporal`): MPJPE with and without, on the 
    C (7.5 fps) and on a 30 fps pass of triangulation, PSM and weighted ORPSM (5° IMUs).
 
 ``--tune`` runs only the noise-weight sweep on training clips (every second clip of
-:data:`imupose.data.splits.TRAIN_CLIPS`, never a test clip): it measures ``theta_v`` and
+:data:`imupose.synthetic.splits.TRAIN_CLIPS`, never a test clip): it measures ``theta_v`` and
 picks ``sigma_0``; the defaults of :class:`~imupose.imu.reliability.ReliabilityConfig`
 (``NOISE_VISION_DEG``, ``NOISE_SCALE_DEG``) are its output. ``--figure PATH`` saves A as a
 plot. Results: docs/imu_beyond.md.
@@ -41,8 +41,6 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from imupose.data import synthetic
-from imupose.data.splits import TEST_CLIPS, TRAIN_CLIPS
 from imupose.imu.calibration import limb_dirs_from_sensor_quats
 from imupose.imu.calibration_from_video import (
     VideoCalibrationConfig,
@@ -65,6 +63,8 @@ from imupose.imu.quaternion import (
 from imupose.imu.reliability import ReliabilityConfig, reliability_from_poses
 from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, random_rotations, simulate_imus
 from imupose.psm import PSMConfig, estimate_limb_lengths, estimate_psm, triangulate_heatmaps
+from imupose.synthetic import scene as synthetic
+from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
 from imupose.temporal import smooth_poses
 
 # Folder of the CMU clips; None: $IMUPOSE_MOCAP_DIR, else data/mocap/cmu (--mocap-dir sets it).

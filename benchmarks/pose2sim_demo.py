@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from imupose.detect import make_backend
-from imupose.geometry import read_calibration
+from imupose.formats.calibration import read_calibration
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.video.io import check_videos, match_videos, probe_video, read_frames
 from imupose.video.overlay import overlay_frame

@@ -1,9 +1,9 @@
 """The synthetic test scene of the PSM benchmarks (``psm_table2.py``, ``psm_speed.py``).
 
 The test-split CMU clips on the real Human3.6M S9 rig through
-:func:`imupose.data.synthetic.build_synthetic_dataset` (realistic IMU noise: 1.5 deg white
+:func:`imupose.synthetic.scene.build_synthetic_dataset` (realistic IMU noise: 1.5 deg white
 noise, bias walk, heading drift, 1 % dropouts). Heatmaps come from
-:mod:`imupose.data.heatmap_sim` (the paper's SimpleBaseline failure statistics) when that
+:mod:`imupose.synthetic.heatmap_sim` (the paper's SimpleBaseline failure statistics) when that
 module exists; until it lands, a stand-in simulator defined here is used and the scripts
 say so in their output. The stand-in: a sigma = 2 px Gaussian at the true 2D joint with
 0.7 px localisation noise; with probability ``FALLBACK_FAILURE`` (per joint type, tripled
@@ -17,9 +17,9 @@ import importlib.util
 
 import numpy as np
 
-from imupose.data import synthetic
-from imupose.data.splits import TEST_CLIPS
 from imupose.heatmaps import gaussian_heatmaps
+from imupose.synthetic import scene as synthetic
+from imupose.synthetic.splits import TEST_CLIPS
 
 FALLBACK_FAILURE = {"hip": 0.03, "knee": 0.04, "ankle": 0.06, "shoulder": 0.04,
                     "elbow": 0.07, "wrist": 0.10}
@@ -27,7 +27,7 @@ FALLBACK_OTHER = 0.02
 
 
 class _FallbackSim:
-    """Stand-in for ``imupose.data.heatmap_sim`` (same call as build_synthetic_dataset's)."""
+    """Stand-in for ``imupose.synthetic.heatmap_sim`` (same call as build_synthetic_dataset's)."""
 
     @staticmethod
     def simulate_heatmaps(points, visibility, size, skeleton, config=None, rng=None,
@@ -53,16 +53,16 @@ class _FallbackSim:
 
 
 def heatmap_source() -> str:
-    if importlib.util.find_spec("imupose.data.heatmap_sim") is not None:
-        return "imupose.data.heatmap_sim (paper SN statistics)"
+    if importlib.util.find_spec("imupose.synthetic.heatmap_sim") is not None:
+        return "imupose.synthetic.heatmap_sim (paper SN statistics)"
     return "stand-in simulator of benchmarks/psm_scene.py (heatmap_sim not landed yet)"
 
 
 def build_scene(clips=TEST_CLIPS, step: int = 8, frames: int = 30, seed: int = 0,
                 mocap_dir: str | None = None):
-    """A :class:`~imupose.data.synthetic.SyntheticDataset` of the test clips (``mocap_dir``:
+    """A :class:`~imupose.synthetic.scene.SyntheticDataset` of the test clips (``mocap_dir``:
     None = ``$IMUPOSE_MOCAP_DIR``, else the repository's ``data/mocap/cmu``)."""
-    if importlib.util.find_spec("imupose.data.heatmap_sim") is None:
+    if importlib.util.find_spec("imupose.synthetic.heatmap_sim") is None:
         synthetic._heatmap_sim = lambda: _FallbackSim  # only in this benchmark process
     config = synthetic.SceneConfig(clips=tuple(clips), mocap_dir=mocap_dir, rig="h36m:S9",
                                    step=step, max_frames=frames, seed=seed)

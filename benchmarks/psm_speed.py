@@ -41,11 +41,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from imupose.data.bundle import load_bundle, save_bundle
-from imupose.data.splits import TEST_CLIPS
+from imupose.formats.bundle import load_bundle, save_bundle
 from imupose.geometry.camera import apply_affine, project_points
 from imupose.psm import PSMConfig, estimate_limb_lengths, psm_poses, triangulate_heatmaps
 from imupose.psm.api import _fill_roots
+from imupose.synthetic.splits import TEST_CLIPS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TARGET_SPEEDUP = 50.0

@@ -5,7 +5,7 @@ Scene: ``psm_scene.build_scene`` (test-split CMU clips, real H36M S9 rig, simula
 SimpleBaseline heatmaps, realistic IMUs). Every clip is one subject: limb lengths are the
 median of its triangulated limbs (a vision-only first pass; no ground truth), the grid is
 centred on the triangulated root. Fusion: the registered ``--fuse`` fuser of
-:mod:`imupose.estimate` if any, else :class:`imupose.fusion.OrientationFusion` called
+:mod:`imupose.pipelines.estimate` if any, else :class:`imupose.fusion.OrientationFusion` called
 directly with the same sequence limb lengths; the rows are skipped if neither exists.
 
     python benchmarks/psm_table2.py [--step 8] [--frames 30] [--weight 10]
@@ -21,15 +21,15 @@ import numpy as np
 import torch
 from psm_scene import build_scene, heatmap_source
 
-from imupose.data.splits import TEST_CLIPS
-from imupose.estimate import FUSERS, estimate, load_plugins
+from imupose.pipelines.estimate import estimate
+from imupose.pipelines.methods import FUSERS
 from imupose.psm import PSMConfig, estimate_limb_lengths, estimate_psm, triangulate_heatmaps
+from imupose.synthetic.splits import TEST_CLIPS
 from imupose.tables import joint_group_table
 
 
 def fuse(bundle, lengths):
     """Fused heatmaps ``(N, V, J, H, W)`` or None when no fusion is available."""
-    load_plugins()
     if FUSERS:
         return estimate(bundle, "triangulate", fuse=True)["fused_heatmaps"], "estimate fuser"
     try:

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from psm_scene import build_scene, heatmap_source
 
-from imupose.data.splits import TRAIN_CLIPS
 from imupose.psm import PSMConfig, estimate_psm
+from imupose.synthetic.splits import TRAIN_CLIPS
 
 
 def main() -> None:

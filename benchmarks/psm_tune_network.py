@@ -1,9 +1,9 @@
 """Choose the demo's ORPSM orientation weight for the *shipped network* on the training clips.
 
 ``benchmarks/psm_tune.py`` fits ``PSMConfig.orientation_weight`` (kappa = 40) to simulated
-heatmaps (:mod:`imupose.data.heatmap_sim`). The demo's heatmaps come from the shipped small
+heatmaps (:mod:`imupose.synthetic.heatmap_sim`). The demo's heatmaps come from the shipped small
 network instead, whose elbows and wrists fail differently, so this script refits kappa for
-it: the :data:`imupose.data.splits.TRAIN_CLIPS` (never a test clip) rendered exactly as the
+it: the :data:`imupose.synthetic.splits.TRAIN_CLIPS` (never a test clip) rendered exactly as the
 demo renders its clips (``SceneConfig(rig='h36m:S9', render_images=True)`` at the model's
 input size), the shipped network (SN), the ORN fusion with the demo's settings, then PSM and
 ORPSM for a sweep of kappa, both orientation modes and a smaller weight on the upper-arm
@@ -28,9 +28,8 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from imupose.data.splits import TRAIN_CLIPS
-from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
-from imupose.demo import (
+from imupose.metrics import joint_errors
+from imupose.pipelines.demo import (
     LIMB_LENGTHS_FILE,
     DemoConfig,
     asset_path,
@@ -38,8 +37,9 @@ from imupose.demo import (
     network_heatmaps,
     shipped_model_path,
 )
-from imupose.metrics import joint_errors
 from imupose.psm.api import PSMConfig, estimate_psm, load_limb_lengths
+from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
+from imupose.synthetic.splits import TRAIN_CLIPS
 from imupose.tables import joint_group_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -53,8 +53,8 @@ def training_bundle(per_clip: int, seed: int, mocap_dir: str | None, clips=TRAIN
         ``(bundle, {"SN": (N, V, J, h, w), "ORN": (N, V, J, h, w)})``; the bundle carries
         the SN heatmaps and the training limb-length prior, as in the demo.
     """
-    from imupose.fusion.estimate_hook import orn_fuser
     from imupose.models.checkpoint import load_model
+    from imupose.pipelines.methods import orn_fuser
 
     model = load_model(shipped_model_path(), device="cpu")
     step = max(1, 84 // per_clip)  # the demo's spacing of frames within a clip

@@ -2,7 +2,7 @@
 
 Top row: the rendered crops (2000 mm root box, 256x256) with the projected skeleton,
 left limbs blue, right limbs red, midline green; joints hidden by the body (per
-:func:`imupose.data.render.joint_visibility`) are hollow circles. Bottom row: depth maps.
+:func:`imupose.synthetic.render.joint_visibility`) are hollow circles. Bottom row: depth maps.
 
     python benchmarks/render_figure.py [--clip PATH.bvh] [--frame F] [--out PNG]
 """
@@ -18,12 +18,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from imupose.data.bvh import load_motion  # noqa: E402
-from imupose.data.motion import PlacementConfig, place_motion  # noqa: E402
-from imupose.data.render import RenderConfig, render_views  # noqa: E402
-from imupose.data.rigs import capture_center, make_rig  # noqa: E402
+from imupose.formats.bvh import load_motion  # noqa: E402
 from imupose.geometry.camera import cameras_to_arrays, crop_affine, root_box  # noqa: E402
 from imupose.skeleton import TOTALCAPTURE16 as SK  # noqa: E402
+from imupose.synthetic.motion import PlacementConfig, place_motion  # noqa: E402
+from imupose.synthetic.render import RenderConfig, render_views  # noqa: E402
+from imupose.synthetic.rigs import capture_center, make_rig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CLIP = REPO / "src" / "imupose" / "assets" / "mocap" / "005_03.bvh"

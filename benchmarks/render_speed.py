@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from imupose.data.bvh import load_motion
-from imupose.data.motion import PlacementConfig, place_motion
-from imupose.data.render import RenderConfig, joint_visibility, render_views
-from imupose.data.rigs import capture_center, make_rig
+from imupose.formats.bvh import load_motion
 from imupose.geometry.camera import cameras_to_arrays, crop_affine, root_box
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.motion import PlacementConfig, place_motion
+from imupose.synthetic.render import RenderConfig, joint_visibility, render_views
+from imupose.synthetic.rigs import capture_center, make_rig
 
 CLIP = Path(__file__).resolve().parents[1] / "src" / "imupose" / "assets" / "mocap" / "005_03.bvh"
 

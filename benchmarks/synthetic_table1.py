@@ -15,11 +15,11 @@ import argparse
 import time
 from dataclasses import replace
 
-from imupose.data.heatmap_sim import SN_PCKH_HALF, SN_PCKH_SIXTH
-from imupose.data.splits import TEST_CLIPS
-from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
-from imupose.estimate import estimate
-from imupose.evaluate import evaluate
+from imupose.pipelines.estimate import estimate
+from imupose.pipelines.evaluate import evaluate
+from imupose.synthetic.heatmap_sim import SN_PCKH_HALF, SN_PCKH_SIXTH
+from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
+from imupose.synthetic.splits import TEST_CLIPS
 
 
 def main() -> None:

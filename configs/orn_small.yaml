@@ -2,7 +2,7 @@
 # 128/64/32) + the parameter-free IMU fusion layer, fine-tuned END TO END with the paper's
 # loss (L2 before fusion + L2 on the foreground of the fused heatmaps).
 # 128x128 crops of the 2000 mm box around the root -> 32x32 heatmaps, synthetic world
-# rendered from the TRAIN split of the CMU clips (imupose.data.splits), validation on the
+# rendered from the TRAIN split of the CMU clips (imupose.synthetic.splits), validation on the
 # TEST clips seen by other rigs (H36M S9, S11).
 #
 # It starts from configs/sn_small.yaml's snapshot at step 5940 and trains 300 more steps
@@ -28,7 +28,7 @@ data:
   sigma: 1.0
   synthetic:
     # motion: the repository's data/mocap/cmu (26 train + 8 test CMU clips, .bvh.xz), or
-    # $IMUPOSE_MOCAP_DIR, or a mocap_dir key here (imupose.data.mocap.resolve_mocap_dir)
+    # $IMUPOSE_MOCAP_DIR, or a mocap_dir key here (imupose.synthetic.mocap.resolve_mocap_dir)
     rig: "h36m:S1,S5,S6,S7,S8"
     val_rig: "h36m:S9,S11"
     step: 4

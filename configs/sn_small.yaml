@@ -13,7 +13,7 @@ data:
   sigma: 1.0
   synthetic:
     # motion: the repository's data/mocap/cmu (26 train + 8 test CMU clips, .bvh.xz), or
-    # $IMUPOSE_MOCAP_DIR, or a mocap_dir key here (imupose.data.mocap.resolve_mocap_dir)
+    # $IMUPOSE_MOCAP_DIR, or a mocap_dir key here (imupose.synthetic.mocap.resolve_mocap_dir)
     rig: "h36m:S1,S5,S6,S7,S8"
     val_rig: "h36m:S9,S11"
     step: 4

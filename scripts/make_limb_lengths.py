@@ -1,7 +1,7 @@
 """Write ``src/imupose/assets/limb_lengths_train.json``: training-set limb-length prior.
 
-For every clip of the TRAIN split (``imupose.data.splits.TRAIN_CLIPS``) the CMU BVH file is
-read and mapped onto ``totalcapture16`` (:func:`imupose.data.bvh.load_motion`, mm); the
+For every clip of the TRAIN split (``imupose.synthetic.splits.TRAIN_CLIPS``) the CMU BVH file is
+read and mapped onto ``totalcapture16`` (:func:`imupose.formats.bvh.load_motion`, mm); the
 prior of each limb (non-root joint -> its parent) is the median of ``||X_child - X_parent||``
 over all frames of all training clips. No test clip enters. The demo's PSM/ORPSM and ORN
 fusion read this file (``imupose.psm.api.load_limb_lengths``), never test ground truth.
@@ -9,7 +9,7 @@ fusion read this file (``imupose.psm.api.load_limb_lengths``), never test ground
     python scripts/make_limb_lengths.py [--mocap-dir DIR] [--out FILE]
 
 The clips come from ``--mocap-dir``, else ``$IMUPOSE_MOCAP_DIR``, else the repository's
-``data/mocap/cmu`` (:func:`imupose.data.mocap.resolve_mocap_dir`).
+``data/mocap/cmu`` (:func:`imupose.synthetic.mocap.resolve_mocap_dir`).
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose.data.bvh import load_motion
-from imupose.data.mocap import clip_file
-from imupose.data.splits import TRAIN_CLIPS
+from imupose.formats.bvh import load_motion
 from imupose.psm.api import save_limb_lengths
 from imupose.skeleton import get_skeleton
+from imupose.synthetic.mocap import clip_file
+from imupose.synthetic.splits import TRAIN_CLIPS
 
 OUT = Path(__file__).resolve().parents[1] / "src/imupose/assets/limb_lengths_train.json"
 

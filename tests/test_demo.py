@@ -9,7 +9,9 @@ import pytest
 import torch
 
 from imupose.cli import main
-from imupose.demo import (
+from imupose.errors import ImuposeError
+from imupose.formats.poses import read_bvh_poses, read_trc
+from imupose.pipelines.demo import (
     BASELINE,
     BEST,
     DemoConfig,
@@ -19,11 +21,9 @@ from imupose.demo import (
     shipped_model_path,
     write_outputs,
 )
-from imupose.errors import ImuposeError
-from imupose.export import read_bvh_poses, read_trc
 from imupose.psm.api import PSMConfig, load_limb_lengths
 from imupose.skeleton import TOTALCAPTURE16
-from imupose.train_config import TrainConfig
+from imupose.training.config import TrainConfig
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-import imupose.estimate as est
-from imupose.data.bundle import Bundle
-from imupose.data.toy import clean_bundle, toy_poses
+import imupose.pipelines.estimate as est
 from imupose.errors import ImuposeError
-from imupose.geometry.rigs import h36m_cameras
+from imupose.formats.bundle import Bundle
 from imupose.metrics import mpjpe
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +54,7 @@ def test_empty_views_are_ignored(scene):
     assert np.isnan(out["joints_2d"][:, 1:, 9]).all()
 
 
-def test_registry_errors_and_plugins(scene, monkeypatch):
+def test_method_table_errors(scene, monkeypatch):
     _, bundle = scene
     assert "triangulate" in est.available_methods()
     with pytest.raises(ImuposeError, match="unknown method 'nope'"):
@@ -72,15 +72,15 @@ def test_custom_method_and_fuser(scene, monkeypatch):
     monkeypatch.setattr(est, "METHODS", dict(est.METHODS))
     monkeypatch.setattr(est, "FUSERS", {})
 
-    @est.register_method("oracle")
     def oracle(b, heatmaps, offset=0.0):
         seen["heatmaps"] = heatmaps
         return b.joints_3d + offset
 
-    @est.register_fuser("halve")
     def halve(b, progress=False):
         seen["progress"] = progress
         return b.heatmaps / 2
+
+    est.METHODS["oracle"], est.FUSERS["halve"] = oracle, halve
 
     out = est.estimate(bundle, "oracle", fuse=True, progress=True, offset=1.0)
     np.testing.assert_allclose(out["poses_3d"], poses + 1.0)
@@ -88,29 +88,13 @@ def test_custom_method_and_fuser(scene, monkeypatch):
     assert seen["heatmaps"] is out["fused_heatmaps"] and seen["progress"] is True
     assert str(out["method"]) == "oracle+fuse"
 
-    @est.register_method("broken")
     def broken(b, heatmaps):
         return np.zeros((2, 3))
+
+    est.METHODS["broken"] = broken
 
     with pytest.raises(ImuposeError, match=r"returned shape \(2, 3\)"):
         est.estimate(bundle, "broken")
     no_imu = Bundle(**{**vars(bundle), "limb_dirs": None, "imu_limbs": None})
     with pytest.raises(ImuposeError, match="limb_dirs"):
         est.estimate(no_imu, "oracle", fuse=True)
-
-
-def test_plugins_missing_is_silent_broken_warns(monkeypatch, tmp_path):
-    import sys
-    import warnings
-
-    (tmp_path / "a2_broken_plugin.py").write_text("raise RuntimeError('boom')\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(est, "PLUGINS", ("a2_absent_plugin", "a2_broken_plugin"))
-    monkeypatch.setattr(est, "_loaded", False)
-    monkeypatch.delitem(sys.modules, "a2_broken_plugin", raising=False)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        est.load_plugins()
-    messages = [str(w.message) for w in caught]
-    assert len(messages) == 1 and "a2_broken_plugin" in messages[0] and "boom" in messages[0]
-    assert "triangulate" in est.available_methods()

@@ -8,8 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from imupose.cli import main
 from imupose.errors import ImuposeError, InputFileError, ShapeError
-from imupose.evaluate import read_estimate
-from imupose.export import (
+from imupose.formats.poses import (
     Y_UP_FROM_Z_UP,
     bvh_motion,
     export_poses,
@@ -20,6 +19,7 @@ from imupose.export import (
     write_bvh,
     write_trc,
 )
+from imupose.pipelines.evaluate import read_estimate
 from imupose.skeleton import H36M17, TOTALCAPTURE16
 
 

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.errors import ImuposeError, ShapeError
 from imupose.fusion import FusionConfig, OrientationFusion
 from imupose.fusion._naive import orientation_fusion_naive
 from imupose.geometry.camera import cameras_to_arrays, crop_affine, root_box
-from imupose.geometry.rigs import ring_rig
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.camera_rigs import ring_rig
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 LENS = np.array([-0.21, 0.25, -0.0014, -0.001, -0.003])  # a Human3.6M camera's distortion
 
@@ -333,8 +333,8 @@ def test_imu_limb_lengths_from_bundle_and_priors():
 
 def test_estimate_fuse_stores_fused_heatmaps(tmp_path):
     from imupose.cli import main
-    from imupose.data.bundle import save_bundle
-    from imupose.estimate import estimate
+    from imupose.formats.bundle import save_bundle
+    from imupose.pipelines.estimate import estimate
 
     bundle = clean_bundle(SK, toy_poses(SK, 2, seed=3), ring_rig(3), (16, 12), sigma=1.2)
     result = estimate(bundle, "triangulate", fuse=True, fuse_options={"num_depths": 16})

@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 import torch
 
-from imupose.data.bundle import check_declared_sizes, load_bundle, save_bundle
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.dropped import (
     BEHIND_CAMERA,
     NO_POSITION,
@@ -20,14 +18,16 @@ from imupose.dropped import (
     describe_drops,
 )
 from imupose.errors import ImuposeError, InputFileError
-from imupose.estimate import estimate
+from imupose.formats.bundle import check_declared_sizes, load_bundle, save_bundle
 from imupose.fusion import FusionConfig, OrientationFusion
 from imupose.geometry.camera import Camera, apply_affine
-from imupose.geometry.rigs import h36m_cameras
 from imupose.geometry.triangulate import triangulate, triangulate_ransac
 from imupose.heatmaps import gaussian_heatmaps
+from imupose.pipelines.estimate import estimate
 from imupose.psm.api import PSMConfig, _normalised
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 FAST = dict(max_levels=2)  # PSM options: fewer refinement levels, same code paths
 

@@ -22,11 +22,9 @@ import torch
 import yaml
 
 from imupose.cli import main
-from imupose.data.bundle import load_bundle, save_bundle, write_npz
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.errors import ImuposeError, InputFileError
-from imupose.geometry.rig_json import save_rig
-from imupose.geometry.rigs import h36m_cameras
+from imupose.formats.bundle import load_bundle, save_bundle, write_npz
+from imupose.formats.calibration.rig_json import save_rig
 from imupose.io_safety import (
     TEMP_PREFIX,
     OutputError,
@@ -38,6 +36,8 @@ from imupose.io_safety import (
 )
 from imupose.models.checkpoint import FORMAT, VERSION, read_checkpoint
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = Path(__import__("imupose").__file__).resolve().parents[1]  # the imupose under test
@@ -177,7 +177,7 @@ def test_training_checkpoint_layout_loads_weights_only_and_restores_rng(tmp_path
     with plain ``weights_only=True``, and the RNG state round-trips exactly."""
     import random
 
-    from imupose.train import rng_state, set_rng_state
+    from imupose.training.train import rng_state, set_rng_state
 
     m = torch.nn.Linear(2, 2)
     opt = torch.optim.Adam(m.parameters())
@@ -204,7 +204,7 @@ def test_training_checkpoint_layout_loads_weights_only_and_restores_rng(tmp_path
 def test_old_checkpoint_with_numpy_rng_state_still_reads(tmp_path):
     """Checkpoints written before the plain layout held np.random.get_state() (a uint32
     array): the scoped allow-list rebuilds it; any other numpy dtype is refused."""
-    from imupose.train import set_rng_state
+    from imupose.training.train import set_rng_state
 
     old = {"format": FORMAT, "version": VERSION, "config": {}, "skeleton": "h36m17",
            "limb_lengths": [], "model": {},
@@ -358,15 +358,15 @@ def test_unwritable_outputs_are_one_clear_error(bundle_path, tmp_path, capsys, m
 
 def _writers(tmp_path: Path, estimate_path: Path):
     """Every writer imupose has, as (name, callable(path))."""
-    from imupose.evaluate import read_estimate
-    from imupose.export import export_poses, save_estimate
-    from imupose.geometry.calib_totalcapture import write_totalcapture_cal
+    from imupose.formats.calibration.totalcapture import write_totalcapture_cal
+    from imupose.formats.poses import export_poses, save_estimate
     from imupose.models.checkpoint import save_checkpoint
     from imupose.models.orn import SN
+    from imupose.pipelines.evaluate import read_estimate
     from imupose.psm.api import save_limb_lengths
     from imupose.report import write_tables
     from imupose.tables import Table
-    from imupose.train_config import TrainConfig
+    from imupose.training.config import TrainConfig
 
     est = read_estimate(estimate_path)
     poses, sk = est["poses_3d"], est["skeleton"]
@@ -496,7 +496,7 @@ def test_evaluate_refuses_repeated_frame_ids(bundle_path, estimate_path, tmp_pat
 
 
 def test_evaluate_refuses_repeated_ground_truth_frame_ids(estimate_path, bundle_path):
-    from imupose.evaluate import evaluate, read_estimate
+    from imupose.pipelines.evaluate import evaluate, read_estimate
 
     gt = load_bundle(bundle_path)
     gt.frame_ids = np.array([0, 1, 2, 2, 4, 5])

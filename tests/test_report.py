@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from imupose.cli import main
-from imupose.data.bundle import save_bundle
-from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
 from imupose.errors import ImuposeError
+from imupose.formats.bundle import save_bundle
 from imupose.report import ReportData, table_html, write_report
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
 from imupose.tables import Table
 from imupose.viz.common import CENTRE, LEFT, RIGHT, limb_colours, limb_side
 

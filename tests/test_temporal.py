@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from imupose.data.toy import toy_poses
 from imupose.errors import ImuposeError, ShapeError
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.toy import toy_poses
 from imupose.temporal import (
     TemporalConfig,
     jitter_mm,

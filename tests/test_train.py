@@ -18,7 +18,7 @@ from imupose.errors import InputFileError
 from imupose.io_safety import TEMP_PREFIX
 from imupose.models.checkpoint import load_model, read_checkpoint
 from imupose.models.orn import ORN, SN
-from imupose.train_config import TrainConfig, from_dict  # noqa: I001
+from imupose.training.config import TrainConfig, from_dict  # noqa: I001
 
 TINY = {
     "model": {"arch": "resnet18", "width": 8, "deconv_channels": [16, 16, 16]},
@@ -50,7 +50,7 @@ def write_config(tmp_path, raw: dict, name="cfg.yaml"):
 def _ddp_worker(rank: int, world: int, port: int, raw: dict, out_dir: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank),
                       WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
-    from imupose.train import train
+    from imupose.training.train import train
 
     model = train(from_dict(TrainConfig, raw, None), quiet=True)
     torch.save(model.state_dict(), os.path.join(out_dir, f"rank{rank}.pt"))
@@ -178,7 +178,7 @@ def _wait_for(condition, proc, timeout=240.0):
 
 
 def test_sigterm_while_rendering_the_cache_stops_cleanly_and_the_next_run_continues(tmp_path):
-    from imupose.train_data import CachedSource, RenderSource, SyntheticScene
+    from imupose.training.data import CachedSource, RenderSource, SyntheticScene
 
     raw = tiny_config(tmp_path, steps=2, workers=1)  # a worker process, as configured runs
     raw["data"]["synthetic"].update(step=4)  # 22 frames of 002_03 to render

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from imupose.errors import InputFileError
-from imupose.train_config import TrainConfig, from_dict, load_config, to_dict
+from imupose.training.config import TrainConfig, from_dict, load_config, to_dict
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -139,7 +139,7 @@ def test_hostile_yaml_files_are_one_error(tmp_path):
 
 
 def test_check_compatible_names_the_field():
-    from imupose.train_config import check_compatible
+    from imupose.training.config import check_compatible
 
     trained = TrainConfig()
     same = TrainConfig()

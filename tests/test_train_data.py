@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from imupose.data.multiview_dataset import Frame, MultiViewDataset
 from imupose.geometry.camera import (
     apply_affine,
     cameras_to_arrays,
@@ -16,9 +15,10 @@ from imupose.geometry.camera import (
     root_box,
     scale_affine,
 )
-from imupose.geometry.rigs import ring_rig
 from imupose.heatmaps import decode_heatmaps
-from imupose.train_config import AugmentConfig
+from imupose.synthetic.camera_rigs import ring_rig
+from imupose.training.config import AugmentConfig
+from imupose.training.samples import Frame, MultiViewDataset
 
 
 class DotSource:

@@ -21,6 +21,7 @@ of the crop affine (``heatmap_from_image``, image -> heatmap).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from imupose._batch import flatten_batch, unflatten_batch
@@ -140,3 +141,18 @@ def image_to_heatmap(pixels: torch.Tensor, heatmap_from_image: torch.Tensor) -> 
     check_shape("pixels", pixels, (..., 2))
     check_shape("heatmap_from_image", heatmap_from_image, (..., 2, 3))
     return apply_affine(pixels, heatmap_from_image)
+
+def decode_to_image(
+    heatmaps: np.ndarray, heatmap_from_image: np.ndarray, refine: str = "taylor",
+    batch_frames: int = 64,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Decode ``(N, V, J, H, W)`` heatmaps to image pixels ``(N, V, J, 2)`` and peak
+    confidences ``(N, V, J)``, ``batch_frames`` frames at a time (bounded memory)."""
+    coords, conf = [], []
+    for s in range(0, len(heatmaps), batch_frames):
+        h = torch.from_numpy(np.ascontiguousarray(heatmaps[s:s + batch_frames]))
+        c, p = decode_heatmaps(h, refine=refine)  # (n, V, J, 2), (n, V, J)
+        A = torch.from_numpy(heatmap_from_image[s:s + batch_frames]).to(c.dtype)
+        coords.append(heatmap_to_image(c.double(), A.double()).numpy())
+        conf.append(p.double().numpy())
+    return np.concatenate(coords), np.concatenate(conf)

@@ -1,5 +1,5 @@
 """One typed parser for every ``KEY=VALUE`` imupose reads: ``-O``, ``--fuse-option``,
-``train --set`` and the values of the training config (:mod:`imupose.train_config`).
+``train --set`` and the values of the training config (:mod:`imupose.training.config`).
 
 Two steps, shared by all of them:
 

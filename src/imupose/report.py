@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose.data.bundle import Bundle
 from imupose.errors import ImuposeError
+from imupose.formats.bundle import Bundle
 from imupose.io_safety import check_output, ensure_output_dir, write_bytes, write_text
 from imupose.metrics import joint_errors
 from imupose.tables import Table
@@ -105,9 +105,9 @@ def _fusion_figure(data: ReportData) -> Figure | None:
         return None
     import torch
 
-    from imupose.evaluate import gt_joints_2d
     from imupose.fusion import FusionConfig, OrientationFusion, imu_limb_lengths
     from imupose.geometry.camera import apply_affine
+    from imupose.pipelines.evaluate import gt_joints_2d
     from imupose.viz.common import figure_png
     from imupose.viz.fusion_figure import per_view_responses, plot_fusion_example
 
@@ -295,12 +295,12 @@ def evaluation_report(out_dir: str | os.PathLike, estimates: list[dict], gt: Bun
                       tables: list[Table], gt_path: str | None = None) -> Path:
     """The report of ``imupose evaluate --report DIR`` for any estimate/bundle pair.
 
-    ``estimates`` as :func:`imupose.evaluate.read_estimate` returns them; frames are those
+    ``estimates`` as :func:`imupose.pipelines.evaluate.read_estimate` returns them; frames are those
     of the first estimate (matched to ``gt`` by ``frame_ids``, else by position). Figs. 5
     and 6 compare the first estimate (baseline) with the last; Fig. 4 appears when the
     last estimate file carries ``fused_heatmaps`` and the bundle IMU directions.
     """
-    from imupose.evaluate import _match_frames
+    from imupose.pipelines.evaluate import _match_frames
 
     if not estimates:
         raise ImuposeError("report: no estimates")

@@ -13,7 +13,7 @@ from imupose.calibrate.synthetic_board import (
     render_session,
 )
 from imupose.geometry.camera import Camera, cameras_to_arrays
-from imupose.geometry.rigs import look_at
+from imupose.synthetic.camera_rigs import look_at
 
 BOARD = parse_board("charuco:5x7:100:75:4X4_50")
 FLIP_X = np.diag([1.0, -1.0, -1.0])

@@ -9,10 +9,10 @@ from imupose.calibrate.person import PersonCalibrationError, extrinsics_from_per
 from imupose.calibrate.person_frame import height_prior, limb_lengths
 from imupose.calibrate.person_sync import offsets_from_essential
 from imupose.calibrate.sparse_ba import rodrigues, rotation_to_rvec
-from imupose.data.toy import toy_poses
 from imupose.geometry.camera import cameras_to_arrays, project_points
-from imupose.geometry.rigs import ring_rig
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.camera_rigs import ring_rig
+from imupose.synthetic.toy import toy_poses
 
 DIST = np.array([-0.12, 0.03, 0.001, -0.0008, 0.0])
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from imupose.data.bundle import save_bundle
-from imupose.data.toy import clean_bundle, toy_poses
-from imupose.geometry.rigs import h36m_cameras
+from imupose.formats.bundle import save_bundle
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 
 @pytest.fixture(scope="session")

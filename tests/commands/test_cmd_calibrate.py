@@ -13,10 +13,10 @@ import pytest
 from imupose.calibrate.board import parse_board, render_board_view
 from imupose.calibrate.synthetic_board import board_centre_offset, render_session
 from imupose.cli import main
+from imupose.formats.calibration.readers import read_calibration
+from imupose.formats.calibration.rig_json import save_rig
 from imupose.geometry.camera import Camera
-from imupose.geometry.readers import read_calibration
-from imupose.geometry.rig_json import save_rig
-from imupose.geometry.rigs import look_at
+from imupose.synthetic.camera_rigs import look_at
 
 BOARD = parse_board("charuco:5x7:100:75:4X4_50")
 SPEC = "charuco:5x7:100:75:4X4_50"
@@ -196,8 +196,8 @@ def test_person_mode_wiring(tmp_path, monkeypatch, capsys):
     import imupose.detect.base as base
     import imupose.video.io as vio
     import imupose.video.pipeline as vpipe
-    from imupose.data.toy import toy_poses
     from imupose.skeleton import TOTALCAPTURE16
+    from imupose.synthetic.toy import toy_poses
 
     poses = toy_poses(TOTALCAPTURE16, 62, seed=4)
     cams = []
@@ -228,7 +228,7 @@ def test_person_mode_wiring(tmp_path, monkeypatch, capsys):
         videos.append(str(tmp_path / f"cam{v + 1}.mp4"))
         Path(videos[-1]).write_bytes(b"")
     intr = tmp_path / "intr.toml"
-    from imupose.geometry.calib_toml import write_calib_toml
+    from imupose.formats.calibration.anipose_toml import write_calib_toml
     write_calib_toml(intr, [Camera(c.K, c.dist, np.eye(3), np.zeros(3), c.image_size, c.name)
                             for c in cams])
     out = tmp_path / "person.json"

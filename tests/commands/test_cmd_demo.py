@@ -5,7 +5,7 @@ import json
 import pytest
 
 from imupose.cli import main
-from imupose.demo import shipped_model_path
+from imupose.pipelines.demo import shipped_model_path
 
 
 @pytest.mark.skipif(not shipped_model_path().is_file(), reason="no shipped model in this tree")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from imupose.cli import main
-from imupose.data.bundle import write_npz
+from imupose.formats.bundle import write_npz
 
 
 @pytest.fixture(scope="module")

@@ -17,10 +17,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from imupose.geometry.calib_h36m import H36M_CAMERA_IDS, H36M_IMAGE_SIZES
+from imupose.formats.calibration.h36m import H36M_CAMERA_IDS, H36M_IMAGE_SIZES
 from imupose.geometry.camera import Camera
-from imupose.geometry.rigs import h36m_cameras
 from imupose.skeleton import H36M17
+from imupose.synthetic.camera_rigs import h36m_cameras
 
 # Template offsets from the parent, mm, Z up, the subject facing -Y (left = +X).
 H36M_OFFSETS = np.array([

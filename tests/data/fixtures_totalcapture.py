@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from imupose.data.totalcapture.names import (
+from imupose.datasets.totalcapture.names import (
     ACTION_IDS,
     BVH_CHILD_OF_SENSOR,
     INCH_MM,
@@ -28,7 +28,6 @@ from imupose.data.totalcapture.names import (
     XSENS_SENSORS,
 )
 from imupose.geometry.camera import Camera
-from imupose.geometry.rigs import look_at
 from imupose.imu.quaternion import (
     matrix_to_quat_wxyz,
     quat_conjugate,
@@ -37,6 +36,7 @@ from imupose.imu.quaternion import (
     quat_wxyz_to_matrix,
 )
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import look_at
 
 VICON_PARENTS = (-1, 0, 1, 2, 3, 4, 5, 4, 7, 8, 9, 4, 11, 12, 13, 0, 15, 16, 0, 18, 19)
 # Rest offsets of the Vicon joints, mm, Y up, the subject facing +Z (left = +X).
@@ -315,7 +315,7 @@ def write_release(root: Path, sequences, num_frames: int = 6, seed: int = 0):
 
 def toolbox_entries(truth: RawSequenceTruth, rig: list[Camera]) -> list[dict]:
     """The entries ``gendb.py`` writes for a sequence: one per camera and frame."""
-    from imupose.data.multiview_frames import project_ground_truth, toolbox_box
+    from imupose.datasets.multiview_frames import project_ground_truth, toolbox_box
 
     entries = []
     F = truth.joints_tc16.shape[0]

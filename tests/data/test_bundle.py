@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from imupose.data.bundle import Bundle, load_bundle, save_bundle, write_npz
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.errors import InputFileError
-from imupose.geometry.rigs import ring_rig
+from imupose.formats.bundle import Bundle, load_bundle, save_bundle, write_npz
 from imupose.skeleton import H36M17, TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import ring_rig
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,8 @@ import pytest
 from bvh_fixtures import ASF_JOINTS, ROOT_HEIGHT_CM, shipped_clip_paths, write_bvh
 from scipy.spatial.transform import Rotation
 
-from imupose.data.bvh import (
+from imupose.errors import InputFileError
+from imupose.formats.bvh import (
     CC_BASE_MAP,
     CMU_ASF_MAP,
     clip_to_skeleton,
@@ -15,7 +16,6 @@ from imupose.data.bvh import (
     load_motion,
     read_bvh,
 )
-from imupose.errors import InputFileError
 from imupose.skeleton import TOTALCAPTURE16
 
 CHAIN = """HIERARCHY

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from fixtures_h36m import h36m_entries, write_camera_data, write_h36m_toolbox
 
-from imupose.data.h36m import limb_directions, read_h36m_frames, twist_free_bone_rotations
-from imupose.data.protocols import H36M, action_table, joint_type_table
-from imupose.data.totalcapture.bones import direction_error_deg
+from imupose.datasets.h36m import limb_directions, read_h36m_frames, twist_free_bone_rotations
+from imupose.datasets.protocols import H36M, action_table, joint_type_table
+from imupose.datasets.totalcapture.bones import direction_error_deg
 from imupose.errors import InputFileError
 from imupose.imu.simulate import ImuNoiseConfig
 from imupose.skeleton import H36M17
@@ -149,7 +149,7 @@ def test_export_bundle_h36m_end_to_end(h36m, tmp_path):
     import json
 
     from imupose.cli import main
-    from imupose.data.bundle import load_bundle
+    from imupose.formats.bundle import load_bundle
 
     paths, _, truth, _ = h36m
     out = io.StringIO()

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from imupose.data.heatmap_sim import (
+from imupose.errors import ShapeError
+from imupose.heatmaps import decode_heatmaps, gaussian_heatmaps
+from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.heatmap_sim import (
     FailureRates,
     HeatmapSimConfig,
     occluded_fraction,
     rates_from_targets,
     simulate_heatmaps,
 )
-from imupose.errors import ShapeError
-from imupose.heatmaps import decode_heatmaps, gaussian_heatmaps
-from imupose.skeleton import TOTALCAPTURE16 as SK
 
 SIZE = (48, 40)  # W != H on purpose
 SCALE = 0.05  # heatmap px per mm: a joint spacing of ~200-400 mm is 10-20 px

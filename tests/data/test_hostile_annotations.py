@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from fixtures_h36m import h36m_entries
 
-from imupose.data.h36m import read_h36m_frames
+from imupose.datasets.h36m import read_h36m_frames
 from imupose.errors import InputFileError
 
 

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from imupose.data import mocap
-from imupose.data.bvh import load_motion, read_bvh
-from imupose.data.splits import TEST_CLIPS, TRAIN_CLIPS
 from imupose.errors import ImuposeError, InputFileError
+from imupose.formats.bvh import load_motion, read_bvh
+from imupose.synthetic import mocap
+from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "data" / "mocap" / "cmu"
@@ -91,7 +91,7 @@ def test_hostile_compressed_files_name_the_file(tmp_path):
         read_bvh(tmp_path / "plain.bvh.gz")
     # A small file that expands beyond the cap is refused before it is parsed.
     (tmp_path / "bomb.bvh.xz").write_bytes(lzma.compress(b"HIERARCHY\n" + b" " * 5_000_000))
-    from imupose.data.bvh import read_clip_text
+    from imupose.formats.bvh import read_clip_text
 
     with pytest.raises(InputFileError, match=r"bomb\.bvh\.xz.*at most 1000000 bytes"):
         read_clip_text(tmp_path / "bomb.bvh.xz", max_bytes=1_000_000)

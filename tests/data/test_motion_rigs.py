@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from bvh_fixtures import shipped_clip_paths
 
-from imupose.data.bvh import load_motion
-from imupose.data.motion import PlacementConfig, place_motion, rigidify, up_to_z
-from imupose.data.rigs import RingConfig, capture_center, make_rig
 from imupose.errors import ImuposeError
+from imupose.formats.bvh import load_motion
 from imupose.skeleton import TOTALCAPTURE16 as S
+from imupose.synthetic.motion import PlacementConfig, place_motion, rigidify, up_to_z
+from imupose.synthetic.rigs import RingConfig, capture_center, make_rig
 
 
 def test_up_to_z_is_a_rotation_taking_up_to_z():

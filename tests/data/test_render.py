@@ -6,14 +6,17 @@ import numpy as np
 import pytest
 import torch
 
-from imupose.data.body import (
+from imupose.errors import ShapeError
+from imupose.geometry.camera import crop_affine, project_points, root_box, world_to_camera
+from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.body import (
     BodyShape,
     build_capsules,
     own_capsules,
     point_segment_distance,
     segment_segment_distance,
 )
-from imupose.data.render import (
+from imupose.synthetic.render import (
     RenderConfig,
     cast_rays,
     joint_visibility,
@@ -21,9 +24,6 @@ from imupose.data.render import (
     raycast_view,
     render_views,
 )
-from imupose.errors import ShapeError
-from imupose.geometry.camera import crop_affine, project_points, root_box, world_to_camera
-from imupose.skeleton import TOTALCAPTURE16 as SK
 
 # A standing person, z up, left side at +x (so facing -y: forward = left x up).
 STANDING = np.array([
@@ -416,7 +416,7 @@ def test_cast_rays_reports_background():
 
 def test_tile_culling_loses_no_hit():
     """Culled ray casting equals casting every ray against every capsule."""
-    from imupose.data.render import crop_rays
+    from imupose.synthetic.render import crop_rays
 
     rng = np.random.default_rng(6)
     j = _random_poses(1, rng)[0]

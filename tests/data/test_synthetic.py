@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from imupose.cli import main
-from imupose.data.bundle import load_bundle
-from imupose.data.synthetic import FRAME_ID_STRIDE, SceneConfig, build_synthetic_dataset
 from imupose.errors import ImuposeError
+from imupose.formats.bundle import load_bundle
 from imupose.geometry.camera import apply_affine, project_points
 from imupose.imu import ImuCalibration, ImuNoiseConfig, limb_dirs_from_sensor_quats
+from imupose.synthetic.scene import FRAME_ID_STRIDE, SceneConfig, build_synthetic_dataset
 
 
 @pytest.fixture(scope="module")

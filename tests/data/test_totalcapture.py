@@ -23,9 +23,9 @@ from fixtures_totalcapture import (
     write_xsens_sensors,
 )
 
-from imupose.data.multiview_frames import box_affine
-from imupose.data.protocols import TOTALCAPTURE, Table, totalcapture_table3
-from imupose.data.totalcapture import (
+from imupose.datasets.multiview_frames import box_affine
+from imupose.datasets.protocols import TOTALCAPTURE, Table, totalcapture_table3
+from imupose.datasets.totalcapture import (
     MisalignedSequenceError,
     check_alignment,
     direction_error_deg,
@@ -37,7 +37,7 @@ from imupose.data.totalcapture import (
     read_vicon_positions,
     read_xsens_sensors,
 )
-from imupose.data.totalcapture.names import VICON_JOINTS, XSENS_SENSORS
+from imupose.datasets.totalcapture.names import VICON_JOINTS, XSENS_SENSORS
 from imupose.errors import InputFileError
 from imupose.skeleton import TOTALCAPTURE16
 
@@ -450,10 +450,10 @@ def _cli(*argv):
 def test_export_bundle_raw_end_to_end(tmp_path):
     import json
 
-    from imupose.data.bundle import load_bundle
-    from imupose.evaluate import read_estimate
+    from imupose.formats.bundle import load_bundle
     from imupose.heatmaps import decode_heatmaps, heatmap_to_image
     from imupose.metrics import joint_errors
+    from imupose.pipelines.evaluate import read_estimate
 
     seqs = [s for s in TOTALCAPTURE.sequences("test") if s[0] in (1, 4)]
     _, truths = write_release(tmp_path / "tc", seqs, num_frames=2)
@@ -504,7 +504,7 @@ def test_export_bundle_raw_end_to_end(tmp_path):
 def test_export_bundle_toolbox_feeds_crops_to_the_model(toolbox, tmp_path):
     import torch
 
-    from imupose.data.export import ModelHeatmaps, export_bundles
+    from imupose.datasets.export import ModelHeatmaps, export_bundles
 
     paths, _, _ = toolbox
     pkl, images = paths["zip"]
@@ -526,8 +526,8 @@ def test_export_bundle_toolbox_feeds_crops_to_the_model(toolbox, tmp_path):
 
 
 def test_training_frame_source_feeds_the_multiview_dataset(toolbox):
-    from imupose.data.multiview_dataset import MultiViewDataset, check_frame
-    from imupose.data.multiview_frames import TrainingFrameSource
+    from imupose.datasets.multiview_frames import TrainingFrameSource
+    from imupose.training.samples import MultiViewDataset, check_frame
 
     paths, _, _ = toolbox
     frames = read_toolbox_frames(*paths["folder"])[:2]
@@ -586,9 +586,9 @@ def test_download_layout(tmp_path):
 
 def test_export_bundle_with_a_checkpoint(toolbox, tmp_path):
     """``--model CHECKPOINT``: a tiny untrained network, only the plumbing is checked."""
-    from imupose.data.bundle import load_bundle
+    from imupose.formats.bundle import load_bundle
     from imupose.models.checkpoint import build_model, save_checkpoint
-    from imupose.train_config import TrainConfig
+    from imupose.training.config import TrainConfig
 
     cfg = TrainConfig()
     cfg.model.arch, cfg.model.width, cfg.model.deconv_channels = "resnet18", 8, (16, 16, 16)
@@ -611,8 +611,8 @@ def test_export_bundle_with_a_checkpoint(toolbox, tmp_path):
 
 
 def test_export_in_chunks_equals_one_pass(toolbox, tmp_path):
-    from imupose.data.bundle import load_bundle
-    from imupose.data.export import OracleHeatmaps, export_bundles
+    from imupose.datasets.export import OracleHeatmaps, export_bundles
+    from imupose.formats.bundle import load_bundle
 
     paths, _, _ = toolbox
     frames = [f for f in read_toolbox_frames(paths["folder"][0]) if f.subject == 4]
@@ -629,7 +629,7 @@ def test_export_in_chunks_equals_one_pass(toolbox, tmp_path):
                 "frame_ids"):  # the jitter is drawn in frame order either way
         np.testing.assert_allclose(getattr(a, key), getattr(b, key), atol=1e-6)
     # a sequence of 6 frames read by a step-1 video reader: the capture cache stays bounded
-    from imupose.data import multiview_frames as mvf
+    from imupose.datasets import multiview_frames as mvf
 
     assert len(mvf._CAPTURES) <= mvf._MAX_CAPTURES
 

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 
 from imupose.errors import InputFileError
-from imupose.geometry.calib_toml import (
+from imupose.formats.calibration.anipose_toml import (
     calib_toml_text,
     read_calib_toml,
     tomllib,
     write_calib_toml,
 )
+from imupose.formats.calibration.readers import detect_format, read_calibration
 from imupose.geometry.camera import Camera
-from imupose.geometry.readers import detect_format, read_calibration
-from imupose.geometry.rigs import h36m_cameras, look_at, ring_rig
+from imupose.synthetic.camera_rigs import h36m_cameras, look_at, ring_rig
 
 ASSETS = Path(str(resources.files("imupose") / "assets" / "calibration"))
 TOML = ASSETS / "pose2sim-demo_qualisys.toml"

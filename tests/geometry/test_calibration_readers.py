@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from imupose.errors import ImuposeError, InputFileError
-from imupose.geometry.calib_h36m import H36M_CAMERA_IDS
-from imupose.geometry.calib_totalcapture import write_totalcapture_cal
+from imupose.formats.calibration.h36m import H36M_CAMERA_IDS
+from imupose.formats.calibration.readers import detect_format, load_rig, read_calibration, save_rig
+from imupose.formats.calibration.totalcapture import write_totalcapture_cal
 from imupose.geometry.camera import Camera, cameras_to_arrays
-from imupose.geometry.readers import detect_format, load_rig, read_calibration, save_rig
-from imupose.geometry.rigs import h36m_cameras, ring_rig
+from imupose.synthetic.camera_rigs import h36m_cameras, ring_rig
 
 ASSETS = Path(str(resources.files("imupose") / "assets"))
 H36M_JSON = ASSETS / "cameras" / "h36m-camera-parameters.json"

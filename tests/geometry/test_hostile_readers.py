@@ -9,9 +9,9 @@ import os
 import numpy as np
 import pytest
 
-from imupose.data.totalcapture.xsens import read_imu_calibration, read_xsens_sensors
+from imupose.datasets.totalcapture.xsens import read_imu_calibration, read_xsens_sensors
 from imupose.errors import InputFileError
-from imupose.geometry import read_calibration
+from imupose.formats.calibration import read_calibration
 from imupose.psm.api import load_limb_lengths
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.video.imu_file import read_imu_file

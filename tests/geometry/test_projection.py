@@ -22,7 +22,7 @@ from imupose.geometry.camera import (
     undistort,
     world_to_camera,
 )
-from imupose.geometry.rigs import h36m_cameras, look_at, ring_rig
+from imupose.synthetic.camera_rigs import h36m_cameras, look_at, ring_rig
 
 SUBJECTS = ["S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11"]
 ALL_H36M = [(s, c) for s in SUBJECTS for c in h36m_cameras(s)]

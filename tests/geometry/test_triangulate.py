@@ -9,13 +9,13 @@ from hypothesis import strategies as st
 
 from imupose.errors import ShapeError
 from imupose.geometry.camera import cameras_to_arrays, project_points
-from imupose.geometry.rigs import h36m_cameras, ring_rig
 from imupose.geometry.triangulate import (
     _triangulate_naive,
     reprojection_error,
     triangulate,
     triangulate_ransac,
 )
+from imupose.synthetic.camera_rigs import h36m_cameras, ring_rig
 
 H36M_DIST = np.array([-0.207, 0.248, -0.0014, -0.001, -0.003])
 

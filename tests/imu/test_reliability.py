@@ -6,11 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from imupose.data.toy import clean_bundle, toy_poses
 from imupose.errors import ImuposeError, ShapeError
-from imupose.estimate import estimate
 from imupose.fusion import OrientationFusion
-from imupose.geometry.rigs import ring_rig
 from imupose.imu.calibration_from_video import vector_angle_deg
 from imupose.imu.quaternion import quat_wxyz_to_matrix, rotvec_to_quat_wxyz
 from imupose.imu.reliability import (
@@ -21,8 +18,11 @@ from imupose.imu.reliability import (
     segments_from_frame_ids,
 )
 from imupose.imu.simulate import ImuNoiseConfig, simulate_imus
+from imupose.pipelines.estimate import estimate
 from imupose.psm import PSMConfig, psm_poses
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import ring_rig
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 DOWN = np.array([0.0, 0.0, -1.0])
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from imupose.data.toy import clean_bundle, toy_poses
-from imupose.geometry.rigs import ring_rig
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import ring_rig
+from imupose.synthetic.toy import clean_bundle, toy_poses
 
 
 @pytest.fixture(scope="session")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from imupose.cli import main
-from imupose.data.bundle import save_bundle
-from imupose.estimate import FUSERS, load_plugins
+from imupose.formats.bundle import save_bundle
+from imupose.pipelines.methods import FUSERS
 
 
 @pytest.fixture()
@@ -36,7 +36,6 @@ def test_estimate_command_rejects_unknown_option(bundle_path, tmp_path, capsys):
 
 
 def test_estimate_command_with_fusion(bundle_path, tmp_path, scene, capsys):
-    load_plugins()
     if not FUSERS:
         pytest.skip("no --fuse fuser registered (imupose.fusion has not registered one)")
     out = tmp_path / "fused.npz"

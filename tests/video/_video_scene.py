@@ -6,9 +6,9 @@ import numpy as np
 
 from imupose.detect.base import Backend, Detection, box_affine, points_box
 from imupose.geometry.camera import apply_affine, project_points
-from imupose.geometry.rigs import ring_rig
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.camera_rigs import ring_rig
 
 IMAGE_SIZE = (96, 64)  # (W, H): tiny, H != W
 

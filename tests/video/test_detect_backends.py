@@ -110,7 +110,7 @@ def test_box_helpers():
 @pytest.fixture
 def tiny_checkpoint(tmp_path):
     from imupose.models.checkpoint import build_model, save_checkpoint
-    from imupose.train_config import TrainConfig
+    from imupose.training.config import TrainConfig
 
     cfg = TrainConfig()
     cfg.fusion.enabled = False
@@ -129,7 +129,7 @@ class _SpotNet(torch.nn.Module):
 
     def __init__(self):
         super().__init__()
-        from imupose.train_config import TrainConfig
+        from imupose.training.config import TrainConfig
 
         self.skeleton = TOTALCAPTURE16
         self.config = TrainConfig()

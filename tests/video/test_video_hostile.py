@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 from _video_scene import TrackBackend, projected, rig, write_video
 
-from imupose.data.toy import toy_poses
 from imupose.skeleton import TOTALCAPTURE16 as SK
+from imupose.synthetic.toy import toy_poses
 from imupose.video import VideoConfig, run_video
 from imupose.video.pipeline import summary_text
 

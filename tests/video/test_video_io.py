@@ -8,7 +8,7 @@ from _video_scene import IMAGE_SIZE, rig, write_video
 
 from imupose.cli import main
 from imupose.errors import ImuposeError, InputFileError
-from imupose.geometry.rig_json import save_rig
+from imupose.formats.calibration.rig_json import save_rig
 from imupose.video.io import check_videos, match_videos, probe_video, read_frames
 
 
@@ -98,7 +98,7 @@ def test_cli_video_runs_end_to_end_with_a_checkpoint(tmp_path, capsys):
 
     from imupose.models.checkpoint import build_model, save_checkpoint
     from imupose.skeleton import TOTALCAPTURE16
-    from imupose.train_config import TrainConfig
+    from imupose.training.config import TrainConfig
 
     cfg = TrainConfig()
     cfg.fusion.enabled = False

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from _video_scene import TrackBackend, projected, rig, write_video
 
-from imupose.data.toy import toy_poses
 from imupose.errors import ImuposeError, InputFileError
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.toy import toy_poses
 from imupose.video import VideoConfig, run_video
 from imupose.video.flips import apply_swaps, find_swaps
 from imupose.video.io import probe_video

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from _video_scene import projected, rig
 
-from imupose.data.toy import toy_poses
 from imupose.errors import ImuposeError
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.toy import toy_poses
 from imupose.video.sync import aligned_frames, epipolar_distance, estimate_offsets
 
 

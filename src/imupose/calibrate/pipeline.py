@@ -238,8 +238,8 @@ def run_person_extrinsics(cameras: list[Camera], videos: list[str], *, offsets=N
 def write_calibration(path: str | os.PathLike, cameras: list[Camera], units: str = "m",
                       metadata: dict | None = None) -> Path:
     """``.toml`` -> calibration TOML (translation in ``units``), ``.json`` -> imupose rig."""
-    from imupose.geometry.calib_toml import write_calib_toml
-    from imupose.geometry.rig_json import save_rig
+    from imupose.formats.calibration.anipose_toml import write_calib_toml
+    from imupose.formats.calibration.rig_json import save_rig
 
     path = Path(path)
     suffix = path.suffix.lower()

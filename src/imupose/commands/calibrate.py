@@ -173,7 +173,7 @@ def _run_extrinsics(args) -> int:
     import numpy as np
 
     from imupose.calibrate.pipeline import report_paths, write_calibration, write_report
-    from imupose.geometry.readers import read_calibration
+    from imupose.formats.calibration.readers import read_calibration
     from imupose.viz.calibration import extrinsics_figure
 
     intrinsics = read_calibration(args.intrinsics)
@@ -251,7 +251,7 @@ def _read_limb_lengths(path) -> dict[str, float]:
     import math
 
     from imupose.errors import InputFileError
-    from imupose.geometry._calib_io import read_text
+    from imupose.formats.calibration._checks import read_text
 
     try:
         doc = json.loads(read_text(path))
@@ -274,7 +274,7 @@ def _compare_with_reference(cams, reference_path) -> dict:
     from imupose.calibrate.compare import compare_rigs
     from imupose.calibrate.pipeline import match_sources
     from imupose.calibrate.sources import Source
-    from imupose.geometry.readers import read_calibration
+    from imupose.formats.calibration.readers import read_calibration
 
     ref = match_sources(read_calibration(reference_path),
                         [Source(c.name, "images", []) for c in cams])
@@ -301,7 +301,7 @@ def _renamed(cameras, names):
 
 def _run_convert(args) -> int:
     from imupose.calibrate.pipeline import write_calibration
-    from imupose.geometry.readers import detect_format, read_calibration
+    from imupose.formats.calibration.readers import detect_format, read_calibration
 
     fmt = args.fmt or detect_format(args.input)
     options = {}

@@ -1,4 +1,4 @@
-"""``imupose demo``: the whole method on the embedded default scene (:mod:`imupose.demo`).
+"""``imupose demo``: the whole method on the embedded default scene (:mod:`imupose.pipelines.demo`).
 
 Renders the held-out shipped clips into the real Human3.6M S9 cameras, runs the shipped
 network (SN) and ORN's fusion, triangulation / PSM / ORPSM, prints the paper's Tables 1 and
@@ -29,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from imupose.demo import DemoConfig, describe, run_demo, summary_line, write_outputs
     from imupose.io_safety import check_output_dir, command_inputs
+    from imupose.pipelines.demo import DemoConfig, describe, run_demo, summary_line, write_outputs
 
     start = time.perf_counter()
     cfg = DemoConfig(frames=args.frames, seed=args.seed, model=args.model,

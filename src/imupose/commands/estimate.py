@@ -23,10 +23,9 @@ HELP = "estimate 3D poses from a bundle"
 def method_options(method: str, items: list[str], flag: str = "-O") -> dict:
     """``-O KEY=VALUE`` items typed against method ``method``'s options
     (:func:`imupose.options.parse_options`): ``["num_bins=8"]`` -> ``{"num_bins": 8}``."""
-    from imupose.estimate import METHODS, load_plugins
     from imupose.options import callable_schema, parse_options
+    from imupose.pipelines.methods import METHODS
 
-    load_plugins()
     if method not in METHODS:
         raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
     schema = callable_schema(METHODS[method], skip=2)  # (bundle, heatmaps, **options)
@@ -35,10 +34,9 @@ def method_options(method: str, items: list[str], flag: str = "-O") -> dict:
 
 def fuser_options(items: list[str], flag: str = "--fuse-option") -> dict:
     """``--fuse-option KEY=VALUE`` items typed against the default fuser's options."""
-    from imupose.estimate import FUSERS, load_plugins
     from imupose.options import callable_schema, parse_options
+    from imupose.pipelines.methods import FUSERS
 
-    load_plugins()
     if not FUSERS:
         return parse_options(items, flag)  # estimate() then says that no fuser exists
     name = next(iter(FUSERS))
@@ -70,7 +68,7 @@ def summary_suffix(result: dict, bundle) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from imupose.estimate import available_methods
+    from imupose.pipelines.estimate import available_methods
 
     parser.add_argument("bundle", help="multi-view bundle .npz (DESIGN.md format)")
     parser.add_argument("--method", choices=available_methods(), default="triangulate",
@@ -89,10 +87,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.data.bundle import load_bundle, write_npz
-    from imupose.estimate import estimate
+    from imupose.formats.bundle import load_bundle, write_npz
     from imupose.io_safety import check_output, command_inputs
     from imupose.metrics import mpjpe
+    from imupose.pipelines.estimate import estimate
 
     options = method_options(args.method, args.option)
     if args.fuse_option and not args.fuse:

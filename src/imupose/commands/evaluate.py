@@ -29,9 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.data.bundle import load_bundle
-    from imupose.evaluate import evaluate, read_estimate
+    from imupose.formats.bundle import load_bundle
     from imupose.io_safety import command_inputs
+    from imupose.pipelines.evaluate import evaluate, read_estimate
 
     gt = load_bundle(args.gt)
     estimates = [read_estimate(p) for p in args.estimates]

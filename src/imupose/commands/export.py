@@ -1,6 +1,6 @@
 """``imupose export OUT.npz --format bvh|trc|json|npz -o FILE``: estimated poses for other
 tools (BVH for animation, TRC for OpenSim, JSON/NPZ with the skeleton; see
-:mod:`imupose.export` for the frames and conventions)."""
+:mod:`imupose.formats.poses` for the frames and conventions)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ HELP = "export estimated poses as BVH, TRC (OpenSim), JSON or NPZ"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from imupose.export import FORMATS
+    from imupose.formats.poses import FORMATS
 
     parser.add_argument("estimate", metavar="OUT.npz", help="output of imupose estimate")
     parser.add_argument("--format", choices=FORMATS, default=None,
@@ -23,9 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.evaluate import read_estimate
-    from imupose.export import check_fps, export_poses
+    from imupose.formats.poses import check_fps, export_poses
     from imupose.io_safety import check_output, command_inputs
+    from imupose.pipelines.evaluate import read_estimate
 
     with command_inputs(args.estimate):
         check_output(args.output)  # before reading: `-o` may not be the estimate itself

@@ -11,7 +11,7 @@ Sources (``--dataset``):
   (``--imu-noise-deg`` adds white orientation noise).
 
 The split (``--split``) and cameras follow the paper's protocols
-(:mod:`imupose.data.protocols`). Heatmaps come from ``--model CHECKPOINT`` (a trained
+(:mod:`imupose.datasets.protocols`). Heatmaps come from ``--model CHECKPOINT`` (a trained
 network) or ``--oracle-heatmaps`` (Gaussians at the ground-truth projections, jittered by
 ``--oracle-noise-px``: an oracle detector for testing the 3D stage). One bundle per
 sequence is written to ``--out`` with an ``index.json``; run ``imupose estimate`` and
@@ -91,22 +91,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_frames(dataset: str, source: str, images, split: str, cameras, step: int,
                 args: argparse.Namespace, with_images: bool, progress: bool):
     """The protocol split of a dataset as multi-view frames."""
-    from imupose.data.protocols import H36M, TOTALCAPTURE
+    from imupose.datasets.protocols import H36M, TOTALCAPTURE
 
     if dataset == "totalcapture":
-        from imupose.data.totalcapture import read_toolbox_frames
+        from imupose.datasets.totalcapture import read_toolbox_frames
 
         cams = cameras or TOTALCAPTURE.cameras
         keep = {(s, a, i) for s, a, i in TOTALCAPTURE.sequences(split)}
         frames = read_toolbox_frames(source, images if with_images else None,
                                      tuple(c - 1 for c in cams), progress=progress)
-        from imupose.data.totalcapture.names import ACTION_NAMES
+        from imupose.datasets.totalcapture.names import ACTION_NAMES
 
         frames = [f for f in frames if (f.subject, ACTION_NAMES[f.action], f.subaction) in keep
                   and (args.subjects is None or f.subject in args.subjects)]
         return frames[::step]
     if dataset == "totalcapture-raw":
-        from imupose.data.totalcapture import load_rig, load_sequence
+        from imupose.datasets.totalcapture import load_rig, load_sequence
 
         cams = cameras or TOTALCAPTURE.cameras
         rig = load_rig(source, cams)
@@ -118,7 +118,7 @@ def load_frames(dataset: str, source: str, images, split: str, cameras, step: in
                                 limb_axes=args.limb_axes)
             frames += seq.frames(rig, cams, step=step, images_dir=images)
         return frames
-    from imupose.data.h36m import read_h36m_frames
+    from imupose.datasets.h36m import read_h36m_frames
     from imupose.imu.simulate import ImuNoiseConfig
 
     cams = cameras or H36M.cameras
@@ -136,8 +136,8 @@ def check_release(args: argparse.Namespace) -> int:
     between IMU and Vicon limb directions; exit status 1 if any sequence has a problem."""
     import warnings
 
-    from imupose.data.protocols import TOTALCAPTURE
-    from imupose.data.totalcapture import load_sequence
+    from imupose.datasets.protocols import TOTALCAPTURE
+    from imupose.datasets.totalcapture import load_sequence
     from imupose.errors import ImuposeError
     from imupose.skeleton import TOTALCAPTURE16
 
@@ -173,8 +173,8 @@ def check_release(args: argparse.Namespace) -> int:
 
 
 def bundle_name(dataset: str):
-    from imupose.data.protocols import H36M_ACTION_NAMES
-    from imupose.data.totalcapture.names import ACTION_NAMES
+    from imupose.datasets.protocols import H36M_ACTION_NAMES
+    from imupose.datasets.totalcapture.names import ACTION_NAMES
 
     def name(key):
         s, a, i = key
@@ -203,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from imupose.data.export import (
+    from imupose.datasets.export import (
         ModelHeatmaps,
         OracleHeatmaps,
         export_bundles,

@@ -2,7 +2,7 @@
 
 Writes ``DIR/bundle.npz`` (the DESIGN.md bundle: simulated heatmaps, rig, crops, IMU limb
 directions, ground truth), ``DIR/imu_raw.npz`` (raw sensor quaternions and the true
-calibration, see :class:`imupose.data.synthetic.SyntheticDataset`), ``DIR/scene.json``
+calibration, see :class:`imupose.synthetic.scene.SyntheticDataset`), ``DIR/scene.json``
 (the configuration) and, with ``--images``, ``DIR/images.npz`` (``images`` uint8
 ``(N, V, H, W, 3)`` crops with their annotations ``joints_2d`` in crop pixels,
 ``visibility``, ``crop_from_image``, ``frame_ids``).
@@ -60,12 +60,12 @@ def _size(values: list[int], flag: str) -> tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.data.rigs import RingConfig
-    from imupose.data.splits import SHIPPED_CLIPS, split_clips
-    from imupose.data.synthetic import SceneConfig, build_synthetic_dataset
     from imupose.errors import ImuposeError
     from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig
     from imupose.io_safety import check_output_dir, command_inputs
+    from imupose.synthetic.rigs import RingConfig
+    from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
+    from imupose.synthetic.splits import SHIPPED_CLIPS, split_clips
 
     if args.split and args.clips:
         raise ImuposeError("give either --clips or --split, not both")
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write(args: argparse.Namespace, config, data) -> None:
-    from imupose.data.bundle import save_bundle, write_npz
+    from imupose.formats.bundle import save_bundle, write_npz
     from imupose.io_safety import ensure_output_dir, write_text
 
     out = ensure_output_dir(args.out)

@@ -1,4 +1,4 @@
-"""``imupose train CONFIG``: train SN or ORN (see :mod:`imupose.train`)."""
+"""``imupose train CONFIG``: train SN or ORN (see :mod:`imupose.training.train`)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def run(args) -> int:
     import os
 
     from imupose.io_safety import check_output, command_inputs
-    from imupose.train_config import load_config
+    from imupose.training.config import load_config
 
     overrides = list(args.overrides)
     if args.run_dir:
@@ -50,15 +50,15 @@ def run(args) -> int:
 
 
 def _run(args, cfg) -> int:
-    from imupose.train import export_model, train
+    from imupose.training.train import export_model, train
 
     if args.evaluate:
         import json
 
         from imupose.io_safety import write_text
         from imupose.skeleton import get_skeleton
-        from imupose.train import evaluate_checkpoint
-        from imupose.train_eval import format_tables
+        from imupose.training.train import evaluate_checkpoint
+        from imupose.training.validation import format_tables
 
         tables = evaluate_checkpoint(cfg, args.evaluate, quiet=args.quiet)
         print(format_tables(tables, get_skeleton(cfg.data.skeleton)))

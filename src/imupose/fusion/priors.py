@@ -1,8 +1,8 @@
 """Prior limb lengths for ORN's fusion when a bundle brings none.
 
 :data:`DEFAULT_LIMB_LENGTHS_MM` are the mean lengths of the IMU limbs over the 26 training
-clips of the synthetic world (``imupose.data.splits.TRAIN_CLIPS``: CMU motion capture on
-the iClone CC_Base rig, mapped to ``totalcapture16`` by ``imupose.data.bvh.load_motion``),
+clips of the synthetic world (``imupose.synthetic.splits.TRAIN_CLIPS``: CMU motion capture on
+the iClone CC_Base rig, mapped to ``totalcapture16`` by ``imupose.formats.bvh.load_motion``),
 measured on 2026-12-13; all those clips share one rig, so the spread between clips is
 below 1e-9 mm. Keyed by the limb's child joint; both sides are equal on that rig.
 """

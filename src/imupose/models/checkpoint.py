@@ -11,7 +11,7 @@ A checkpoint is a ``torch.save``'d dict::
     optional (training only): optimizer, scheduler, step, epoch, batch_in_epoch, rng
 
 Only tensors, numbers, strings, lists, tuples and dicts (``rng``: the numpy state as a
-plain dict, see :func:`imupose.train.rng_state`): every file is read with
+plain dict, see :func:`imupose.training.train.rng_state`): every file is read with
 ``torch.load(weights_only=True)``, so a checkpoint can never run code. The one extra
 type allowed (:data:`LEGACY_GLOBALS`, scoped to :func:`read_checkpoint`) is numpy's array
 reconstruction, for the RNG state of training checkpoints written before this layout;
@@ -34,7 +34,7 @@ from imupose.errors import ImuposeError, InputFileError
 from imupose.io_safety import atomic_output
 from imupose.models.orn import ORN, SN
 from imupose.skeleton import Skeleton, get_skeleton
-from imupose.train_config import TrainConfig, from_dict, to_dict
+from imupose.training.config import TrainConfig, from_dict, to_dict
 
 FORMAT = "imupose-pose-net"
 VERSION = 1

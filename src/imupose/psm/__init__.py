@@ -2,7 +2,7 @@
 
 ``grid`` (regular grids, limb-length stencils), ``potentials`` (log-domain terms),
 ``solver`` (exact max-sum on the tree), ``recursive`` (local-grid refinement), ``api``
-(frames -> poses, limb lengths), ``methods`` (``psm``/``orpsm`` estimate methods).
+(frames -> poses, limb lengths).
 """
 
 from imupose.psm.api import (
@@ -14,12 +14,6 @@ from imupose.psm.api import (
     save_limb_lengths,
     triangulate_heatmaps,
 )
-
-try:  # registers "psm"/"orpsm" with imupose.estimate when that module is present
-    from imupose.psm import methods as _methods  # noqa: F401
-except ModuleNotFoundError as e:  # pragma: no cover - estimate.py not installed yet
-    if e.name != "imupose.estimate":
-        raise
 
 __all__ = [
     "PSMConfig", "estimate_limb_lengths", "estimate_psm", "load_limb_lengths", "psm_poses",

@@ -506,7 +506,7 @@ def estimate_psm(
     limb_weights: np.ndarray | None = None,
     return_reasons: bool = False,
 ):
-    """(OR)PSM on a :class:`~imupose.data.bundle.Bundle`.
+    """(OR)PSM on a :class:`~imupose.formats.bundle.Bundle`.
 
     Limb lengths: ``limb_lengths`` if given, else ``limb_lengths_file``, else the bundle's
     ``limb_lengths_mm``, else the median over a triangulation pass of the sequence.

@@ -71,7 +71,7 @@ def _load(path: str) -> dict:
             out["frame_ids"] = _as_array(path, "frame_ids", doc["frame_ids"],
                                          "(T,) frame numbers")
         return out
-    from imupose.data.bundle import check_declared_sizes
+    from imupose.formats.bundle import check_declared_sizes
 
     try:
         z = np.load(path, allow_pickle=False)

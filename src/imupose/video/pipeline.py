@@ -2,7 +2,7 @@ r"""Calibrated videos -> synchronised per-frame 3D poses and an overlay video.
 
 Steps (:func:`run_video`):
 
-1. Read the calibration (any format :func:`~imupose.geometry.read_calibration` reads),
+1. Read the calibration (any format :func:`~imupose.formats.calibration.read_calibration` reads),
    match videos to cameras and check sizes and frame counts (:mod:`imupose.video.io`).
 2. Decode every video and run a 2D backend per view (:mod:`imupose.detect`): per frame,
    heatmaps in a person crop and the crop affine.
@@ -11,7 +11,7 @@ Steps (:func:`run_video`):
    every video has; relabel the detector's left/right swaps (:mod:`imupose.video.flips`).
 4. Build a bundle (DESIGN.md format; IMU limb directions from ``--imu``), fuse its
    heatmaps with the IMU directions first when ``fuse`` (ORN, :mod:`imupose.fusion`), and
-   estimate 3D per instant with :func:`imupose.estimate.estimate` (``triangulate``,
+   estimate 3D per instant with :func:`imupose.pipelines.estimate.estimate` (``triangulate``,
    ``psm``, ``orpsm``). Implausible results are flagged (:mod:`imupose.video.plausibility`).
 5. Write ``poses.npz`` / ``poses.json`` (poses, skeleton, offsets, frames, 2D detections,
    reprojection errors, limb lengths), ``summary.txt`` and ``overlay.mp4``
@@ -32,14 +32,14 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from imupose.data.bundle import Bundle, save_bundle, write_npz
 from imupose.detect.base import Backend, make_backend
 from imupose.dropped import describe_drops
 from imupose.errors import ImuposeError
-from imupose.estimate import estimate
+from imupose.formats.bundle import Bundle, save_bundle, write_npz
+from imupose.formats.calibration.readers import read_calibration
 from imupose.geometry.camera import Camera, cameras_to_arrays
-from imupose.geometry.readers import read_calibration
 from imupose.io_safety import ensure_output_dir, write_text
+from imupose.pipelines.estimate import estimate
 from imupose.video.flips import GROUPS, apply_swaps, find_swaps
 from imupose.video.imu_file import read_imu_file
 from imupose.video.io import VideoInfo, check_videos, match_videos, probe_video, read_frames
@@ -61,7 +61,7 @@ class VideoConfig:
 
     Attributes:
         backend, backend_options: the 2D backend (:func:`imupose.detect.make_backend`).
-        method, method_options: the 3D method (:func:`imupose.estimate.estimate`).
+        method, method_options: the 3D method (:func:`imupose.pipelines.estimate.estimate`).
         sync: ``"epipolar"``, ``"speed"`` or ``"none"`` (all offsets 0).
         offsets: known offsets per video (``offsets[reference] == 0``); skip estimation.
         max_offset: largest offset searched (and allowed between frame counts).
@@ -77,7 +77,7 @@ class VideoConfig:
         max_median_px: a view's median reprojection error above this is flagged.
         progress: tqdm bars.
         reliability: weight the IMU terms of ``orpsm`` by sensor reliability
-            (:func:`imupose.estimate.estimate`; ``imupose video --no-reliability``).
+            (:func:`imupose.pipelines.estimate.estimate`; ``imupose video --no-reliability``).
     """
 
     backend: str = "mediapipe"
@@ -157,7 +157,7 @@ class VideoResult:
 def detect_video(path: str, backend: Backend, num_frames: int | None = None,
                  progress: bool = False) -> ViewDetections:
     """Run ``backend`` on every frame of ``path`` (after :meth:`Backend.reset`)."""
-    from imupose.estimate import decode_to_image
+    from imupose.heatmaps import decode_to_image
 
     backend.reset()
     hms, affines, boxes = [], [], []

@@ -22,7 +22,7 @@ def _rgb(hex_colour: str) -> list[int]:
 
 
 def log_demo_rerun(path: str | Path, result, method: str) -> str:
-    """Write the recording of a :class:`imupose.demo.DemoResult` with the poses of
+    """Write the recording of a :class:`imupose.pipelines.demo.DemoResult` with the poses of
     ``method`` (a key of ``result.poses``); returns a message."""
     try:
         import rerun as rr

@@ -1,0 +1,181 @@
+"""3D pose estimation from a bundle: fuse (optionally), then one 3D method.
+
+The methods (``triangulate``, ``psm``, ``orpsm``) and the fuser (``orn``) are the plain
+tables of :mod:`imupose.pipelines.methods`. A method returns ``poses_3d`` and, optionally,
+``drop_reason`` ``(N, J)`` int8 (why a joint is NaN, :mod:`imupose.dropped` codes) and
+``views_behind`` ``(N, V, J)`` bool (view detections excluded for cheirality);
+:func:`estimate` fills ``drop_reason`` for NaN joints the method does not explain.
+
+IMU reliability (:mod:`imupose.imu.reliability`): with ``reliability=True`` -- the
+default of ``imupose estimate`` and ``imupose video``, ``--no-reliability`` to compare --
+wherever IMU directions enter (a fuser, or a method with a ``limb_weights`` parameter
+such as ``orpsm``) :func:`estimate` computes the per-frame, per-sensor weights once, from
+a vision-only PSM pass on the bundle's own heatmaps, and passes them to both, so a flipped
+or stuck sensor cannot pull a pose away from what the cameras see. The library default
+stays the paper's unweighted terms (``reliability=False``): with a weak 2D detector the
+weights also take away part of the gain of good IMUs (the demo's ORN + ORPSM 31.9 ->
+36.8 mm), so scripts that reproduce the paper keep its numbers.
+
+Methods and fusers that declare a ``progress`` parameter (or ``**kwargs``) receive
+``progress=True/False`` (show a tqdm bar).
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+
+import numpy as np
+
+from imupose.dropped import NO_SIGNAL, TOO_FEW_VIEWS
+from imupose.errors import ImuposeError
+from imupose.formats.bundle import Bundle
+from imupose.heatmaps import decode_to_image
+from imupose.pipelines.methods import FUSERS, METHODS
+
+
+def available_methods() -> tuple[str, ...]:
+    return tuple(METHODS)
+
+
+def _accepts(fn: Callable, name: str) -> bool:
+    """Whether ``fn`` names ``name`` as a parameter (``**kwargs`` does not count)."""
+    return name in inspect.signature(fn).parameters
+
+
+def _reliability_weights(bundle: Bundle, options: dict, progress: bool) -> np.ndarray:
+    """``(N, L)`` sensor weights from a vision-only PSM pass (the method's PSM options)."""
+    import dataclasses
+
+    from imupose.imu.reliability import bundle_reliability
+    from imupose.psm.api import PSMConfig
+
+    names = {f.name for f in dataclasses.fields(PSMConfig)}
+    base = options.get("config") or PSMConfig()
+    config = dataclasses.replace(base, **{k: v for k, v in options.items() if k in names})
+    return bundle_reliability(bundle, options.get("reliability_source", "psm"),
+                              psm_config=config, device=options.get("device"),
+                              progress=progress)
+
+
+def _call(kind: str, name: str, fn: Callable, *args, progress: bool, **options):
+    """Call ``fn`` with ``options``; unknown options are a user error naming them."""
+    params = inspect.signature(fn).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    unknown = [k for k in options if k not in params and not takes_any]
+    if unknown:
+        accepted = [k for k, p in params.items() if p.kind is p.KEYWORD_ONLY
+                    or (p.default is not inspect.Parameter.empty)]
+        raise ImuposeError(f"{kind} {name!r} has no option(s) {unknown}; options: {accepted}")
+    if takes_any or "progress" in params:
+        options["progress"] = progress
+    return fn(*args, **options)
+
+
+def estimate(
+    bundle: Bundle,
+    method: str,
+    fuse: bool = False,
+    fuser: str | None = None,
+    fuse_options: dict | None = None,
+    progress: bool = False,
+    reliability: bool = False,
+    **options,
+) -> dict[str, np.ndarray]:
+    """Estimate 3D poses for every frame of ``bundle``.
+
+    Args:
+        bundle: a validated :class:`Bundle`.
+        method: a key of :data:`METHODS` (``"triangulate"``, ``"psm"``, ``"orpsm"``).
+        fuse: fuse the heatmaps with the IMU directions first (a registered fuser).
+        fuser: which fuser (default: the first registered, ORN's ``"orn"``).
+        fuse_options: keyword options for the fuser.
+        progress: show progress bars.
+        reliability: weight the IMU terms by sensor reliability (module doc; the CLI's
+            default); a method option ``reliability`` overrides it.
+        **options: keyword options for the method.
+    Returns:
+        ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8 (why a
+        joint is NaN, :mod:`imupose.dropped`); ``joints_2d`` ``(N, V, J, 2)`` image
+        pixels and ``confidence_2d`` ``(N, V, J)`` decoded from the heatmaps the method
+        used; ``fused_heatmaps`` ``(N, V, J, H, W)`` float32 when ``fuse``;
+        ``limb_weights`` ``(N, L)`` when reliability weighted the IMUs; ``views_behind``
+        ``(N, V, J)`` bool when cheirality excluded view detections; ``method`` and
+        ``skeleton`` names (str arrays).
+    """
+    if method not in METHODS:
+        raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
+    out: dict[str, np.ndarray] = {}
+    heatmaps = bundle.heatmaps
+    fuse_options = dict(fuse_options or {})
+    reliability = bool(options.pop("reliability", reliability))
+    fuser_fn = FUSERS.get(fuser or next(iter(FUSERS), "")) if fuse else None
+    imu_users = [fn for fn in (fuser_fn, METHODS[method])
+                 if fn is not None and _accepts(fn, "limb_weights")]
+    weights = options.get("limb_weights")
+    if reliability and weights is None and imu_users and bundle.limb_dirs is not None:
+        weights = _reliability_weights(bundle, options, progress)
+    if weights is not None:
+        out["limb_weights"] = np.asarray(weights, dtype=np.float64)
+        if _accepts(METHODS[method], "limb_weights"):
+            options["limb_weights"] = weights
+        fuse_options.setdefault("limb_weights", weights)
+    elif not reliability:  # methods and fusers that weight by default must not
+        if _accepts(METHODS[method], "reliability"):
+            options["reliability"] = False
+        fuse_options.setdefault("reliability", False)
+    if fuse:
+        if not FUSERS:
+            raise ImuposeError(
+                "--fuse: no heatmap fusion is available; run without --fuse"
+            )
+        name = fuser or next(iter(FUSERS))
+        if name not in FUSERS:
+            raise ImuposeError(f"unknown fuser {name!r}; available: {sorted(FUSERS)}")
+        if bundle.limb_dirs is None:
+            raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
+        fn = FUSERS[name]
+        fuse_options = {k: v for k, v in fuse_options.items()
+                        if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
+        fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
+        fused = np.asarray(fused, dtype=np.float32)
+        if fused.shape != heatmaps.shape:
+            raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
+                               f"expected {heatmaps.shape}")
+        heatmaps = out["fused_heatmaps"] = fused
+    result = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
+                   **options)
+    result = dict(result) if isinstance(result, dict) else {"poses_3d": result}
+    poses = np.asarray(result["poses_3d"], dtype=np.float64)
+    expected = (bundle.num_frames, bundle.num_joints, 3)
+    if poses.shape != expected:
+        raise ImuposeError(f"method {method!r} returned shape {poses.shape}, expected {expected}")
+    out["poses_3d"] = poses
+    out["joints_2d"], out["confidence_2d"] = decode_to_image(
+        heatmaps, bundle.heatmap_from_image
+    )
+    out["drop_reason"] = _drop_reasons(poses, result.get("drop_reason"), out["confidence_2d"])
+    behind = result.get("views_behind")
+    if behind is not None and np.any(behind):
+        out["views_behind"] = np.asarray(behind, dtype=bool)
+    out["method"] = np.array(method + ("+fuse" if fuse else ""))
+    out["skeleton"] = np.array(bundle.skeleton.name)
+    if bundle.frame_ids is not None:
+        out["frame_ids"] = bundle.frame_ids
+    return out
+
+
+def _drop_reasons(poses: np.ndarray, reasons, confidence: np.ndarray) -> np.ndarray:
+    """``(N, J)`` int8 codes: the method's, and for NaN joints it does not explain the
+    evidence the heatmaps had (no view with a peak: no signal; one: too few views)."""
+    missing = ~np.isfinite(poses).all(-1)  # (N, J)
+    out = np.zeros(missing.shape, dtype=np.int8)
+    if reasons is not None:
+        out = np.where(missing, np.asarray(reasons, dtype=np.int8), 0).astype(np.int8)
+    views = (confidence > 0).sum(axis=1)  # (N, J)
+    unexplained = missing & (out == 0)
+    out[unexplained] = np.where(views[unexplained] == 0, NO_SIGNAL, TOO_FEW_VIEWS)
+    return out
+
+
+

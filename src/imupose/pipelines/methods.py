@@ -1,0 +1,211 @@
+"""The methods and the fuser of :func:`imupose.pipelines.estimate.estimate`, over a bundle.
+
+A *method* turns heatmaps into poses, ``fn(bundle, heatmaps, **options)`` with heatmaps
+``(N, V, J, H, W)`` float32 (the bundle's, or fused ones), returning ``poses_3d``
+``(N, J, 3)`` mm and optionally ``drop_reason`` ``(N, J)`` int8 (:mod:`imupose.dropped`)
+and ``views_behind`` ``(N, V, J)`` bool. A *fuser* (``--fuse``: ORN's orientation-
+regularised fusion) turns the bundle's heatmaps and IMU limb directions into fused heatmaps
+of the same shape, ``fn(bundle, **options) -> (N, V, J, H, W)``. Both tables are plain
+dicts, :data:`METHODS` and :data:`FUSERS`: this module is the one place where a bundle
+meets the array-level algorithms of :mod:`imupose.geometry`, :mod:`imupose.psm` and
+:mod:`imupose.fusion`.
+
+``psm`` / ``orpsm`` options (all optional keywords): ``config`` (a :class:`PSMConfig`),
+``limb_lengths`` (``(J-1,)`` mm), ``limb_lengths_file`` (JSON, see
+:func:`~imupose.psm.api.load_limb_lengths`), ``device``, and any :class:`PSMConfig` field
+by name (e.g. ``num_bins=8``). With ``reliability=true`` ``orpsm`` scales each IMU limb's
+orientation term by its per-frame agreement with a vision-only pass
+(:mod:`imupose.imu.reliability`), or by explicit ``limb_weights`` ``(N, L)``.
+
+The ``orn`` fuser fuses frame batch by frame batch with the bundle's rig, crops and IMU
+limb directions. Limb lengths come from the bundle's ``limb_lengths_mm`` or the
+training-statistics defaults (:mod:`imupose.fusion.priors`). With ``root_band_mm`` the
+depth hypotheses are narrowed around the root depth *triangulated from the heatmaps*
+(ground truth never enters inference).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from imupose.dropped import NO_SIGNAL
+from imupose.errors import ImuposeError
+from imupose.formats.bundle import Bundle
+from imupose.fusion.config import FusionConfig
+from imupose.fusion.layer import OrientationFusion
+from imupose.fusion.priors import imu_limb_lengths
+from imupose.geometry.triangulate import MIN_RAY_ANGLE_DEG, triangulate, triangulate_ransac
+from imupose.heatmaps import decode_to_image
+from imupose.psm.api import PSMConfig, estimate_psm
+
+
+def triangulate_method(
+    bundle: Bundle,
+    heatmaps: np.ndarray,
+    min_confidence: float = 0.0,
+    ransac: bool = False,
+    threshold_px: float = 10.0,
+    refine: str = "taylor",
+    batch_frames: int = 256,
+    min_ray_angle_deg: float = MIN_RAY_ANGLE_DEG,
+    progress: bool = False,
+) -> dict[str, np.ndarray]:
+    """Decode heatmaps, map to image pixels and triangulate each joint over views.
+
+    Each view is weighted by its heatmap peak (confidence-weighted DLT); views whose
+    peak is below ``min_confidence`` are dropped. ``ransac=True`` uses RANSAC over views
+    (inlier threshold ``threshold_px`` image pixels) instead. Views that see the point
+    behind them are excluded, and rays closer than ``min_ray_angle_deg`` give NaN
+    (:mod:`imupose.geometry.triangulate`).
+
+    Returns:
+        ``poses_3d`` ``(N, J, 3)`` world joints, mm (NaN for joints seen by fewer than
+        two usable views), ``drop_reason`` ``(N, J)`` and ``views_behind`` ``(N, V, J)``.
+    """
+    K, dist, R, t = (torch.from_numpy(a) for a in (bundle.K, bundle.dist, bundle.R, bundle.t))
+    out, reasons, behind = [], [], []
+    starts = range(0, len(heatmaps), batch_frames)
+    for s in tqdm(starts, desc="triangulate", unit="batch", disable=not progress):
+        pixels, conf = decode_to_image(heatmaps[s:s + batch_frames],
+                                       bundle.heatmap_from_image[s:s + batch_frames], refine)
+        no_signal = (conf <= 0).all(axis=1)  # (n, J)
+        conf = np.where(conf >= min_confidence, conf, 0.0)  # (n, V, J)
+        pixels_t, conf_t = torch.from_numpy(pixels), torch.from_numpy(conf)
+        if ransac:
+            X, why, back = triangulate_ransac(pixels_t, K, dist, R, t, confidence=conf_t,
+                                              threshold_px=threshold_px,
+                                              min_ray_angle_deg=min_ray_angle_deg,
+                                              return_diagnostics=True)
+        else:
+            X, why, back = triangulate(pixels_t, K, dist, R, t, confidence=conf_t,
+                                              min_ray_angle_deg=min_ray_angle_deg,
+                                              return_diagnostics=True)
+        why = why.numpy().copy()
+        why[no_signal] = NO_SIGNAL
+        out.append(X.numpy())  # (n, J, 3)
+        reasons.append(why)
+        behind.append(back.numpy())
+    return {"poses_3d": np.concatenate(out), "drop_reason": np.concatenate(reasons),
+            "views_behind": np.concatenate(behind)}
+
+
+_FIELDS = {f.name for f in dataclasses.fields(PSMConfig)}
+
+
+def _run(bundle, heatmaps, use_orientation, config, limb_lengths, limb_lengths_file, device,
+         progress, fields, limb_weights=None) -> dict:
+    unknown = sorted(set(fields) - _FIELDS)
+    if unknown:
+        raise ImuposeError(f"psm: unknown option(s) {unknown}; options: {sorted(_FIELDS)}")
+    config = dataclasses.replace(config or PSMConfig(), **fields)
+    if use_orientation and bundle.limb_dirs is None:
+        raise ImuposeError("orpsm needs IMU limb directions: the bundle has no 'limb_dirs' "
+                           "(use --method psm)")
+    poses, reasons = estimate_psm(bundle, use_orientation, config, limb_lengths,
+                                  limb_lengths_file, device, heatmaps=heatmaps,
+                                  progress=progress, limb_weights=limb_weights,
+                                  return_reasons=True)
+    return {"poses_3d": poses, "drop_reason": reasons}
+
+
+def psm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_file=None,
+               device=None, progress=False, **fields) -> dict:
+    """Pictorial structure model with limb-length priors + recursive refinement."""
+    return _run(bundle, heatmaps, False, config, limb_lengths, limb_lengths_file, device,
+                progress, fields)
+
+
+def orpsm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_file=None,
+                 device=None, progress=False, reliability=False, reliability_source="psm",
+                 limb_weights=None, **fields) -> dict:
+    """PSM plus the IMU orientation pairwise term on the IMU limbs (ORPSM)."""
+    if reliability and limb_weights is None and bundle.limb_dirs is not None:
+        from imupose.imu.reliability import bundle_reliability
+
+        base = dataclasses.replace(config or PSMConfig(),
+                                   **{k: v for k, v in fields.items() if k in _FIELDS})
+        # Vision evidence from the bundle's own heatmaps: fused ones already carry the IMUs.
+        limb_weights = bundle_reliability(bundle, reliability_source, psm_config=base,
+                                          device=device, progress=progress)
+    return _run(bundle, heatmaps, True, config, limb_lengths, limb_lengths_file, device,
+                progress, fields, limb_weights)
+
+
+# Every PSMConfig field is an option of both methods: `imupose estimate -O` types them
+# against its annotations (imupose.options.callable_schema).
+psm_method.options_dataclass = PSMConfig
+orpsm_method.options_dataclass = PSMConfig
+
+
+def triangulated_root_depth(bundle: Bundle, frames: slice) -> np.ndarray:
+    """``(n, V)`` camera-frame depth (mm) of the root triangulated from the heatmaps."""
+    root = bundle.skeleton.root
+    heat = bundle.heatmaps[frames][:, :, root : root + 1]
+    pixels, conf = decode_to_image(heat, bundle.heatmap_from_image[frames])  # (n, V, 1, 2)
+    X = triangulate(torch.from_numpy(pixels), *(torch.from_numpy(a) for a in (
+        bundle.K, bundle.dist, bundle.R, bundle.t)), confidence=torch.from_numpy(conf))
+    X = X.numpy()[:, 0]  # (n, 3) world mm, NaN where fewer than 2 views
+    return np.einsum("vij,nj->nvi", bundle.R, X)[..., 2] + bundle.t[None, :, 2]
+
+
+def orn_fuser(
+    bundle: Bundle,
+    mode: str = "cross",
+    lam: float = 0.5,
+    num_depths: int = 100,
+    depth_min_mm: float = 500.0,
+    depth_max_mm: float = 8000.0,
+    root_band_mm: float | None = None,
+    sampling: str = "bilinear",
+    batch_frames: int = 4,
+    max_num_depths: int = 4096,
+    reliability: bool = False,
+    limb_weights: np.ndarray | None = None,
+    progress: bool = False,
+) -> np.ndarray:
+    """Fuse the bundle's heatmaps (Eq. 3 by default); returns ``(N, V, J, H, W)`` float32.
+
+    ``limb_weights`` ``(N, L)`` in ``[0, 1]`` scale each IMU limb's fused term (see
+    :class:`~imupose.fusion.OrientationFusion`); without them and with ``reliability``
+    they are computed from the bundle (module doc).
+    """
+    if isinstance(batch_frames, bool) or not isinstance(batch_frames, int) or batch_frames < 1:
+        raise ImuposeError(f"orn fuser: batch_frames must be an integer >= 1, got "
+                           f"{batch_frames!r}")
+    cfg = FusionConfig(lam=lam, depth_min_mm=depth_min_mm, depth_max_mm=depth_max_mm,
+                       num_depths=int(num_depths), mode=mode, root_band_mm=root_band_mm,
+                       sampling=sampling, max_num_depths=max_num_depths)
+    if limb_weights is None and reliability and bundle.limb_dirs is not None:
+        from imupose.imu.reliability import bundle_reliability
+
+        limb_weights = bundle_reliability(bundle, "psm", progress=progress)
+    limbs = bundle.imu_limb_indices  # (L, 2)
+    lengths = imu_limb_lengths(bundle.skeleton, limbs, bundle.limb_lengths_mm)  # (L,)
+    layer = OrientationFusion(cfg, limbs)
+    out = np.empty_like(bundle.heatmaps, dtype=np.float32)
+    starts = range(0, bundle.num_frames, batch_frames)
+    for s in tqdm(starts, desc="ORN fusion", unit="batch", disable=not progress):
+        sl = slice(s, s + batch_frames)
+        root_depth = triangulated_root_depth(bundle, sl) if root_band_mm else None
+        with torch.no_grad():
+            fused = layer(
+                torch.from_numpy(np.ascontiguousarray(bundle.heatmaps[sl], dtype=np.float32)),
+                bundle.K, bundle.dist, bundle.R, bundle.t, bundle.heatmap_from_image[sl],
+                bundle.limb_dirs[sl], lengths, root_depth=root_depth,
+                limb_weights=None if limb_weights is None else limb_weights[sl],
+            )
+        out[sl] = fused.numpy()
+    return out
+
+
+METHODS: dict[str, Callable[..., dict]] = {
+    "triangulate": triangulate_method,
+    "psm": psm_method,
+    "orpsm": orpsm_method,
+}
+FUSERS: dict[str, Callable[..., np.ndarray]] = {"orn": orn_fuser}
