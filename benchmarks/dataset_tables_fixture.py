@@ -31,12 +31,12 @@ from fixtures_h36m import h36m_entries, write_h36m_toolbox  # noqa: E402
 from fixtures_totalcapture import write_release  # noqa: E402
 
 from imupose.cli import main as cli  # noqa: E402
-from imupose.datasets.protocols import (  # noqa: E402
-    TOTALCAPTURE,
+from imupose.dataset_tables import (  # noqa: E402
     action_table,
     joint_type_table,
     totalcapture_table3,
 )
+from imupose.datasets.protocols import TOTALCAPTURE  # noqa: E402
 from imupose.formats.bundle import load_bundle  # noqa: E402
 from imupose.metrics import joint_errors, pa_joint_errors  # noqa: E402
 from imupose.pipelines.evaluate import read_estimate  # noqa: E402

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from fixtures_h36m import h36m_entries, write_camera_data, write_h36m_toolbox
 
+from imupose.dataset_tables import action_table, joint_type_table
 from imupose.datasets.h36m import limb_directions, read_h36m_frames, twist_free_bone_rotations
-from imupose.datasets.protocols import H36M, action_table, joint_type_table
+from imupose.datasets.protocols import H36M
 from imupose.datasets.totalcapture.bones import direction_error_deg
 from imupose.errors import InputFileError
 from imupose.imu.simulate import ImuNoiseConfig

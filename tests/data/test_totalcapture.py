@@ -23,8 +23,9 @@ from fixtures_totalcapture import (
     write_xsens_sensors,
 )
 
+from imupose.dataset_tables import totalcapture_table3
 from imupose.datasets.multiview_frames import box_affine
-from imupose.datasets.protocols import TOTALCAPTURE, Table, totalcapture_table3
+from imupose.datasets.protocols import TOTALCAPTURE
 from imupose.datasets.totalcapture import (
     MisalignedSequenceError,
     check_alignment,
@@ -40,6 +41,7 @@ from imupose.datasets.totalcapture import (
 from imupose.datasets.totalcapture.names import VICON_JOINTS, XSENS_SENSORS
 from imupose.errors import InputFileError
 from imupose.skeleton import TOTALCAPTURE16
+from imupose.tables import Table
 
 
 @pytest.fixture(scope="module")

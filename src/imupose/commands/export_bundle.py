@@ -11,7 +11,8 @@ Sources (``--dataset``):
   (``--imu-noise-deg`` adds white orientation noise).
 
 The split (``--split``) and cameras follow the paper's protocols
-(:mod:`imupose.datasets.protocols`). Heatmaps come from ``--model CHECKPOINT`` (a trained
+(:mod:`imupose.datasets.protocols`); the readers, the heatmap sources and the export are
+:mod:`imupose.datasets.sources`. Heatmaps come from ``--model CHECKPOINT`` (a trained
 network) or ``--oracle-heatmaps`` (Gaussians at the ground-truth projections, jittered by
 ``--oracle-noise-px``: an oracle detector for testing the 3D stage). One bundle per
 sequence is written to ``--out`` with an ``index.json``; run ``imupose estimate`` and
@@ -21,8 +22,6 @@ sequence is written to ``--out`` with an ``index.json``; run ``imupose estimate`
 from __future__ import annotations
 
 import argparse
-
-import numpy as np
 
 HELP = "export a dataset split + 2D model as multi-view bundles"
 
@@ -43,6 +42,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    # imupose.datasets.sources.DATASETS, spelt out: importing the readers (torch, cv2)
+    # would make `--help` slow.
     parser.add_argument("--dataset", required=True,
                         choices=("totalcapture", "totalcapture-raw", "h36m"))
     parser.add_argument("--source", required=True,
@@ -88,103 +89,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", required=True, help="output folder")
 
 
-def load_frames(dataset: str, source: str, images, split: str, cameras, step: int,
-                args: argparse.Namespace, with_images: bool, progress: bool):
-    """The protocol split of a dataset as multi-view frames."""
-    from imupose.datasets.protocols import H36M, TOTALCAPTURE
-
-    if dataset == "totalcapture":
-        from imupose.datasets.totalcapture import read_toolbox_frames
-
-        cams = cameras or TOTALCAPTURE.cameras
-        keep = {(s, a, i) for s, a, i in TOTALCAPTURE.sequences(split)}
-        frames = read_toolbox_frames(source, images if with_images else None,
-                                     tuple(c - 1 for c in cams), progress=progress)
-        from imupose.datasets.totalcapture.names import ACTION_NAMES
-
-        frames = [f for f in frames if (f.subject, ACTION_NAMES[f.action], f.subaction) in keep
-                  and (args.subjects is None or f.subject in args.subjects)]
-        return frames[::step]
-    if dataset == "totalcapture-raw":
-        from imupose.datasets.totalcapture import load_rig, load_sequence
-
-        cams = cameras or TOTALCAPTURE.cameras
-        rig = load_rig(source, cams)
-        frames = []
-        for s, a, i in TOTALCAPTURE.sequences(split):
-            if args.subjects is not None and s not in args.subjects:
-                continue
-            seq = load_sequence(source, s, a, i, cams, on_mismatch=args.on_mismatch,
-                                limb_axes=args.limb_axes)
-            frames += seq.frames(rig, cams, step=step, images_dir=images)
-        return frames
-    from imupose.datasets.h36m import read_h36m_frames
-    from imupose.imu.simulate import ImuNoiseConfig
-
-    cams = cameras or H36M.cameras
-    noise = ImuNoiseConfig(white_noise_deg=args.imu_noise_deg) if args.imu_noise_deg else None
-    return read_h36m_frames(source, images if with_images else None, tuple(c - 1 for c in cams),
-                            subjects=tuple(s for s in H36M.subjects(split)
-                                           if args.subjects is None or s in args.subjects),
-                            step=step,
-                            camera_data=args.camera_data, imu_noise=noise, seed=args.seed,
-                            progress=progress)
-
-
-def check_release(args: argparse.Namespace) -> int:
+def _print_check(args: argparse.Namespace) -> int:
     """Print, per sequence of the split, the streams' frame counts and the median angle
     between IMU and Vicon limb directions; exit status 1 if any sequence has a problem."""
-    import warnings
-
-    from imupose.datasets.protocols import TOTALCAPTURE
-    from imupose.datasets.totalcapture import load_sequence
+    from imupose.datasets.sources import check_release
     from imupose.errors import ImuposeError
     from imupose.skeleton import TOTALCAPTURE16
 
     if args.dataset != "totalcapture-raw":
         raise ImuposeError("--check applies to --dataset totalcapture-raw")
-    cams = args.cameras or TOTALCAPTURE.cameras
     limbs = "  ".join(f"{b[:1]}{b[1:4]}" for _, b in TOTALCAPTURE16.imu_limbs)
     print(f"{'sequence':<16} {'frames (vicon xsens cams)':<34} IMU-Vicon median deg: {limbs}")
     bad = 0
-    for s, a, i in TOTALCAPTURE.sequences(args.split):
-        if args.subjects is not None and s not in args.subjects:
+    for seq in check_release(args.source, args.split, cameras=args.cameras,
+                               subjects=args.subjects, limb_axes=args.limb_axes):
+        bad += not seq.ok
+        if seq.error is not None:
+            print(f"{seq.name:<16} ERROR {seq.error}")
             continue
-        name = f"s{s}/{a}{i}"
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                seq = load_sequence(args.source, s, a, i, cams, on_mismatch="truncate",
-                                    limb_axes=args.limb_axes)
-        except ImuposeError as e:
-            print(f"{name:<16} ERROR {e}")
-            bad += 1
-            continue
-        rep = seq.alignment
-        counts = " ".join(str(v) for v in rep.counts.values())
-        flag = "" if rep.aligned else "  MISALIGNED"
-        agree = "  ".join(f"{v:5.1f}" for v in seq.imu_agreement_deg)
-        if not rep.aligned or np.any(seq.imu_agreement_deg > 25.0):
-            bad += 1
-        print(f"{name:<16} {counts:<34} {agree}{flag}")
-        del seq
+        counts = " ".join(str(v) for v in seq.counts.values())
+        flag = "" if seq.aligned else "  MISALIGNED"
+        agree = "  ".join(f"{v:5.1f}" for v in seq.agreement_deg)
+        print(f"{seq.name:<16} {counts:<34} {agree}{flag}")
     print(f"{bad} sequence(s) with problems")
     return 1 if bad else 0
-
-
-def bundle_name(dataset: str):
-    from imupose.datasets.protocols import H36M_ACTION_NAMES
-    from imupose.datasets.totalcapture.names import ACTION_NAMES
-
-    def name(key):
-        s, a, i = key
-        if dataset == "h36m":
-            act = f"{H36M_ACTION_NAMES.get(a, f'act{a}')}-{i}"
-        else:
-            act = f"{ACTION_NAMES[a]}{i}"
-        return f"s{s}_{act}", f"S{s}", act
-
-    return name
 
 
 def run(args: argparse.Namespace) -> int:
@@ -194,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     if args.step < 1:
         raise ImuposeError(f"--step: expected >= 1, got {args.step}")
     if args.check:
-        return check_release(args)
+        return _print_check(args)
     check_output_dir(args.out, ["index.json"])
     # No bundle or index may replace a file this command reads.
     with command_inputs(args.source, args.images, args.model, args.camera_data,
@@ -203,45 +131,22 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from imupose.datasets.export import (
-        ModelHeatmaps,
-        OracleHeatmaps,
-        export_bundles,
-        limb_lengths_from_frames,
-    )
+    from imupose.datasets.sources import export_split, heatmap_source
     from imupose.errors import ImuposeError
+    from imupose.options import check_device
 
-    progress = not args.no_progress
-    if args.model:
-        from imupose.options import check_device
-
-        source = ModelHeatmaps.from_checkpoint(args.model,
-                                               device=check_device(args.device, "--device"))
-        crop = source.crop_size
-    else:
-        source = OracleHeatmaps(args.crop_size, args.heatmap_size, args.sigma,
-                                args.oracle_noise_px, args.seed)
-        crop = args.crop_size
+    device = check_device(args.device, "--device") if args.model else "cpu"
+    source = heatmap_source(args.model, device=device,
+                            crop_size=args.crop_size, heatmap_size=args.heatmap_size,
+                            sigma=args.sigma, noise_px=args.oracle_noise_px, seed=args.seed)
     if args.dataset != "totalcapture-raw" and source.needs_images and args.images is None:
         raise ImuposeError("--model needs --images (the folder or zip of the toolbox images)")
-    frames = load_frames(args.dataset, args.source, args.images, args.split, args.cameras,
-                         args.step, args, source.needs_images, progress)
-    if not frames:
-        raise ImuposeError(f"{args.source}: no frames of the {args.split} split")
-    skeleton = frames[0].skeleton
-    if args.model and source.skeleton.name != skeleton.name:
-        raise ImuposeError(f"--model predicts {source.skeleton.name!r} joints, the dataset "
-                           f"has {skeleton.name!r}")
-    lengths = None
-    if args.train_source:
-        train = load_frames(args.dataset, args.train_source, None, "train", args.cameras, 1,
-                            args, False, progress)
-        if not train:
-            raise ImuposeError(f"{args.train_source}: no frames of the train split")
-        lengths = limb_lengths_from_frames(train, skeleton)
-    index = export_bundles(frames, args.out, source, crop, bundle_name(args.dataset),
-                           limb_lengths_mm=lengths, compress=args.compress, progress=progress)
-    total = sum(e["frames"] for e in index)
-    print(f"wrote {len(index)} bundles ({total} frames, {frames[0].num_views} views) "
+    done = export_split(
+        args.dataset, args.source, args.out, source, args.split,
+        images=args.images, cameras=args.cameras, subjects=args.subjects, step=args.step,
+        on_mismatch=args.on_mismatch, limb_axes=args.limb_axes, camera_data=args.camera_data,
+        imu_noise_deg=args.imu_noise_deg, seed=args.seed, train_source=args.train_source,
+        compress=args.compress, progress=not args.no_progress)
+    print(f"wrote {len(done.index)} bundles ({done.num_frames} frames, {done.num_views} views) "
           f"to {args.out}")
     return 0
