@@ -5,7 +5,8 @@ prompts and inline code starting with ``imupose``, ``python``, ``pip`` or ``torc
 Each must match one entry of :data:`CHECKS`, which says how CI checks it: run here
 (benchmarks in their ``--quick`` mode, the training configs on a few frames, every
 subcommand's ``--help``), or by a named test that must exist. A command added to the README
-without a check fails :func:`test_every_readme_command_has_a_check`.
+without a check fails :func:`test_every_readme_command_has_a_check`. The README's Python
+example runs in :func:`test_readme_python_example`.
 
 The commands run in a subprocess from a temporary working directory outside the
 repository, with ``PYTHONPATH`` at this checkout's ``src`` (as after ``pip install -e .``)
@@ -177,6 +178,35 @@ def test_benchmark_quick_mode(name, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip(), "a benchmark prints what it measured"
     assert "Traceback" not in r.stderr
+
+
+def readme_python_examples(text: str | None = None) -> list[str]:
+    """The ``python`` code blocks of the README (each a whole script)."""
+    text = README.read_text(encoding="utf-8") if text is None else text
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_readme_python_example(tmp_path):
+    """The README's Python API example runs on the bundle of ``imupose demo`` (2 frames
+    here) and prints the demo's own Table 2 cell for SN + ORPSM (same bundle, same method,
+    same mask: every joint of every frame)."""
+    import json
+
+    examples = readme_python_examples()
+    assert len(examples) == 1, "one example, written for the demo's bundle"
+    demo = _imupose("demo", "--frames", "2", "--out", "imupose-demo", "--no-progress",
+                    cwd=tmp_path)
+    assert demo.returncode == 0, demo.stderr
+    (tmp_path / "example.py").write_text(examples[0])
+    r = _run([sys.executable, "example.py"], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    printed = re.fullmatch(r"ORPSM on 2 frames x 4 views: MPJPE (\d+\.\d) mm\n", r.stdout)
+    assert printed, r.stdout
+    tables = json.loads((tmp_path / "imupose-demo" / "tables.json").read_text())["tables"]
+    table2 = next(t for t in tables if t["title"].startswith("Table 2"))
+    cell = next(row["values"]["Mean (all)"] for row in table2["rows"]
+                if row["method"] == "SN + ORPSM")
+    assert printed.group(1) == f"{cell:.1f}"
 
 
 def test_report_screenshot(tmp_path):

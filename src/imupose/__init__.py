@@ -1,13 +1,51 @@
 """imupose: 3D human pose from calibrated multi-view cameras and wearable IMUs.
 
 Implements ORN (IMU-guided heatmap fusion) and ORPSM (pictorial structures with IMU
-orientation priors) from Zhang et al., CVPR 2020. See DESIGN.md for the conventions.
+orientation priors) from Zhang et al., CVPR 2020. The conventions (units, frames, shapes)
+and the file formats are in the repository's ``docs/design.md``.
+
+The public API is importable from here. Besides the errors and skeletons, every name is
+loaded on first use (PEP 562 ``__getattr__``): ``import imupose`` does not import torch,
+and no module of the package imports these names from here, so no import cycle starts
+here::
+
+    import imupose
+
+    bundle = imupose.load_bundle("bundle.npz")
+    result = imupose.estimate(bundle, "orpsm")  # result["poses_3d"]: (N, J, 3) world mm
 """
+
+import importlib as _importlib
 
 from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.skeleton import H36M17, SKELETONS, TOTALCAPTURE16, Skeleton, get_skeleton
 
+# A literal: pyproject.toml reads it without importing the package (setuptools' ``attr``).
 __version__ = "0.1.0"
+
+# name -> the module that defines it (or its package's re-export), imported on first use.
+_LAZY: dict[str, str] = {
+    # formats: the bundle (heatmaps + rig + IMUs of one sequence)
+    "Bundle": "imupose.formats.bundle",
+    "load_bundle": "imupose.formats.bundle",
+    "save_bundle": "imupose.formats.bundle",
+    "read_calibration": "imupose.formats.calibration",
+    # geometry and the algorithms
+    "Camera": "imupose.geometry",
+    "triangulate": "imupose.geometry",
+    "FusionConfig": "imupose.fusion",
+    "OrientationFusion": "imupose.fusion",
+    "PSMConfig": "imupose.psm",
+    "load_model": "imupose.models.checkpoint",
+    # pipelines and the synthetic world
+    "estimate": "imupose.pipelines.estimate",
+    "DemoConfig": "imupose.pipelines.demo",
+    "run_demo": "imupose.pipelines.demo",
+    "SceneConfig": "imupose.synthetic.scene",
+    "build_synthetic_dataset": "imupose.synthetic.scene",
+    # INTEGRATOR: Rig, Estimate, load_estimate, save_estimate go here once their modules
+    # exist (the rig value object and the estimate file, issue 16 items 2 and 3).
+}
 
 __all__ = [
     "H36M17",
@@ -18,4 +56,18 @@ __all__ = [
     "ShapeError",
     "Skeleton",
     "get_skeleton",
+    *_LAZY,
 ]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'imupose' has no attribute {name!r}")
+    value = getattr(_importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -16,6 +16,7 @@ import argparse
 import importlib
 import sys
 
+from imupose import __version__
 from imupose.errors import ImuposeError
 
 # name -> (module, one-line help). Add a line here when adding a subcommand.
@@ -53,6 +54,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an error instead of one line")
+    parser.add_argument("--version", action="version", version=f"imupose {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     for name, (module, help_text) in COMMANDS.items():
