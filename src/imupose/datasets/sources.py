@@ -20,6 +20,7 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from imupose.errors import ImuposeError
 
 from .multiview_frames import MultiViewFrame
 from .protocols import H36M, H36M_ACTION_NAMES, TOTALCAPTURE
+
+if TYPE_CHECKING:  # imported where used, as the readers are: a module per dataset
+    from .export import ModelHeatmaps, OracleHeatmaps
 
 DATASETS = ("totalcapture", "totalcapture-raw", "h36m")
 
@@ -123,7 +127,7 @@ def heatmap_source(
     sigma: float = 2.0,
     noise_px: float = 0.0,
     seed: int = 0,
-):
+) -> ModelHeatmaps | OracleHeatmaps:
     """The 2D stage: a network checkpoint's :class:`.export.ModelHeatmaps` (its own crop size;
     the other arguments are ignored), or without ``model`` the oracle
     :class:`.export.OracleHeatmaps` (Gaussians of ``sigma`` heatmap px at the ground-truth
@@ -170,7 +174,7 @@ def export_split(
     dataset: str,
     source: str | Path,
     out_dir: str | Path,
-    heatmaps,
+    heatmaps: ModelHeatmaps | OracleHeatmaps,
     split: str = "test",
     *,
     train_source: str | Path | None = None,
