@@ -19,6 +19,7 @@ from imupose.imu.reliability import (
 )
 from imupose.imu.simulate import ImuNoiseConfig, simulate_imus
 from imupose.pipelines.estimate import estimate
+from imupose.imu.directions import LimbDirections
 from imupose.psm import PSMConfig, psm_poses
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.synthetic.camera_rigs import ring_rig
@@ -98,8 +99,7 @@ def scene():
 
 
 def _args(b):
-    return (b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image, b.skeleton,
-            b.limb_lengths_mm)
+    return b.heatmaps, b.rig, b.heatmap_from_image, b.skeleton, b.limb_lengths_mm
 
 
 def test_orpsm_weight_zero_drops_the_limb_and_ones_change_nothing(scene):
@@ -107,21 +107,23 @@ def test_orpsm_weight_zero_drops_the_limb_and_ones_change_nothing(scene):
     limbs = scene.imu_limb_indices
     dirs = scene.limb_dirs.copy()
     dirs[:, 1] = -dirs[:, 1]  # a flipped sensor on limb 1: ORPSM pulls that limb away
-    raw = psm_poses(*_args(scene), dirs, limbs, cfg)
-    ones = psm_poses(*_args(scene), dirs, limbs, cfg, limb_weights=np.ones((2, len(limbs))))
+    imu = LimbDirections(dirs, limbs)
+    raw = psm_poses(*_args(scene), imu, cfg)
+    ones = psm_poses(*_args(scene), imu.with_weights(np.ones((2, len(limbs)))), cfg)
     np.testing.assert_array_equal(ones, raw)
     w = np.ones((2, len(limbs)))
     w[:, 1] = 0.0
-    weighted = psm_poses(*_args(scene), dirs, limbs, cfg, limb_weights=w)
+    weighted = psm_poses(*_args(scene), imu.with_weights(w), cfg)
     dropped = dirs.copy()
     dropped[:, 1] = np.nan
-    np.testing.assert_array_equal(weighted, psm_poses(*_args(scene), dropped, limbs, cfg))
-    zero = psm_poses(*_args(scene), dirs, limbs, cfg, limb_weights=np.zeros_like(w))
-    psm = psm_poses(*_args(scene), None, None, dataclasses.replace(cfg, use_orientation=False))
+    np.testing.assert_array_equal(weighted, psm_poses(*_args(scene),
+                                                         LimbDirections(dropped, limbs), cfg))
+    zero = psm_poses(*_args(scene), imu.with_weights(np.zeros_like(w)), cfg)
+    psm = psm_poses(*_args(scene), None, dataclasses.replace(cfg, use_orientation=False))
     np.testing.assert_array_equal(zero, psm)
     assert not np.array_equal(raw, weighted)
     with pytest.raises(ShapeError):
-        psm_poses(*_args(scene), dirs, limbs, cfg, limb_weights=2 * w)
+        imu.with_weights(2 * w)
 
 
 def test_estimate_reliability_option(scene):

@@ -11,10 +11,11 @@ import pytest
 from imupose.errors import ImuposeError, InputFileError
 from imupose.geometry.camera import project_points
 from imupose.heatmaps import gaussian_heatmaps
+from imupose.imu.directions import LimbDirections
+from imupose.pipelines.psm import estimate_psm
 from imupose.psm import (
     PSMConfig,
     estimate_limb_lengths,
-    estimate_psm,
     load_limb_lengths,
     psm_poses,
     save_limb_lengths,
@@ -27,8 +28,7 @@ def mpjpe(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _args(b):
-    return (b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image, b.skeleton,
-            b.limb_lengths_mm)
+    return b.heatmaps, b.rig, b.heatmap_from_image, b.skeleton, b.limb_lengths_mm
 
 
 @pytest.mark.parametrize("use_orientation", [False, True])
@@ -47,8 +47,8 @@ def test_ground_truth_is_not_used(scene):
 def test_all_imu_missing_equals_psm(scene):
     cfg = PSMConfig(use_orientation=True)
     nan_dirs = np.full_like(scene.limb_dirs, np.nan)
-    orpsm = psm_poses(*_args(scene), nan_dirs, scene.imu_limb_indices, cfg)
-    psm = psm_poses(*_args(scene), None, None, dataclasses.replace(cfg, use_orientation=False))
+    orpsm = psm_poses(*_args(scene), LimbDirections(nan_dirs, scene.imu_limb_indices), cfg)
+    psm = psm_poses(*_args(scene), None, dataclasses.replace(cfg, use_orientation=False))
     np.testing.assert_array_equal(orpsm, psm)
 
 
@@ -57,16 +57,17 @@ def test_one_missing_reading_drops_only_its_term(scene):
     limbs = scene.imu_limb_indices
     dirs = scene.limb_dirs.copy()
     dirs[:, 2] = np.nan
-    with_nan = psm_poses(*_args(scene), dirs, limbs, cfg)
+    with_nan = psm_poses(*_args(scene), LimbDirections(dirs, limbs), cfg)
     keep = [i for i in range(len(limbs)) if i != 2]
-    without = psm_poses(*_args(scene), scene.limb_dirs[:, keep], limbs[keep], cfg)
+    without = psm_poses(*_args(scene), LimbDirections(scene.limb_dirs[:, keep], limbs[keep]), cfg)
     np.testing.assert_array_equal(with_nan, without)
 
 
 def test_batched_equals_per_frame(scene):
     cfg = PSMConfig(batch_size=3)
-    many = psm_poses(*_args(scene), scene.limb_dirs, scene.imu_limb_indices, cfg)
-    one = psm_poses(*_args(scene), scene.limb_dirs, scene.imu_limb_indices,
+    imu = LimbDirections(scene.limb_dirs, scene.imu_limb_indices)
+    many = psm_poses(*_args(scene), imu, cfg)
+    one = psm_poses(*_args(scene), imu,
                     dataclasses.replace(cfg, batch_size=1))
     np.testing.assert_allclose(many, one, atol=1e-6)
 

@@ -65,6 +65,7 @@ from imupose.calibrate.sparse_ba import (
 )
 from imupose.errors import ShapeError, check_shape
 from imupose.geometry.camera import pixel_to_normalized, project_points
+from imupose.geometry.rig import Rig
 from imupose.skeleton import Skeleton
 
 
@@ -193,16 +194,16 @@ def _observations(px, sc, K, dist, image_sizes, min_score):
     return seen, xy, w
 
 
-def _fix_swaps(px, sc, K, dist, R, t, skeleton, T, min_score):
+def _fix_swaps(px, sc, rig: Rig, skeleton, T, min_score):
     """Relabel left/right swaps of the detector (:mod:`imupose.video.flips`) against the
-    current rig; returns the relabelled ``px (V, P, 2)``, ``sc (V, P)`` and the number of
+    current ``rig``; returns the relabelled ``px (V, P, 2)``, ``sc (V, P)`` and the number of
     (camera, instant, limb group) relabelled."""
     from imupose.video.flips import apply_swaps, find_swaps
 
     V, J = len(px), skeleton.num_joints
     x = px.reshape(V, T, J, 2).transpose(1, 0, 2, 3)  # (T, V, J, 2)
     c = sc.reshape(V, T, J).transpose(1, 0, 2)
-    swaps = find_swaps(x, c, K, dist, R, t, skeleton, min_confidence=min_score)
+    swaps = find_swaps(x, c, rig, skeleton, min_confidence=min_score)
     if not swaps.any():
         return px, sc, 0
     x = apply_swaps(x, swaps, skeleton).transpose(1, 0, 2, 3).reshape(V, -1, 2)
@@ -458,7 +459,8 @@ def extrinsics_from_person(
         X = np.full((P, 3), np.nan)
         X[pts] = Xl
         if r == 0 and fix_swaps:
-            px, sc, swapped = _fix_swaps(px, sc, K, dist, R, t, skeleton, T, min_score)
+            px, sc, swapped = _fix_swaps(px, sc, Rig(names, K, dist, R, t), skeleton, T,
+                                         min_score)
             if swapped:
                 seen, xy, w = _observations(px, sc, K, dist, image_sizes, min_score)
                 keep = seen.copy()

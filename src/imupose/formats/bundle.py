@@ -35,6 +35,7 @@ Unknown extra keys are ignored (forward compatibility).
 from __future__ import annotations
 
 import os
+import weakref
 import zipfile
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -42,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from imupose.errors import ImuposeError, InputFileError
-from imupose.geometry.camera import Camera, cameras_from_arrays, cameras_to_arrays, is_rotation
+from imupose.geometry.camera import Camera, is_rotation
+from imupose.geometry.rig import Rig, default_names
 from imupose.io_safety import atomic_output
 from imupose.skeleton import SKELETONS, Skeleton, get_skeleton
 
@@ -56,6 +58,9 @@ FRAME_KEYS = (
     "heatmaps", "heatmap_from_image", "limb_dirs", "joints_3d", "joints_2d", "visibility",
     "frame_ids",
 )
+# Bundle.rig of each bundle, with the fields it was built from (kept outside the instance
+# so that vars(bundle) stays the npz keys).
+_RIGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 UNIT_TOLERANCE = 1e-3  # |norm - 1| allowed for limb directions stored as float32
 ROTATION_TOLERANCE = 1e-4
 
@@ -120,7 +125,40 @@ class Bundle:
             dtype=np.int64,
         ).reshape(-1, 2)
 
-    # ------------------------------------------------------------------ helpers
+    # ------------------------------------------------------------------ the rig
+    @property
+    def rig(self) -> Rig:
+        """The cameras as a :class:`~imupose.geometry.rig.Rig` (names from
+        ``camera_names``, else ``cam0..``; image sizes from ``image_size`` when stored).
+
+        Built once, and again only if one of its fields has been reassigned since."""
+        parts = (self.K, self.dist, self.R, self.t, self.image_size, self.camera_names)
+        cached = _RIGS.get(self)
+        if cached is None or any(a is not b for a, b in zip(cached[0], parts)):
+            names = (default_names(len(self.K)) if self.camera_names is None
+                     else tuple(str(n) for n in self.camera_names))
+            rig = Rig(names, self.K, self.dist, self.R, self.t, self.image_size)
+            _RIGS[self] = cached = (parts, rig)
+        return cached[1]
+
+    @classmethod
+    def from_rig(
+        cls,
+        skeleton: Skeleton | str,
+        heatmaps: np.ndarray,
+        rig: Rig,
+        heatmap_from_image: np.ndarray,
+        **optional,
+    ) -> Bundle:
+        """Build a bundle seen by ``rig`` (its names are kept in ``camera_names``, its
+        image sizes, when known, in ``image_size``); ``optional`` are the optional keys
+        (``joints_3d=...``, ``limb_dirs=...``)."""
+        if rig.image_size is not None:
+            optional.setdefault("image_size", rig.image_size.copy())
+        optional.setdefault("camera_names", np.array(rig.names, dtype=str))
+        return cls(skeleton=skeleton, heatmaps=heatmaps, heatmap_from_image=heatmap_from_image,
+                   **rig.to_arrays(), **optional)
+
     @classmethod
     def from_cameras(
         cls,
@@ -130,20 +168,13 @@ class Bundle:
         heatmap_from_image: np.ndarray,
         **optional,
     ) -> Bundle:
-        """Build a bundle from a rig of :class:`Camera` objects (their image sizes and
-        names are kept in ``image_size`` / ``camera_names``); ``optional`` are the
-        optional keys (``joints_3d=...``, ``limb_dirs=...``)."""
-        rig = cameras_to_arrays(cameras)
-        optional.setdefault("image_size", np.array([c.image_size for c in cameras]))
-        optional.setdefault("camera_names", np.array([c.name for c in cameras], dtype=str))
-        return cls(skeleton=skeleton, heatmaps=heatmaps, heatmap_from_image=heatmap_from_image,
-                   **rig, **optional)
+        """:meth:`from_rig` with a list of :class:`Camera` objects."""
+        return cls.from_rig(skeleton, heatmaps, Rig.from_cameras(cameras), heatmap_from_image,
+                            **optional)
 
     def cameras(self) -> list[Camera]:
         """The rig as ``V`` :class:`Camera` objects (image size 1000x1000 when not stored)."""
-        sizes = None if self.image_size is None else [tuple(s) for s in self.image_size]
-        names = None if self.camera_names is None else [str(n) for n in self.camera_names]
-        return cameras_from_arrays(self.K, self.dist, self.R, self.t, sizes, names)
+        return self.rig.cameras()
 
     def subset(self, frames) -> Bundle:
         """A new bundle with the frames selected by ``frames`` (slice, int indices or bool mask)."""

@@ -1,7 +1,12 @@
-"""Configuration of ORN's fusion layer (one frozen dataclass, passed explicitly)."""
+"""Configuration of ORN's fusion layer: one frozen dataclass, the one place its defaults live.
+
+Callers start from :class:`FusionConfig` and replace fields by name
+(:func:`fusion_config`, e.g. the ``orn`` fuser of :mod:`imupose.pipelines.methods`).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from imupose.errors import ImuposeError
@@ -91,3 +96,13 @@ class FusionConfig:
             )
         if int(self.max_chunk_samples) < 1:
             raise ImuposeError("FusionConfig.max_chunk_samples: expected >= 1")
+
+
+def fusion_config(config: FusionConfig | None = None, **fields) -> FusionConfig:
+    """``config`` (default: the defaults above) with ``fields`` replaced by name, e.g.
+    ``fusion_config(lam=0.3)``; an unknown name is an error listing the valid ones."""
+    names = {f.name for f in dataclasses.fields(FusionConfig)}
+    unknown = sorted(set(fields) - names)
+    if unknown:
+        raise ImuposeError(f"fusion: unknown option(s) {unknown}; options: {sorted(names)}")
+    return dataclasses.replace(config or FusionConfig(), **fields)

@@ -1,4 +1,4 @@
-"""Cameras, projection, crops and triangulation.
+"""Cameras, projection, crops and triangulation; a calibrated rig as one value (:class:`Rig`).
 
 Calibration files are read and written by :mod:`imupose.formats.calibration`.
 """
@@ -21,10 +21,12 @@ from imupose.geometry.camera import (
     undistort,
     world_to_camera,
 )
+from imupose.geometry.rig import Rig
 from imupose.geometry.triangulate import reprojection_error, triangulate, triangulate_ransac
 
 __all__ = [
     "Camera",
+    "Rig",
     "apply_affine",
     "camera_to_pixel",
     "camera_to_world",

@@ -38,8 +38,10 @@ sweep. Other vision evidence (fewer views, triangulation, a worse detector) need
 never cross segment boundaries (clips). Missing IMU readings get weight 0 (their term is
 absent anyway); frames whose window holds no vision evidence get ``no_vision_weight``.
 
-The weights scale the IMU terms: ``limb_weights`` of :func:`imupose.psm.psm_poses` and of
-:class:`imupose.fusion.OrientationFusion`.
+The weights scale the IMU terms: the ``weights`` of the
+:class:`~imupose.imu.directions.LimbDirections` that :func:`imupose.psm.psm_poses` takes,
+and ``limb_weights`` of :class:`imupose.fusion.OrientationFusion`. Over a bundle (the
+vision-only pass, then these weights): :func:`imupose.pipelines.reliability.bundle_reliability`.
 """
 
 from __future__ import annotations
@@ -268,31 +270,3 @@ def reliability_from_poses(
     """
     return reliability_weights(imu_dirs, limb_dirs_from_poses(poses, imu_limbs), config,
                                segments)
-
-
-def bundle_reliability(bundle, vision: str = "psm", config: ReliabilityConfig | None = None,
-                       psm_config=None, heatmaps: np.ndarray | None = None, device=None,
-                       progress: bool = False) -> np.ndarray:
-    """Reliability ``(N, L)`` of a bundle's ``limb_dirs`` against a vision-only pass.
-
-    ``vision="psm"`` runs PSM (no orientation term) for the vision poses; ``"triangulate"``
-    uses the RANSAC triangulation of the decoded heatmaps (cheaper, noisier). Segments come
-    from the bundle's ``frame_ids`` (:func:`segments_from_frame_ids`).
-    """
-    from imupose.psm.api import PSMConfig, estimate_psm, triangulate_heatmaps
-
-    if bundle.limb_dirs is None:
-        raise ImuposeError("reliability needs IMU limb directions: the bundle has no "
-                           "'limb_dirs'")
-    hm = bundle.heatmaps if heatmaps is None else heatmaps
-    if vision == "psm":
-        poses = estimate_psm(bundle, False, psm_config or PSMConfig(), heatmaps=hm,
-                             device=device, progress=progress)
-    elif vision == "triangulate":
-        poses = triangulate_heatmaps(hm, bundle.K, bundle.dist, bundle.R, bundle.t,
-                                     bundle.heatmap_from_image)
-    else:
-        raise ImuposeError(f"reliability vision source: 'psm' or 'triangulate', got {vision!r}")
-    segments = segments_from_frame_ids(getattr(bundle, "frame_ids", None), bundle.num_frames)
-    return reliability_from_poses(bundle.limb_dirs, poses, bundle.imu_limb_indices, config,
-                                  segments)

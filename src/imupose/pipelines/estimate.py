@@ -6,9 +6,10 @@ tables of :mod:`imupose.pipelines.methods`. A method returns ``poses_3d`` and, o
 ``views_behind`` ``(N, V, J)`` bool (view detections excluded for cheirality);
 :func:`estimate` fills ``drop_reason`` for NaN joints the method does not explain.
 
-IMU reliability (:mod:`imupose.imu.reliability`): with ``reliability=True`` -- the
-default of ``imupose estimate`` and ``imupose video``, ``--no-reliability`` to compare --
-wherever IMU directions enter (a fuser, or a method with a ``limb_weights`` parameter
+IMU reliability (:mod:`imupose.pipelines.reliability`, over the weights of
+:mod:`imupose.imu.reliability`): with ``reliability=True`` -- the default of ``imupose
+estimate`` and ``imupose video``, ``--no-reliability`` to compare -- wherever IMU
+directions enter (a fuser, or a method with a ``limb_weights`` parameter
 such as ``orpsm``) :func:`estimate` computes the per-frame, per-sensor weights once, from
 a vision-only PSM pass on the bundle's own heatmaps, and passes them to both, so a flipped
 or stuck sensor cannot pull a pose away from what the cameras see. The library default
@@ -22,6 +23,7 @@ Methods and fusers that declare a ``progress`` parameter (or ``**kwargs``) recei
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Callable
 
@@ -32,6 +34,8 @@ from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
 from imupose.heatmaps import decode_to_image
 from imupose.pipelines.methods import FUSERS, METHODS
+from imupose.pipelines.reliability import bundle_reliability
+from imupose.psm.api import PSMConfig
 
 
 def available_methods() -> tuple[str, ...]:
@@ -45,11 +49,6 @@ def _accepts(fn: Callable, name: str) -> bool:
 
 def _reliability_weights(bundle: Bundle, options: dict, progress: bool) -> np.ndarray:
     """``(N, L)`` sensor weights from a vision-only PSM pass (the method's PSM options)."""
-    import dataclasses
-
-    from imupose.imu.reliability import bundle_reliability
-    from imupose.psm.api import PSMConfig
-
     names = {f.name for f in dataclasses.fields(PSMConfig)}
     base = options.get("config") or PSMConfig()
     config = dataclasses.replace(base, **{k: v for k, v in options.items() if k in names})

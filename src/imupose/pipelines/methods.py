@@ -15,10 +15,14 @@ meets the array-level algorithms of :mod:`imupose.geometry`, :mod:`imupose.psm` 
 :func:`~imupose.psm.api.load_limb_lengths`), ``device``, and any :class:`PSMConfig` field
 by name (e.g. ``num_bins=8``). With ``reliability=true`` ``orpsm`` scales each IMU limb's
 orientation term by its per-frame agreement with a vision-only pass
-(:mod:`imupose.imu.reliability`), or by explicit ``limb_weights`` ``(N, L)``.
+(:func:`imupose.pipelines.reliability.bundle_reliability`), or by explicit ``limb_weights``
+``(N, L)``.
 
 The ``orn`` fuser fuses frame batch by frame batch with the bundle's rig, crops and IMU
-limb directions. Limb lengths come from the bundle's ``limb_lengths_mm`` or the
+limb directions. Its options are ``config`` (a :class:`FusionConfig`, whose defaults are
+the fuser's), any :class:`FusionConfig` field by name (e.g. ``lam=0.3``, typed against
+the dataclass on the command line: ``--fuse-option lam=0.3``), ``batch_frames``,
+``reliability`` and ``limb_weights``. Limb lengths come from the bundle's ``limb_lengths_mm`` or the
 training-statistics defaults (:mod:`imupose.fusion.priors`). With ``root_band_mm`` the
 depth hypotheses are narrowed around the root depth *triangulated from the heatmaps*
 (ground truth never enters inference).
@@ -36,12 +40,17 @@ from tqdm.auto import tqdm
 from imupose.dropped import NO_SIGNAL
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
-from imupose.fusion.config import FusionConfig
+from imupose.fusion.config import FusionConfig, fusion_config
 from imupose.fusion.layer import OrientationFusion
 from imupose.fusion.priors import imu_limb_lengths
-from imupose.geometry.triangulate import MIN_RAY_ANGLE_DEG, triangulate, triangulate_ransac
+from imupose.geometry.triangulate import MIN_RAY_ANGLE_DEG
 from imupose.heatmaps import decode_to_image
-from imupose.psm.api import PSMConfig, estimate_psm
+from imupose.pipelines.psm import estimate_psm
+from imupose.pipelines.reliability import bundle_reliability
+from imupose.psm.api import PSMConfig
+
+__all__ = ["FUSERS", "METHODS", "estimate_psm", "orn_fuser", "orpsm_method", "psm_method",
+           "triangulate_method", "triangulated_root_depth"]
 
 
 def triangulate_method(
@@ -67,7 +76,8 @@ def triangulate_method(
         ``poses_3d`` ``(N, J, 3)`` world joints, mm (NaN for joints seen by fewer than
         two usable views), ``drop_reason`` ``(N, J)`` and ``views_behind`` ``(N, V, J)``.
     """
-    K, dist, R, t = (torch.from_numpy(a) for a in (bundle.K, bundle.dist, bundle.R, bundle.t))
+    rig = bundle.rig
+    robust = {"threshold_px": threshold_px} if ransac else {}
     out, reasons, behind = [], [], []
     starts = range(0, len(heatmaps), batch_frames)
     for s in tqdm(starts, desc="triangulate", unit="batch", disable=not progress):
@@ -76,15 +86,9 @@ def triangulate_method(
         no_signal = (conf <= 0).all(axis=1)  # (n, J)
         conf = np.where(conf >= min_confidence, conf, 0.0)  # (n, V, J)
         pixels_t, conf_t = torch.from_numpy(pixels), torch.from_numpy(conf)
-        if ransac:
-            X, why, back = triangulate_ransac(pixels_t, K, dist, R, t, confidence=conf_t,
-                                              threshold_px=threshold_px,
-                                              min_ray_angle_deg=min_ray_angle_deg,
-                                              return_diagnostics=True)
-        else:
-            X, why, back = triangulate(pixels_t, K, dist, R, t, confidence=conf_t,
-                                              min_ray_angle_deg=min_ray_angle_deg,
-                                              return_diagnostics=True)
+        X, why, back = rig.triangulate(pixels_t, conf_t, ransac=ransac,
+                                       min_ray_angle_deg=min_ray_angle_deg,
+                                       return_diagnostics=True, **robust)
         why = why.numpy().copy()
         why[no_signal] = NO_SIGNAL
         out.append(X.numpy())  # (n, J, 3)
@@ -125,8 +129,6 @@ def orpsm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_
                  limb_weights=None, **fields) -> dict:
     """PSM plus the IMU orientation pairwise term on the IMU limbs (ORPSM)."""
     if reliability and limb_weights is None and bundle.limb_dirs is not None:
-        from imupose.imu.reliability import bundle_reliability
-
         base = dataclasses.replace(config or PSMConfig(),
                                    **{k: v for k, v in fields.items() if k in _FIELDS})
         # Vision evidence from the bundle's own heatmaps: fused ones already carry the IMUs.
@@ -147,60 +149,56 @@ def triangulated_root_depth(bundle: Bundle, frames: slice) -> np.ndarray:
     root = bundle.skeleton.root
     heat = bundle.heatmaps[frames][:, :, root : root + 1]
     pixels, conf = decode_to_image(heat, bundle.heatmap_from_image[frames])  # (n, V, 1, 2)
-    X = triangulate(torch.from_numpy(pixels), *(torch.from_numpy(a) for a in (
-        bundle.K, bundle.dist, bundle.R, bundle.t)), confidence=torch.from_numpy(conf))
+    rig = bundle.rig
+    X = rig.triangulate(torch.from_numpy(pixels), torch.from_numpy(conf))
     X = X.numpy()[:, 0]  # (n, 3) world mm, NaN where fewer than 2 views
-    return np.einsum("vij,nj->nvi", bundle.R, X)[..., 2] + bundle.t[None, :, 2]
+    return np.einsum("vij,nj->nvi", rig.R, X)[..., 2] + rig.t[None, :, 2]
 
 
 def orn_fuser(
     bundle: Bundle,
-    mode: str = "cross",
-    lam: float = 0.5,
-    num_depths: int = 100,
-    depth_min_mm: float = 500.0,
-    depth_max_mm: float = 8000.0,
-    root_band_mm: float | None = None,
-    sampling: str = "bilinear",
+    config: FusionConfig | None = None,
     batch_frames: int = 4,
-    max_num_depths: int = 4096,
     reliability: bool = False,
     limb_weights: np.ndarray | None = None,
     progress: bool = False,
+    **fields,
 ) -> np.ndarray:
     """Fuse the bundle's heatmaps (Eq. 3 by default); returns ``(N, V, J, H, W)`` float32.
 
-    ``limb_weights`` ``(N, L)`` in ``[0, 1]`` scale each IMU limb's fused term (see
-    :class:`~imupose.fusion.OrientationFusion`); without them and with ``reliability``
-    they are computed from the bundle (module doc).
+    ``config`` (default :class:`FusionConfig`'s defaults) with any of its ``fields``
+    replaced by name (``lam=0.3``). ``limb_weights`` ``(N, L)`` in ``[0, 1]`` scale each
+    IMU limb's fused term (see :class:`~imupose.fusion.OrientationFusion`); without them
+    and with ``reliability`` they are computed from the bundle (module doc).
     """
     if isinstance(batch_frames, bool) or not isinstance(batch_frames, int) or batch_frames < 1:
         raise ImuposeError(f"orn fuser: batch_frames must be an integer >= 1, got "
                            f"{batch_frames!r}")
-    cfg = FusionConfig(lam=lam, depth_min_mm=depth_min_mm, depth_max_mm=depth_max_mm,
-                       num_depths=int(num_depths), mode=mode, root_band_mm=root_band_mm,
-                       sampling=sampling, max_num_depths=max_num_depths)
+    cfg = fusion_config(config, **fields)
     if limb_weights is None and reliability and bundle.limb_dirs is not None:
-        from imupose.imu.reliability import bundle_reliability
-
         limb_weights = bundle_reliability(bundle, "psm", progress=progress)
     limbs = bundle.imu_limb_indices  # (L, 2)
     lengths = imu_limb_lengths(bundle.skeleton, limbs, bundle.limb_lengths_mm)  # (L,)
     layer = OrientationFusion(cfg, limbs)
+    cameras = bundle.rig.to_tensors()  # (K, dist, R, t) float64
     out = np.empty_like(bundle.heatmaps, dtype=np.float32)
     starts = range(0, bundle.num_frames, batch_frames)
     for s in tqdm(starts, desc="ORN fusion", unit="batch", disable=not progress):
         sl = slice(s, s + batch_frames)
-        root_depth = triangulated_root_depth(bundle, sl) if root_band_mm else None
+        root_depth = triangulated_root_depth(bundle, sl) if cfg.root_band_mm else None
         with torch.no_grad():
             fused = layer(
                 torch.from_numpy(np.ascontiguousarray(bundle.heatmaps[sl], dtype=np.float32)),
-                bundle.K, bundle.dist, bundle.R, bundle.t, bundle.heatmap_from_image[sl],
+                *cameras, bundle.heatmap_from_image[sl],
                 bundle.limb_dirs[sl], lengths, root_depth=root_depth,
                 limb_weights=None if limb_weights is None else limb_weights[sl],
             )
         out[sl] = fused.numpy()
     return out
+
+
+# Every FusionConfig field is an option of the fuser, typed like the PSM methods' options.
+orn_fuser.options_dataclass = FusionConfig
 
 
 METHODS: dict[str, Callable[..., dict]] = {

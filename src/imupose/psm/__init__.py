@@ -2,13 +2,12 @@
 
 ``grid`` (regular grids, limb-length stencils), ``potentials`` (log-domain terms),
 ``solver`` (exact max-sum on the tree), ``recursive`` (local-grid refinement), ``api``
-(frames -> poses, limb lengths).
+(frames -> poses, limb lengths). Over a bundle: :mod:`imupose.pipelines.psm`.
 """
 
 from imupose.psm.api import (
     PSMConfig,
     estimate_limb_lengths,
-    estimate_psm,
     load_limb_lengths,
     psm_poses,
     save_limb_lengths,
@@ -16,6 +15,6 @@ from imupose.psm.api import (
 )
 
 __all__ = [
-    "PSMConfig", "estimate_limb_lengths", "estimate_psm", "load_limb_lengths", "psm_poses",
+    "PSMConfig", "estimate_limb_lengths", "load_limb_lengths", "psm_poses",
     "save_limb_lengths", "triangulate_heatmaps",
 ]

@@ -29,7 +29,12 @@ offsets of one limb-length shell; and a limb whose shortest admissible length
 
 Limb lengths (``(J-1,)``, one per non-root joint in joint order, its limb to its parent)
 come from the caller (a bundle's ``limb_lengths_mm`` or :func:`load_limb_lengths`) or,
-when absent, :func:`estimate_limb_lengths` on a vision-only triangulation pass.
+when absent, :func:`estimate_limb_lengths` on a vision-only triangulation pass
+(:func:`imupose.pipelines.psm.estimate_psm` does that for a bundle).
+
+Arrays in, arrays out: the cameras come as a :class:`~imupose.geometry.rig.Rig`, the IMU
+readings (directions, their limbs and optional reliability weights) as one
+:class:`~imupose.imu.directions.LimbDirections`.
 """
 
 from __future__ import annotations
@@ -46,8 +51,9 @@ from tqdm import tqdm
 
 from imupose.dropped import NO_POSITION, NO_SIGNAL
 from imupose.errors import ImuposeError, InputFileError, ShapeError
-from imupose.geometry.triangulate import triangulate_ransac
+from imupose.geometry.rig import Rig
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
+from imupose.imu.directions import LimbDirections
 from imupose.psm.grid import cube_grid, limb_stencil
 from imupose.psm.potentials import (
     ORIENTATION_MODES,
@@ -232,14 +238,15 @@ def per_joint_lengths(skeleton: Skeleton, limb_lengths: np.ndarray) -> np.ndarra
 
 
 def triangulate_heatmaps(
-    heatmaps: np.ndarray, K, dist, R, t, heatmap_from_image, threshold_px: float = 10.0,
-    return_reasons: bool = False,
+    heatmaps: np.ndarray, rig: Rig, heatmap_from_image: np.ndarray,
+    threshold_px: float = 10.0, return_reasons: bool = False,
 ):
     """Decode every heatmap and triangulate each joint by RANSAC over views.
 
     Args:
-        heatmaps: ``(N, V, J, H, W)``; K ``(V,3,3)``, dist ``(V,5)``, R ``(V,3,3)``,
-            t ``(V,3)``; heatmap_from_image ``(N, V, 2, 3)``.
+        heatmaps: ``(N, V, J, H, W)``; rig: the ``V`` cameras; heatmap_from_image
+            ``(N, V, 2, 3)`` image -> heatmap affines.
+        threshold_px: RANSAC inlier threshold, image pixels.
         return_reasons: also return ``(N, J)`` int8 :mod:`imupose.dropped` codes.
     Returns:
         ``(N, J, 3)`` float64 world mm (NaN where fewer than two views agree, or the
@@ -249,9 +256,8 @@ def triangulate_heatmaps(
     coords, conf = decode_heatmaps(hm)  # (N, V, J, 2), (N, V, J)
     A = torch.as_tensor(np.asarray(heatmap_from_image, dtype=np.float64))
     px = heatmap_to_image(coords.double(), A)  # (N, V, J, 2) image px
-    rig = [torch.as_tensor(np.asarray(a, dtype=np.float64)) for a in (K, dist, R, t)]
-    X, reason, _ = triangulate_ransac(px, *rig, confidence=conf.double(),
-                                      threshold_px=threshold_px, return_diagnostics=True)
+    X, reason, _ = rig.triangulate(px, confidence=conf.double(), ransac=True,
+                                   threshold_px=threshold_px, return_diagnostics=True)
     if not return_reasons:
         return X.numpy()
     reason = reason.numpy().copy()
@@ -259,7 +265,7 @@ def triangulate_heatmaps(
     return X.numpy(), reason
 
 
-def _fill_roots(tri: np.ndarray, root: int) -> np.ndarray:
+def fill_roots(tri: np.ndarray, root: int) -> np.ndarray:
     """``(N, 3)`` grid centres from triangulated joints ``(N, J, 3)`` (see module doc);
     NaN for frames without any triangulated joint."""
     centre = tri[:, root].copy()
@@ -325,37 +331,31 @@ def check_limits(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray,
 
 def psm_poses(
     heatmaps: np.ndarray,
-    K: np.ndarray,
-    dist: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
+    rig: Rig,
     heatmap_from_image: np.ndarray,
     skeleton: Skeleton,
     limb_lengths: np.ndarray,
-    limb_dirs: np.ndarray | None = None,
-    imu_limbs: np.ndarray | None = None,
+    imu: LimbDirections | None = None,
     config: PSMConfig | None = None,
+    *,
     roots: np.ndarray | None = None,
     device: str | torch.device | None = None,
     progress: bool = False,
-    limb_weights: np.ndarray | None = None,
     return_reasons: bool = False,
 ):
     """3D poses by (OR)PSM.
 
     Args:
         heatmaps: ``(N, V, J, H, W)`` non-negative.
-        K, dist, R, t: the rig ``(V,3,3)``, ``(V,5)``, ``(V,3,3)``, ``(V,3)`` mm.
+        rig: the ``V`` cameras.
         heatmap_from_image: ``(N, V, 2, 3)`` image -> heatmap affines.
         limb_lengths: ``(J-1,)`` prior lengths, non-root joint order.
-        limb_dirs: ``(N, L, 3)`` IMU unit directions parent -> child, NaN = missing;
-            used only when ``config.use_orientation``.
-        imu_limbs: ``(L, 2)`` int ``(parent, child)`` joint indices of ``limb_dirs``.
+        imu: the IMU limb directions (``N`` frames), used only when
+            ``config.use_orientation``; their ``weights`` (reliability in ``[0, 1]``,
+            :mod:`imupose.imu.reliability`) scale each limb's orientation term, so 0 drops
+            it (PSM on that limb) and 1 (or None) is plain ORPSM.
         roots: ``(N, 3)`` grid centres; default: triangulated from the heatmaps.
         device: where to solve (default: CPU).
-        limb_weights: optional ``(N, L)`` reliability in ``[0, 1]`` of each IMU direction
-            (:mod:`imupose.imu.reliability`); it scales that limb's orientation term, so 0
-            drops it (PSM on that limb) and 1 (or None) is plain ORPSM.
         return_reasons: also return ``(N, J)`` int8 :mod:`imupose.dropped` codes.
     Returns:
         ``(N, J, 3)`` float64 world mm, NaN where the evidence cannot place a joint
@@ -367,37 +367,30 @@ def psm_poses(
         raise ShapeError(f"heatmaps: expected (N, V, {skeleton.num_joints}, H, W), "
                          f"got {heatmaps.shape}")
     N, V, J = heatmaps.shape[:3]
+    if V != rig.num_views:
+        raise ShapeError(f"heatmaps: expected {rig.num_views} views (the rig's), got {V}")
     dev = torch.device(device) if device is not None else torch.device("cpu")
     lengths = per_joint_lengths(skeleton, limb_lengths)
     check_limits(config, skeleton, lengths, N)
-    directions = None
-    if config.use_orientation and limb_dirs is not None and imu_limbs is not None:
-        imu_limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
-        limb_dirs = np.asarray(limb_dirs, dtype=np.float64)
-        if limb_dirs.shape != (N, len(imu_limbs), 3):
-            raise ShapeError(f"limb_dirs: expected ({N}, {len(imu_limbs)}, 3), "
-                             f"got {limb_dirs.shape}")
+    imu = imu if config.use_orientation else None
+    directions = joint_weights = None
+    if imu is not None:
+        if imu.num_frames != N:
+            raise ShapeError(f"imu directions: expected ({N}, {len(imu.limbs)}, 3) for {N} "
+                             f"frames, got {imu.directions.shape}")
         directions = np.full((N, J, 3), np.nan)
-        for li, (p, c) in enumerate(imu_limbs):
-            if skeleton.parents[c] != p:
-                raise ShapeError(f"imu_limbs: ({p}, {c}) is not a limb of {skeleton.name}")
-            directions[:, c] = limb_dirs[:, li]
-        if limb_weights is not None:
-            limb_weights = np.asarray(limb_weights, dtype=np.float64)
-            if limb_weights.shape != (N, len(imu_limbs)) or not (
-                np.all((limb_weights >= 0) & (limb_weights <= 1))
-            ):
-                raise ShapeError(f"limb_weights: expected ({N}, {len(imu_limbs)}) values in "
-                                 f"[0, 1], got shape {limb_weights.shape}")
+        for li, (p, c) in enumerate(imu.limbs):
+            if not 0 <= c < J or skeleton.parents[c] != p:
+                raise ShapeError(f"imu limbs: ({p}, {c}) is not a limb of {skeleton.name}")
+            directions[:, c] = imu.directions[:, li]
+        if imu.weights is not None:
             joint_weights = np.ones((N, J))
-            joint_weights[:, imu_limbs[:, 1]] = limb_weights
+            joint_weights[:, imu.limbs[:, 1]] = imu.weights
     if roots is None:
-        tri = triangulate_heatmaps(heatmaps, K, dist, R, t, heatmap_from_image,
-                                   config.ransac_threshold_px)
-        roots = _fill_roots(tri, skeleton.root)
+        tri = triangulate_heatmaps(heatmaps, rig, heatmap_from_image, config.ransac_threshold_px)
+        roots = fill_roots(tri, skeleton.root)
     roots = np.asarray(roots, dtype=np.float64)
-    reasons = _unsupported(heatmaps, roots, skeleton, directions, imu_limbs,
-                           limb_weights if directions is not None else None)
+    reasons = _unsupported(heatmaps, roots, skeleton, directions, imu)
     placed = np.isfinite(roots).all(-1)  # (N,) frames the grid can be centred on
 
     h0 = config.first_spacing
@@ -405,8 +398,7 @@ def psm_poses(
                 for _, c in skeleton.limbs}
     spacings = refinement_spacings(h0, config.local_bins, config.min_bin_mm,
                                    config.max_levels) if config.recursive else []
-    rig = tuple(torch.as_tensor(np.asarray(a, dtype=np.float64), device=dev)
-                for a in (K, dist, R, t))
+    cameras = rig.to_tensors(torch.float64, dev)
     lengths_t = torch.as_tensor(lengths, device=dev)
     out = np.full((N, J, 3), np.nan)
     frames = np.flatnonzero(placed)
@@ -418,20 +410,19 @@ def psm_poses(
         A = torch.as_tensor(np.asarray(heatmap_from_image[sel], dtype=np.float64), device=dev)
         dirs = None if directions is None else torch.as_tensor(directions[sel], device=dev)
         dw = None
-        if dirs is not None and limb_weights is not None:
+        if dirs is not None and joint_weights is not None:
             dw = torch.as_tensor(joint_weights[sel], device=dev)  # (B, J)
         centre = torch.as_tensor(roots[sel], device=dev)  # (B, 3)
-        out[sel] = _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths_t, dirs,
+        out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,
                                 spacings, config, dw).cpu().numpy()
     out[reasons != 0] = np.nan
     return (out, reasons) if return_reasons else out
 
 
-def _unsupported(heatmaps, roots, skeleton, directions, imu_limbs, limb_weights):
+def _unsupported(heatmaps, roots, skeleton, directions, imu: LimbDirections | None):
     """``(N, J)`` int8 codes of the joints (OR)PSM must leave NaN (module doc).
 
-    ``directions`` ``(N, J, 3)`` by child joint (None for PSM), ``imu_limbs`` ``(L, 2)``,
-    ``limb_weights`` ``(N, L)`` or None.
+    ``directions`` ``(N, J, 3)`` by child joint (None for PSM), from ``imu``.
     """
     N, J = heatmaps.shape[0], heatmaps.shape[2]
     signal = np.zeros((N, J), dtype=bool)
@@ -440,9 +431,9 @@ def _unsupported(heatmaps, roots, skeleton, directions, imu_limbs, limb_weights)
     empty = ~signal.any(axis=1)  # (N,) frames the cameras saw nothing of
     if directions is not None:
         reading = np.isfinite(directions).all(-1)  # (N, J) by child joint
-        if limb_weights is not None:
-            reading[:, imu_limbs[:, 1]] &= limb_weights > 0
-        for p, c in imu_limbs:  # an IMU limb places both of its ends
+        if imu.weights is not None:
+            reading[:, imu.limbs[:, 1]] &= imu.weights > 0
+        for p, c in imu.limbs:  # an IMU limb places both of its ends
             signal[:, c] |= reading[:, c]
             signal[:, p] |= reading[:, c]
     reasons = np.where(signal, 0, NO_SIGNAL).astype(np.int8)
@@ -452,20 +443,21 @@ def _unsupported(heatmaps, roots, skeleton, directions, imu_limbs, limb_weights)
     return reasons
 
 
-def _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths, dirs, spacings, config,
+def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spacings, config,
                  direction_weights=None):
     """First level + refinement for one chunk of frames; ``(B, J, 3)`` float64.
 
+    ``cameras`` are the rig's ``(K, dist, R, t)`` tensors (:meth:`Rig.to_tensors`);
     ``direction_weights`` ``(B, J)`` (optional) scales each joint's orientation term.
     """
     B, J, n = hm.shape[0], hm.shape[2], config.num_bins
     h0 = config.first_spacing
     # The unary projects in float32 anyway; casting the rig once, not at every level.
-    rig = tuple(a.float() for a in rig)
+    cameras = tuple(a.float() for a in cameras)
     A = A.float()
     grid = cube_grid(centre, config.grid_size_mm, n)  # (B, n^3, 3)
     unary = unary_log_potentials(
-        grid, hm, *rig, A, config.unary_eps, config.interpolation
+        grid, hm, *cameras, A, config.unary_eps, config.interpolation
     )  # (B, J, n^3)
     unary = unary.reshape(B, J, n, n, n)
     pots = {}
@@ -485,55 +477,10 @@ def _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths, dirs, spacings
     poses = centre.unsqueeze(1) + (bins.to(torch.float64) - (n - 1) / 2) * h0  # (B, J, 3)
     if spacings:
         poses = refine_poses(
-            poses, hm, rig, A, skeleton, lengths, spacings, config.local_bins,
+            poses, hm, cameras, A, skeleton, lengths, spacings, config.local_bins,
             config.epsilon_mm, config.refine_length_weight, dirs,
             config.orientation_weight if dirs is not None else 0.0,
             config.orientation_mode, config.unary_eps, config.refine_interpolation,
             direction_weights=direction_weights,
         )
     return poses
-
-
-def estimate_psm(
-    bundle,
-    use_orientation: bool = False,
-    config: PSMConfig | None = None,
-    limb_lengths: np.ndarray | None = None,
-    limb_lengths_file: str | os.PathLike | None = None,
-    device: str | torch.device | None = None,
-    heatmaps: np.ndarray | None = None,
-    progress: bool = False,
-    limb_weights: np.ndarray | None = None,
-    return_reasons: bool = False,
-):
-    """(OR)PSM on a :class:`~imupose.formats.bundle.Bundle`.
-
-    Limb lengths: ``limb_lengths`` if given, else ``limb_lengths_file``, else the bundle's
-    ``limb_lengths_mm``, else the median over a triangulation pass of the sequence.
-    ``heatmaps`` (``(N, V, J, H, W)``) replaces the bundle's, e.g. with fused ones.
-    ``limb_weights`` (``(N, L)`` in ``[0, 1]``) scales each IMU limb's orientation term
-    (see :func:`psm_poses`).
-
-    Returns:
-        ``(N, J, 3)`` float64 world mm (and with ``return_reasons`` the ``(N, J)`` codes).
-    """
-    base = config or PSMConfig()
-    config = PSMConfig(**{**base.__dict__, "use_orientation": bool(use_orientation)})
-    hm = bundle.heatmaps if heatmaps is None else heatmaps
-    sk = bundle.skeleton
-    tri = triangulate_heatmaps(hm, bundle.K, bundle.dist, bundle.R, bundle.t,
-                               bundle.heatmap_from_image, config.ransac_threshold_px)
-    if limb_lengths is None:
-        if limb_lengths_file is not None:
-            limb_lengths = load_limb_lengths(limb_lengths_file, sk)
-        elif bundle.limb_lengths_mm is not None:
-            limb_lengths = bundle.limb_lengths_mm
-        else:
-            limb_lengths = estimate_limb_lengths(tri, sk)
-    imu = bundle.imu_limb_indices if bundle.limb_dirs is not None else None
-    return psm_poses(
-        hm, bundle.K, bundle.dist, bundle.R, bundle.t, bundle.heatmap_from_image, sk,
-        limb_lengths, bundle.limb_dirs, imu, config, roots=_fill_roots(tri, sk.root),
-        device=device, progress=progress, limb_weights=limb_weights,
-        return_reasons=return_reasons,
-    )

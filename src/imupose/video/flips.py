@@ -27,7 +27,8 @@ import warnings
 import numpy as np
 import torch
 
-from imupose.geometry.triangulate import reprojection_error, triangulate
+from imupose.geometry.rig import Rig
+from imupose.geometry.triangulate import reprojection_error
 from imupose.skeleton import Skeleton
 
 GROUPS = {"legs": ("hip", "knee", "ankle"), "arms": ("shoulder", "elbow", "wrist")}
@@ -40,7 +41,7 @@ def group_pairs(skeleton: Skeleton, parts: tuple[str, ...]) -> list[tuple[int, i
             if "l" + p in names and "r" + p in names]
 
 
-def find_swaps(joints_2d: np.ndarray, confidence: np.ndarray, K, dist, R, t,
+def find_swaps(joints_2d: np.ndarray, confidence: np.ndarray, rig: Rig,
                skeleton: Skeleton, min_confidence: float = 0.5, tau_fraction: float = 0.05,
                tau_px: float | None = None, penalty: float | None = None,
                max_views: int = 8) -> np.ndarray:
@@ -48,7 +49,7 @@ def find_swaps(joints_2d: np.ndarray, confidence: np.ndarray, K, dist, R, t,
 
     Args:
         joints_2d: ``(N, V, J, 2)`` image px; confidence ``(N, V, J)``.
-        K, dist, R, t: the rig ``(V, ...)``.
+        rig: the ``V`` cameras.
         tau_fraction: truncation of the reprojection error, relative to the person's size.
         tau_px: a fixed truncation in pixels instead.
         penalty: per swapped view (default ``tau / 4``).
@@ -71,7 +72,7 @@ def find_swaps(joints_2d: np.ndarray, confidence: np.ndarray, K, dist, R, t,
     swaps = np.zeros((N, V, len(GROUPS)), dtype=bool)
     if V > max_views or V < 2:
         return swaps
-    rig = [torch.from_numpy(np.asarray(a, np.float64)) for a in (K, dist, R, t)]
+    cameras = rig.to_tensors()  # (K, dist, R, t) float64
     combos = np.array(list(itertools.product((False, True), repeat=V)))  # (C, V)
     for g, parts in enumerate(GROUPS.values()):
         pairs = np.array(group_pairs(skeleton, parts)).reshape(-1, 2)
@@ -90,8 +91,8 @@ def find_swaps(joints_2d: np.ndarray, confidence: np.ndarray, K, dist, R, t,
             conf = np.where(s, cm, c)  # (N, V, P)
             w = np.where(conf >= min_confidence, conf, 0.0)
             pts_t = torch.from_numpy(pts)
-            X = triangulate(pts_t, *rig, confidence=torch.from_numpy(w))  # (N, P, 3)
-            err = reprojection_error(X, pts_t, *rig).numpy()  # (N, V, P)
+            X = rig.triangulate(pts_t, torch.from_numpy(w))  # (N, P, 3)
+            err = reprojection_error(X, pts_t, *cameras).numpy()  # (N, V, P)
             err = np.where(np.isfinite(err), np.minimum(err, tau), tau)
             scores[k] = (err * (w > 0)).sum((1, 2)) + pen * combo.sum()
         best = scores.argmin(0)  # (N,)

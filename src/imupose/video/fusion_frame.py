@@ -71,7 +71,7 @@ def write_fusion_frame(result, path: str | os.PathLike) -> str:
     frame = next(read_frames(result.videos[v], int(result.frames[n, v]), 1))
     h, w = b.heatmaps.shape[-2:]
     crop = heatmap_crop(frame, b.heatmap_from_image[n, v], (w, h))
-    names = [c.name for c in result.cameras]
+    names = list(result.rig.names)
     name = b.skeleton.joint_names[j]
     fig = plot_fusion_on_frame(
         crop, b.heatmaps[n, v, j], result.fused_heatmaps[n, v, j], responses, name, names, v,

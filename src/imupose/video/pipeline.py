@@ -37,7 +37,8 @@ from imupose.dropped import describe_drops
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle, save_bundle, write_npz
 from imupose.formats.calibration.readers import read_calibration
-from imupose.geometry.camera import Camera, cameras_to_arrays
+from imupose.geometry.camera import Camera
+from imupose.geometry.rig import Rig
 from imupose.io_safety import ensure_output_dir, write_text
 from imupose.pipelines.estimate import estimate
 from imupose.video.flips import GROUPS, apply_swaps, find_swaps
@@ -124,7 +125,7 @@ class ViewDetections:
 class VideoResult:
     """Everything :func:`run_video` computed (``N`` synchronised instants, ``V`` views)."""
 
-    cameras: list[Camera]
+    rig: Rig  # the camera of each video, in video order
     videos: list[str]
     infos: list[VideoInfo]
     sync: SyncResult | None
@@ -147,8 +148,12 @@ class VideoResult:
     def skeleton(self):
         return self.bundle.skeleton
 
+    @property
+    def cameras(self) -> list[Camera]:
+        return self.rig.cameras()
+
     def reprojection_table(self) -> list[dict]:
-        return reprojection_summary(self.reprojection_px, [c.name for c in self.cameras])
+        return reprojection_summary(self.reprojection_px, list(self.rig.names))
 
     def limb_table(self) -> list[dict]:
         return limb_summary(self.poses_3d, self.skeleton)
@@ -176,14 +181,16 @@ def detect_video(path: str, backend: Backend, num_frames: int | None = None,
     return ViewDetections(hm, A, np.stack(boxes), x[:, 0], c[:, 0])
 
 
-def _cameras(calibration) -> list[Camera]:
+def _rig(calibration) -> Rig:
     if isinstance(calibration, (str, os.PathLike)):
         return read_calibration(calibration)
-    return list(calibration)
+    if isinstance(calibration, Rig):
+        return calibration
+    return Rig.from_cameras(calibration)
 
 
 def run_video(
-    calibration: str | os.PathLike | list[Camera],
+    calibration: str | os.PathLike | Rig | list[Camera],
     videos: list[str | os.PathLike],
     config: VideoConfig | None = None,
     imu_file: str | os.PathLike | None = None,
@@ -193,15 +200,14 @@ def run_video(
     """The whole video pipeline (module doc); writes outputs when ``out_dir`` is given.
 
     Args:
-        calibration: a calibration file or the cameras.
+        calibration: a calibration file, a :class:`Rig` or a list of cameras.
         videos: one video per view (matched to cameras by name or order).
         backend_factory: makes one 2D backend per view (default: ``config.backend``).
     """
     config = config or VideoConfig()
-    all_cameras = _cameras(calibration)
+    calibrated = _rig(calibration)
     videos = [os.fspath(v) for v in videos]
-    cam_index = match_videos(all_cameras, videos)
-    cameras = [all_cameras[i] for i in cam_index]
+    rig = calibrated.subset(match_videos(calibrated.cameras(), videos))
     if backend_factory is None:
         def backend_factory():
             return make_backend(config.backend, **config.backend_options)
@@ -211,7 +217,7 @@ def run_video(
         warnings.warn(notes[0], stacklevel=2)
     try:
         infos = [probe_video(v) for v in videos]
-        check_videos(cameras, infos, config.max_offset, config.size_tolerance_px)
+        check_videos(rig.cameras(), infos, config.max_offset, config.size_tolerance_px)
         views = []
         for v, path in enumerate(videos):
             if v > 0:
@@ -220,12 +226,12 @@ def run_video(
             views.append(detect_video(path, backend, infos[v].num_frames, config.progress))
     finally:
         backend.close()
-    return estimate_from_detections(cameras, videos, infos, views, backend.skeleton, config,
+    return estimate_from_detections(rig, videos, infos, views, backend.skeleton, config,
                                     imu_file, out_dir, notes)
 
 
 def estimate_from_detections(
-    cameras: list[Camera],
+    rig: Rig,
     videos: list[str],
     infos: list[VideoInfo],
     views: list[ViewDetections],
@@ -236,7 +242,7 @@ def estimate_from_detections(
     notes: list[str] | None = None,
 ) -> VideoResult:
     """Steps 3-5 of the module doc on the 2D detections of every view (one per video,
-    ``cameras[v]`` its camera) -- e.g. to try several methods on one detection pass."""
+    view ``v`` of ``rig`` its camera) -- e.g. to try several methods on one detection pass."""
     V = len(videos)
     sync = None
     notes = list(notes or [])
@@ -251,36 +257,34 @@ def estimate_from_detections(
         offsets = np.zeros(V, dtype=np.int64)
     else:
         sync = estimate_offsets([d.joints_2d for d in views], [d.confidence for d in views],
-                                cameras, config.max_offset, config.sync, config.reference,
-                                config.min_confidence)
+                                rig.cameras(), config.max_offset, config.sync,
+                                config.reference, config.min_confidence)
         offsets = sync.offsets
-        notes += sync.warnings([c.name for c in cameras])
+        notes += sync.warnings(list(rig.names))
     frames = aligned_frames(offsets - offsets[config.reference],
                             [len(d.heatmaps) for d in views])  # (N, V)
     heatmaps = np.stack([d.heatmaps[frames[:, v]] for v, d in enumerate(views)], 1)
     affines = np.stack([d.heatmap_from_image[frames[:, v]] for v, d in enumerate(views)], 1)
     swaps = None
     if config.fix_swaps:
-        rig = cameras_to_arrays(cameras)
         x = np.stack([d.joints_2d[frames[:, v]] for v, d in enumerate(views)], 1)
         c = np.stack([d.confidence[frames[:, v]] for v, d in enumerate(views)], 1)
-        swaps = find_swaps(x, c, rig["K"], rig["dist"], rig["R"], rig["t"], skeleton,
-                           config.min_confidence)  # (N, V, G)
+        swaps = find_swaps(x, c, rig, skeleton, config.min_confidence)  # (N, V, G)
         heatmaps = apply_swaps(heatmaps, swaps, skeleton)
     optional = {}
     if imu_file is not None:
         optional["imu_limbs"], optional["limb_dirs"] = read_imu_file(
             imu_file, skeleton, frames[:, config.reference])
-    bundle = Bundle.from_cameras(skeleton, heatmaps, cameras, affines,
-                                 frame_ids=frames[:, config.reference].astype(np.int64),
-                                 **optional)
+    bundle = Bundle.from_rig(skeleton, heatmaps, rig, affines,
+                             frame_ids=frames[:, config.reference].astype(np.int64),
+                             **optional)
     est = estimate(bundle, config.method, fuse=config.fuse, fuse_options=config.fuse_options,
                    progress=config.progress, reliability=config.reliability,
                    **config.method_options)
     poses = est["poses_3d"]
-    reproj = reprojection_errors(poses, est["joints_2d"], est["confidence_2d"], bundle.K,
-                                 bundle.dist, bundle.R, bundle.t, config.min_confidence)
-    result = VideoResult(cameras, videos, infos, sync, offsets, frames, bundle, poses,
+    reproj = reprojection_errors(poses, est["joints_2d"], est["confidence_2d"], rig,
+                                 config.min_confidence)
+    result = VideoResult(rig, videos, infos, sync, offsets, frames, bundle, poses,
                          est["joints_2d"], est["confidence_2d"], reproj,
                          config.method + ("+fuse" if config.fuse else ""), config, swaps,
                          drop_reason=est["drop_reason"],
@@ -295,7 +299,7 @@ def estimate_from_detections(
 
 def summary_text(result: VideoResult) -> str:
     """Offsets, reprojection errors per view and limb lengths as text tables."""
-    names = [c.name for c in result.cameras]
+    names = list(result.rig.names)
     ref = result.config.reference
     lines = [f"method: {result.method}   instants: {len(result.frames)}   "
              f"skeleton: {result.skeleton.name}"]
@@ -348,7 +352,7 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
     ``bundle.npz``) into ``out_dir``; returns name -> path."""
     out = ensure_output_dir(out_dir)
     sk = result.skeleton
-    names = np.array([c.name for c in result.cameras], dtype=str)
+    names = np.array(result.rig.names, dtype=str)
     paths = {}
     arrays = {
         "poses_3d": result.poses_3d, "skeleton": np.array(sk.name),

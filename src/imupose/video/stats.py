@@ -12,21 +12,22 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from imupose.geometry.rig import Rig
 from imupose.geometry.triangulate import reprojection_error
 from imupose.skeleton import Skeleton
 
 
 def reprojection_errors(poses_3d: np.ndarray, joints_2d: np.ndarray, confidence: np.ndarray,
-                        K, dist, R, t, min_confidence: float = 0.5) -> np.ndarray:
+                        rig: Rig, min_confidence: float = 0.5) -> np.ndarray:
     """``(N, V, J)`` pixels, NaN where the detection is unsure or the 3D joint missing.
 
     Args:
-        poses_3d: ``(N, J, 3)`` mm; joints_2d: ``(N, V, J, 2)`` px; confidence ``(N, V, J)``.
+        poses_3d: ``(N, J, 3)`` mm; joints_2d: ``(N, V, J, 2)`` px; confidence ``(N, V, J)``;
+            rig: the ``V`` cameras.
     """
     err = reprojection_error(torch.from_numpy(np.asarray(poses_3d, np.float64)),
                              torch.from_numpy(np.asarray(joints_2d, np.float64)),
-                             *(torch.from_numpy(np.asarray(a, np.float64))
-                               for a in (K, dist, R, t))).numpy()  # (N, V, J)
+                             *rig.to_tensors()).numpy()  # (N, V, J)
     return np.where(np.asarray(confidence) >= min_confidence, err, np.nan)
 
 

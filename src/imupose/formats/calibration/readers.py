@@ -1,5 +1,10 @@
 """One entry point for every calibration format imupose reads: :func:`read_calibration`.
 
+:func:`read_calibration` gives the rig as one :class:`~imupose.geometry.rig.Rig` (camera
+names kept), what the algorithms take; :func:`read_cameras` the same file as a list of
+:class:`~imupose.geometry.camera.Camera` objects, with what a format's reader noted per
+camera in ``Camera.extra`` (e.g. the assumed unit of a calibration TOML).
+
 =============== ======================================== ==========================
 format          file                                     reader
 =============== ======================================== ==========================
@@ -32,6 +37,7 @@ from imupose.formats.calibration.qualisys import read_qualisys_qca
 from imupose.formats.calibration.rig_json import RIG_FORMAT, load_rig, save_rig
 from imupose.formats.calibration.totalcapture import read_totalcapture_cal
 from imupose.geometry.camera import Camera
+from imupose.geometry.rig import Rig
 
 READERS = {
     "imupose-rig": load_rig,
@@ -43,7 +49,8 @@ READERS = {
     "calib-toml": read_calib_toml,
 }
 
-__all__ = ["READERS", "detect_format", "load_rig", "read_calibration", "save_rig"]
+__all__ = ["READERS", "detect_format", "load_rig", "read_calibration", "read_cameras",
+           "save_rig"]
 
 
 def _json_format(path) -> str:
@@ -91,7 +98,13 @@ def detect_format(path: str | PathLike) -> str:
                          "unrecognised name and content")
 
 
-def read_calibration(path: str | PathLike, format: str | None = None, **kwargs) -> list[Camera]:
+def read_calibration(path: str | PathLike, format: str | None = None, **kwargs) -> Rig:
+    """Read any supported calibration file into a :class:`Rig` (names and image sizes
+    kept, cameras in the file's order); arguments and errors as :func:`read_cameras`."""
+    return Rig.from_cameras(read_cameras(path, format, **kwargs))
+
+
+def read_cameras(path: str | PathLike, format: str | None = None, **kwargs) -> list[Camera]:
     """Read any supported calibration file into a list of :class:`Camera`.
 
     Args:

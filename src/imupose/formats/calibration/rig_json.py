@@ -19,15 +19,19 @@ import numpy as np
 from imupose.errors import InputFileError
 from imupose.formats.calibration._checks import as_array, get, load_json, make_camera
 from imupose.geometry.camera import Camera
+from imupose.geometry.rig import Rig
 
 RIG_FORMAT = "imupose-rig"
 RIG_VERSION = 1
 
 
-def save_rig(path: str | PathLike, cameras: list[Camera]) -> None:
-    """Write ``cameras`` to ``path`` (atomically, :mod:`imupose.io_safety`)."""
+def save_rig(path: str | PathLike, cameras: Rig | list[Camera]) -> None:
+    """Write a :class:`Rig` or a list of cameras to ``path`` (atomically,
+    :mod:`imupose.io_safety`)."""
     from imupose.io_safety import write_text
 
+    if isinstance(cameras, Rig):
+        cameras = cameras.cameras()
     doc = {"format": RIG_FORMAT, "version": RIG_VERSION, "cameras": [c.to_dict() for c in cameras]}
     write_text(path, json.dumps(doc, indent=1) + "\n")
 
