@@ -86,7 +86,7 @@ def main() -> int:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     board = parse_board("checkerboard:4x7:60")
-    qualisys = {c.name: c for c in read_calibration(data / "Calib.qca.txt")}
+    qualisys = {c.name: c for c in read_calibration(data / "Calib.qca.txt").cameras()}
     rows, fixed_rows, doc, scales = [], [], {}, set()
     for cam_dir in sorted((data / "calibration" / "intrinsics").glob("int_cam*_img")):
         name = cam_dir.name.split("_")[1]  # int_cam01_img -> cam01

@@ -45,7 +45,8 @@ from imupose.calibrate.person_sync import offsets_from_essential  # noqa: E402
 from imupose.detect.mediapipe_backend import LANDMARK_NAMES, landmarks_to_skeleton  # noqa: E402
 from imupose.formats.calibration import read_calibration  # noqa: E402
 from imupose.geometry.camera import cameras_to_arrays, project_points  # noqa: E402
-from imupose.geometry.triangulate import reprojection_error, triangulate  # noqa: E402
+from imupose.geometry.rig import Rig  # noqa: E402
+from imupose.geometry.triangulate import reprojection_error  # noqa: E402
 from imupose.skeleton import TOTALCAPTURE16, Skeleton  # noqa: E402
 from imupose.video.flips import apply_swaps, find_swaps  # noqa: E402
 from imupose.video.stats import format_table  # noqa: E402
@@ -123,12 +124,11 @@ def triangulated_reprojection(pts, sc, rig, skeleton, min_score=0.5):
     (swaps fixed against it, confidence-weighted DLT of the keypoints >= ``min_score``)."""
     x = pts.transpose(1, 0, 2, 3)  # (N, V, J, 2)
     c = sc.transpose(1, 0, 2)
-    swaps = find_swaps(x, c, rig["K"], rig["dist"], rig["R"], rig["t"], skeleton,
-                       min_confidence=min_score)
+    swaps = find_swaps(x, c, rig, skeleton, min_confidence=min_score)
     x, c = apply_swaps(x, swaps, skeleton), apply_swaps(c, swaps, skeleton)
     w = np.where(c >= min_score, c, 0.0)
-    X = triangulate(x, rig["K"], rig["dist"], rig["R"], rig["t"], confidence=w)  # (N, J, 3)
-    err = reprojection_error(X, x, rig["K"], rig["dist"], rig["R"], rig["t"])  # (N, V, J)
+    X = rig.triangulate(x, w)  # (N, J, 3)
+    err = reprojection_error(X, x, rig.K, rig.dist, rig.R, rig.t)  # (N, V, J)
     out = []
     for v in range(x.shape[1]):
         e = err[:, v][(w[:, v] > 0) & np.isfinite(err[:, v])]
@@ -139,12 +139,11 @@ def triangulated_reprojection(pts, sc, rig, skeleton, min_score=0.5):
 def run_real(args) -> None:
     data = Path(args.data)
     videos = sorted((data / "videos").glob("cam*.mp4"))
-    cams = read_calibration(data / "Calib.qca.txt")
-    names = [c.name for c in cams]
+    ref = read_calibration(data / "Calib.qca.txt")  # the Qualisys rig
+    names = list(ref.names)
     if [p.stem for p in videos] != names:
         raise SystemExit(f"videos {[p.stem for p in videos]} do not match cameras {names}")
-    ref = cameras_to_arrays(cams)
-    sizes = np.array([c.image_size for c in cams])
+    sizes = ref.image_size
     try:
         landmarks = mediapipe_landmarks(videos, args.cache)
     except ImportError as e:  # the optional extra (docs/video.md)
@@ -158,7 +157,7 @@ def run_real(args) -> None:
     # Sync from the 16 limb and trunk joints: the 33 landmarks add face and hand points that
     # MediaPipe also places, unreliably, when they are hidden, which blurs the fit per lag.
     _, tracks, scores = keypoint_set(landmarks, "totalcapture16")
-    found, table = offsets_from_essential(tracks, scores, ref["K"], ref["dist"], max_lag=10)
+    found, table = offsets_from_essential(tracks, scores, ref.K, ref.dist, max_lag=10)
     lags = np.arange(-10, 11)
     print("offsets from the essential-matrix fit (median Sampson px; lags -10..10):")
     for v in range(1, len(names)):
@@ -170,12 +169,12 @@ def run_real(args) -> None:
         for label, offsets in (("known", KNOWN_OFFSETS), ("essential", tuple(found))):
             pts, sc = synchronised(tracks, scores, offsets)
             t0 = time.perf_counter()
-            res = extrinsics_from_person(pts, sc, ref["K"], ref["dist"], sizes,
+            res = extrinsics_from_person(pts, sc, ref.K, ref.dist, sizes,
                                          skeleton=skeleton, height_mm=args.height_mm,
                                          names=names, progress=True)
             secs = time.perf_counter() - t0
-            err = compare_rigs(res.R, res.t, ref["R"], ref["t"])
-            ours = dict(ref, R=res.R, t=res.t)
+            err = compare_rigs(res.R, res.t, ref.R, ref.t)
+            ours = Rig(ref.names, ref.K, ref.dist, res.R, res.t, ref.image_size)
             tri_ours = triangulated_reprojection(pts, sc, ours, skeleton)
             tri_q = triangulated_reprojection(pts, sc, ref, skeleton)
             off = " ".join(f"{o:+d}" for o in offsets[1:])

@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from imupose.formats.calibration.anipose_toml import tomllib, write_calib_toml  # noqa: E402
-from imupose.formats.calibration.readers import read_calibration  # noqa: E402
+from imupose.formats.calibration.readers import read_calibration, read_cameras  # noqa: E402
 from imupose.geometry.camera import Camera  # noqa: E402
 from imupose.synthetic.camera_rigs import look_at  # noqa: E402
 
@@ -114,7 +114,7 @@ def main() -> int:
                 "anipose (mm)": anipose_cameras(paths["mm"], 1.0),
                 "Pose2Sim (m)": pose2sim_cameras(paths["m"]),
             }
-            ours = {u: read_calibration(paths[u]) for u in ("m", "mm")}
+            ours = {u: read_calibration(paths[u]).cameras() for u in ("m", "mm")}
             for v, cam in enumerate(cams):
                 X = points_in_view(cam, rng, args.points)
                 truth = cam.project(X)
@@ -131,8 +131,8 @@ def main() -> int:
           "from the original cameras (px)")
     for k, v in worst.items():
         print(f"   {k:14} {v:.3e}")
-    toml_cams = read_calibration(ASSETS / "pose2sim-demo_qualisys.toml")
-    qca_cams = read_calibration(ASSETS / "pose2sim-demo.qca.txt")
+    toml_cams = read_cameras(ASSETS / "pose2sim-demo_qualisys.toml")  # with the assumed unit
+    qca_cams = read_cameras(ASSETS / "pose2sim-demo.qca.txt")
     print("\n2. Pose2Sim's Calib_qualisys.toml (imupose reader, translation read as "
           f"{toml_cams[0].extra['toml_units']}) vs imupose's reader of Calib.qca.txt")
     print(f"   {'camera':8} {'max|dK| px':>11} {'max|dR|':>10} {'max|dt| mm':>11} "

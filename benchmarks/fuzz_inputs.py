@@ -354,11 +354,10 @@ def _unlist(obj):
     return obj
 
 
-def _check_cameras(cameras) -> None:
-    assert len(cameras) >= 1
-    for c in cameras:
-        for a in (c.K, c.R, c.t, c.dist):
-            assert np.all(np.isfinite(a)), "an accepted camera with non-finite values"
+def _check_cameras(rig) -> None:
+    assert rig.num_views >= 1
+    for a in (rig.K, rig.R, rig.t, rig.dist):
+        assert np.all(np.isfinite(a)), "an accepted rig with non-finite values"
 
 
 def _check_bundle(b) -> None:

@@ -170,8 +170,8 @@ def refit(result, method: str):
 
     b = replace(result.bundle, heatmaps=result.fused_heatmaps)
     est = estimate(b, method)
-    reproj = reprojection_errors(est["poses_3d"], est["joints_2d"], est["confidence_2d"], b.K,
-                                 b.dist, b.R, b.t, result.config.min_confidence)
+    reproj = reprojection_errors(est["poses_3d"], est["joints_2d"], est["confidence_2d"], b.rig,
+                                 result.config.min_confidence)
     return replace(result, poses_3d=est["poses_3d"], joints_2d=est["joints_2d"],
                    confidence_2d=est["confidence_2d"], reprojection_px=reproj,
                    method=method + "+fuse")
@@ -316,8 +316,9 @@ def main(argv=None) -> int:
 def run(args) -> int:
     data = Path(args.data)
     videos = [str(p) for p in sorted((data / "videos").glob("cam*.mp4"))]
-    all_cams = read_calibration(data / "Calib.qca.txt")
-    cameras = [all_cams[i] for i in match_videos(all_cams, videos)]
+    calibrated = read_calibration(data / "Calib.qca.txt")  # a Rig
+    rig = calibrated.subset(match_videos(calibrated.cameras(), videos))
+    cameras = rig.cameras()
     infos = [probe_video(v) for v in videos]
     if args.quick:
         infos = [replace(i, num_frames=min(i.num_frames, QUICK_FRAMES)) for i in infos]
@@ -340,7 +341,7 @@ def run(args) -> int:
     res = {}
     for b in BACKENDS:
         for m in ("triangulate", "psm"):
-            res[b, m] = estimate_from_detections(cameras, videos, infos, dets[b],
+            res[b, m] = estimate_from_detections(rig, videos, infos, dets[b],
                                                  TOTALCAPTURE16, replace(base, method=m))
     print("\n## Offsets found (epipolar, sub-frame, 95 % interval)")
     for b in BACKENDS:
@@ -359,7 +360,7 @@ def run(args) -> int:
         print(limb_table(sel))
 
     # --fuse with SIMULATED IMU directions: the keypoint backend's RANSAC triangulation + 5 deg
-    ransac = estimate_from_detections(cameras, videos, infos, dets["mediapipe"],
+    ransac = estimate_from_detections(rig, videos, infos, dets["mediapipe"],
                                       TOTALCAPTURE16,
                                       replace(base, method_options={"ransac": True}))
     tmp = tempfile.mkdtemp()
@@ -371,7 +372,7 @@ def run(args) -> int:
     for b in BACKENDS[1:] if args.quick else BACKENDS:
         t0 = time.perf_counter()
         fused[b, "triangulate"] = estimate_from_detections(
-            cameras, videos, infos, dets[b], TOTALCAPTURE16,
+            rig, videos, infos, dets[b], TOTALCAPTURE16,
             replace(base, fuse=True, offsets=tuple(int(o) for o in res[b, "psm"].offsets)),
             imu_file=imu)
         fused[b, "psm"] = refit(fused[b, "triangulate"], "psm")

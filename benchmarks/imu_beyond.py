@@ -62,7 +62,8 @@ from imupose.imu.quaternion import (
 )
 from imupose.imu.reliability import ReliabilityConfig, reliability_from_poses
 from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, random_rotations, simulate_imus
-from imupose.psm import PSMConfig, estimate_limb_lengths, estimate_psm, triangulate_heatmaps
+from imupose.pipelines.psm import estimate_psm
+from imupose.psm import PSMConfig, estimate_limb_lengths, triangulate_heatmaps
 from imupose.synthetic import scene as synthetic
 from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
 from imupose.temporal import smooth_poses
@@ -94,7 +95,7 @@ def calibration_experiment(trials: int, seed: int, figure: str | None = None):
     for ci, clip in enumerate(LONG_CLIPS):
         data = scene((clip,), 1, 2 * max(LENGTHS) if QUICK else None, seed + ci)
         b = data.bundle
-        vision = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
+        vision = triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image)
         bone = quat_wxyz_to_matrix(data.imu_raw["bone_quats"])  # (N, L, 3, 3) world <- bone
         clips.append(dict(name=clip, vision=vision, gt=b.joints_3d, bone=bone,
                           dirs=gt_dirs(b), dt=float(data.imu_raw["frame_time"][0]),
@@ -290,7 +291,7 @@ def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True):
         sel = data.clip_index == ci
         gts.append(b.joints_3d)
         segs.append(np.full(b.num_frames, ci))
-        tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
+        tri = triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image)
         lengths = estimate_limb_lengths(tri, b.skeleton)
         psm = estimate_psm(b, False, cfg, limb_lengths=lengths, device=device)
         out["PSM"].append(psm)
@@ -411,7 +412,7 @@ def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):
               f"{np.linalg.norm(sm - gt, axis=-1).mean():.1f} |")
     data = scene(TEST_CLIPS[:2], 2, 4, seed + 7) if QUICK else scene(TEST_CLIPS, 2, 60, seed + 7)
     b = data.bundle
-    tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
+    tri = triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image)
     runs = {"triangulation": tri, "PSM": [], "ORPSM + reliability, 5° IMUs": []}
     cfg, rng = PSMConfig(), np.random.default_rng(seed + 8)
     for ci, clip in enumerate(data.clips):

@@ -82,8 +82,9 @@ def main(argv=None) -> int:
         args.frames = "10"
     data = Path(args.data)
     videos = [str(p) for p in sorted((data / "videos").glob("cam*.mp4"))]
-    all_cams = read_calibration(data / "Calib.qca.txt")
-    cameras = [all_cams[i] for i in match_videos(all_cams, videos)]
+    calibrated = read_calibration(data / "Calib.qca.txt")  # a Rig
+    rig = calibrated.subset(match_videos(calibrated.cameras(), videos))
+    cameras = rig.cameras()
     infos = [probe_video(v) for v in videos]
     if args.quick:
         infos = [replace(i, num_frames=min(i.num_frames, QUICK_FRAMES)) for i in infos]
@@ -114,7 +115,7 @@ def main(argv=None) -> int:
     results = {}
     for label, cfg in runs.items():
         t0 = time.perf_counter()
-        results[label] = res = estimate_from_detections(cameras, videos, infos, views,
+        results[label] = res = estimate_from_detections(rig, videos, infos, views,
                                                         TOTALCAPTURE16, cfg)
         dt = time.perf_counter() - t0
         print(f"\n## Reprojection error per view, {label} ({len(res.frames)} instants, "

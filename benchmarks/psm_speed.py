@@ -43,8 +43,9 @@ import torch.nn.functional as F
 
 from imupose.formats.bundle import load_bundle, save_bundle
 from imupose.geometry.camera import apply_affine, project_points
+from imupose.imu.directions import LimbDirections
 from imupose.psm import PSMConfig, estimate_limb_lengths, psm_poses, triangulate_heatmaps
-from imupose.psm.api import _fill_roots
+from imupose.psm.api import fill_roots
 from imupose.synthetic.splits import TEST_CLIPS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -265,9 +266,9 @@ def phase(name: str, path: str, batch: int, device: str) -> dict:
             torch.cuda.reset_peak_memory_stats()
 
         def run(sel):
-            return psm_poses(b.heatmaps[sel], b.K, b.dist, b.R, b.t, b.heatmap_from_image[sel],
-                             sk, lengths, b.limb_dirs[sel], b.imu_limb_indices, cfg, roots[sel],
-                             device)
+            imu = LimbDirections(b.limb_dirs[sel], b.imu_limb_indices)
+            return psm_poses(b.heatmaps[sel], b.rig, b.heatmap_from_image[sel], sk, lengths,
+                             imu, cfg, roots=roots[sel], device=device)
 
         run(frames[:1])  # warm-up (allocator, kernels)
         start, cpu_start = time.perf_counter(), time.process_time()
@@ -303,8 +304,8 @@ def main() -> None:
 
     data = build_scene(TEST_CLIPS[:2], frames=2) if args.quick else build_scene()
     b = data.bundle
-    tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
-    roots = _fill_roots(tri, b.skeleton.root)
+    tri = triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image)
+    roots = fill_roots(tri, b.skeleton.root)
     lengths = estimate_limb_lengths(tri, b.skeleton)
     dense_frames = np.linspace(0, b.num_frames - 1, args.dense_frames).round().astype(int)
     with tempfile.TemporaryDirectory() as tmp:

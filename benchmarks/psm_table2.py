@@ -23,7 +23,8 @@ from psm_scene import build_scene, heatmap_source
 
 from imupose.pipelines.estimate import estimate
 from imupose.pipelines.methods import FUSERS
-from imupose.psm import PSMConfig, estimate_limb_lengths, estimate_psm, triangulate_heatmaps
+from imupose.pipelines.psm import estimate_psm
+from imupose.psm import PSMConfig, estimate_limb_lengths, triangulate_heatmaps
 from imupose.synthetic.splits import TEST_CLIPS
 from imupose.tables import joint_group_table
 
@@ -82,7 +83,7 @@ def main() -> None:
         b = data.clip_bundle(clip)
         gts.append(b.joints_3d)
         passes = [("", b.heatmaps)]
-        tri = triangulate_heatmaps(b.heatmaps, b.K, b.dist, b.R, b.t, b.heatmap_from_image)
+        tri = triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image)
         lengths = estimate_limb_lengths(tri, sk)
         if not args.no_fusion:
             fused, fusion_name = fuse(b, lengths)

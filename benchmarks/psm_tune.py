@@ -16,7 +16,8 @@ import numpy as np
 import torch
 from psm_scene import build_scene, heatmap_source
 
-from imupose.psm import PSMConfig, estimate_psm
+from imupose.pipelines.psm import estimate_psm
+from imupose.psm import PSMConfig
 from imupose.synthetic.splits import TRAIN_CLIPS
 
 

@@ -37,7 +37,8 @@ from imupose.pipelines.demo import (
     network_heatmaps,
     shipped_model_path,
 )
-from imupose.psm.api import PSMConfig, estimate_psm, load_limb_lengths
+from imupose.pipelines.psm import estimate_psm
+from imupose.psm.api import PSMConfig, load_limb_lengths
 from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
 from imupose.synthetic.splits import TRAIN_CLIPS
 from imupose.tables import joint_group_table

@@ -13,7 +13,7 @@ import pytest
 from imupose.calibrate.board import parse_board, render_board_view
 from imupose.calibrate.synthetic_board import board_centre_offset, render_session
 from imupose.cli import main
-from imupose.formats.calibration.readers import read_calibration
+from imupose.formats.calibration.readers import read_cameras
 from imupose.formats.calibration.rig_json import save_rig
 from imupose.geometry.camera import Camera
 from imupose.synthetic.camera_rigs import look_at
@@ -52,7 +52,7 @@ def test_intrinsics_from_a_folder(intrinsics_folder, tmp_path, capsys):
                  str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "camA: fx" in printed and "board found in 8 of 9" in printed
-    (cam,) = read_calibration(out)
+    (cam,) = read_cameras(out)
     assert cam.name == "camA" and cam.image_size == (640, 480)
     np.testing.assert_allclose(np.diag(cam.K)[:2], [600, 600], rtol=0.02)
     report = json.loads((tmp_path / "intr_report.json").read_text())
@@ -74,7 +74,7 @@ def test_intrinsics_from_a_video(tmp_path):
     out = tmp_path / "b.json"
     assert main(["calibrate", "intrinsics", "--board", SPEC, str(video), "-o", str(out),
                  "--step", "2", "--max-views", "10", "--quiet"]) == 0
-    (cam,) = read_calibration(out)
+    (cam,) = read_cameras(out)
     np.testing.assert_allclose(np.diag(cam.K)[:2], [600, 600], rtol=0.02)
     views = json.loads((tmp_path / "b_report.json").read_text())["cameras"][0]["views"]
     assert len(views) == 18  # frames 0, 2, ..., 34
@@ -117,7 +117,7 @@ def test_extrinsics_from_the_board(tmp_path, capsys):
                  "--reference", str(truth)]) == 0
     printed = capsys.readouterr().out
     assert "RMS" in printed and "cam1 (reference cam1): centre" in printed
-    got = {c.name: c for c in read_calibration(out)}  # matched by name, order reversed
+    got = {c.name: c for c in read_cameras(out)}  # matched by name, order reversed
     rel_err = (got["cam3"].R @ got["cam1"].R.T) @ (cams[2].R @ cams[0].R.T).T
     assert np.degrees(np.arccos(min(1.0, (np.trace(rel_err) - 1) / 2))) < 1.0
     base_true = np.linalg.norm(cams[2].center - cams[0].center)  # 4.3 m
@@ -136,7 +136,7 @@ def test_convert_round_trip(tmp_path, capsys):
     assert main(["calibrate", "convert", str(QCA), str(toml), "--units", "mm"]) == 0
     assert main(["calibrate", "convert", str(toml), str(rig)]) == 0
     assert "read as mm" in capsys.readouterr().out
-    for a, b in zip(read_calibration(QCA), read_calibration(rig)):
+    for a, b in zip(read_cameras(QCA), read_cameras(rig)):
         assert a.name == b.name
         np.testing.assert_allclose(b.K, a.K)
         np.testing.assert_allclose(b.R, a.R, atol=1e-12)
@@ -242,7 +242,7 @@ def test_person_mode_wiring(tmp_path, monkeypatch, capsys):
                  "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "offsets [0, 2, 0, 0] (given)" in printed
-    got = read_calibration(out)
+    got = read_cameras(out)
     for a in range(4):  # camera-to-camera distances as in the truth (scale from the limbs)
         for b in range(a + 1, 4):
             d_true = np.linalg.norm(cams[a].center - cams[b].center)

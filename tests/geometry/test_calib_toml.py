@@ -17,7 +17,7 @@ from imupose.formats.calibration.anipose_toml import (
     tomllib,
     write_calib_toml,
 )
-from imupose.formats.calibration.readers import detect_format, read_calibration
+from imupose.formats.calibration.readers import detect_format, read_cameras
 from imupose.geometry.camera import Camera
 from imupose.synthetic.camera_rigs import h36m_cameras, look_at, ring_rig
 
@@ -47,7 +47,7 @@ def random_points(n=300, seed=1):
 def test_round_trip(tmp_path, units):
     cams = rig()
     path = write_calib_toml(tmp_path / "calibration.toml", cams, units=units)
-    back = read_calibration(path)
+    back = read_cameras(path)
     X = random_points()
     assert [c.name for c in back] == [c.name for c in cams]
     for a, b in zip(cams, back):
@@ -79,8 +79,8 @@ def test_read_with_anipose_and_pose2sim_conventions(tmp_path):
 
 
 def test_pose2sim_file_matches_the_qualisys_original():
-    ours = read_calibration(QCA)
-    theirs = read_calibration(TOML)
+    ours = read_cameras(QCA)
+    theirs = read_cameras(TOML)
     assert detect_format(TOML) == "calib-toml"
     assert [c.extra["toml_units"] for c in theirs] == ["m"] * 4
     for q, p in zip(ours, theirs):
@@ -115,7 +115,7 @@ def test_detect_format_by_content(tmp_path):
     path = tmp_path / "calibration_file"  # no extension
     write_calib_toml(path, ring_rig(3))
     assert detect_format(path) == "calib-toml"
-    assert len(read_calibration(path)) == 3
+    assert len(read_cameras(path)) == 3
 
 
 GOOD = '''[cam_1]
@@ -160,7 +160,7 @@ def test_hostile_files(tmp_path, edit, field):
     path = tmp_path / "calibration.toml"
     path.write_text(edit(GOOD), encoding="utf-8")
     with pytest.raises(InputFileError) as info:
-        read_calibration(path)
+        read_cameras(path)
     msg = str(info.value)
     assert "calibration.toml" in msg and re.search(field, msg), msg
     assert "\n" not in msg
@@ -169,14 +169,14 @@ def test_hostile_files(tmp_path, edit, field):
 def test_good_fixture_and_longer_opencv_models(tmp_path):
     path = tmp_path / "ok.toml"
     path.write_text(GOOD)
-    (cam,) = read_calibration(path)
+    (cam,) = read_cameras(path)
     assert cam.extra["toml_units"] == "m" and cam.dist[4] == 0
     np.testing.assert_allclose(cam.t, [100, 200, 3000])
     path.write_text(GOOD.replace("[0.1, 0.01, 0.0, 0.0]", "[0.1, 0.01, 0.0, 0.0, 0.0, 0, 0, 0]"))
-    assert read_calibration(path)[0].dist.tolist() == [0.1, 0.01, 0.0, 0.0, 0.0]
+    assert read_cameras(path)[0].dist.tolist() == [0.1, 0.01, 0.0, 0.0, 0.0]
     (tmp_path / "bin.toml").write_bytes(b"\xff\xfe[cam]")
     with pytest.raises(InputFileError, match="UTF-8"):
-        read_calibration(tmp_path / "bin.toml")
+        read_cameras(tmp_path / "bin.toml")
 
 
 def test_writer_refuses_non_finite_and_keeps_the_old_file(tmp_path):

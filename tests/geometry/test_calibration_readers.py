@@ -12,7 +12,7 @@ import pytest
 
 from imupose.errors import ImuposeError, InputFileError
 from imupose.formats.calibration.h36m import H36M_CAMERA_IDS
-from imupose.formats.calibration.readers import detect_format, load_rig, read_calibration, save_rig
+from imupose.formats.calibration.readers import detect_format, load_rig, read_cameras, save_rig
 from imupose.formats.calibration.totalcapture import write_totalcapture_cal
 from imupose.geometry.camera import Camera, cameras_to_arrays
 from imupose.synthetic.camera_rigs import h36m_cameras, ring_rig
@@ -47,7 +47,7 @@ def same_cameras(a: list[Camera], b: list[Camera], atol=1e-9):
 def test_h36m_json_all_subjects_real_file():
     raw = json.loads(H36M_JSON.read_text())
     for subject in SUBJECTS:
-        cams = read_calibration(H36M_JSON, subject=subject)
+        cams = read_cameras(H36M_JSON, subject=subject)
         assert [c.name for c in cams] == list(H36M_CAMERA_IDS)
         for c in cams:
             e = raw["extrinsics"][subject][c.name]
@@ -62,8 +62,8 @@ def test_h36m_json_all_subjects_real_file():
     sizes = {c.name: c.image_size for c in h36m_cameras("S9")}
     assert sizes == {"54138969": (1000, 1002), "55011271": (1000, 1000),
                      "58860488": (1000, 1000), "60457274": (1000, 1002)}
-    same_cameras(h36m_cameras("S9"), read_calibration(H36M_JSON, subject=9))
-    only = read_calibration(H36M_JSON, subject="S5", cameras=["60457274", "54138969"])
+    same_cameras(h36m_cameras("S9"), read_cameras(H36M_JSON, subject=9))
+    only = read_cameras(H36M_JSON, subject="S5", cameras=["60457274", "54138969"])
     assert [c.name for c in only] == ["60457274", "54138969"]
 
 
@@ -96,13 +96,13 @@ def test_h36m_json_corruptions(tmp_path, mutate, field):
     doc = json.loads(H36M_JSON.read_text())
     mutate(doc)
     path = corrupt_json(tmp_path, doc)
-    assert_error(lambda: read_calibration(path, format="h36m-json", subject="S9"), path, field)
+    assert_error(lambda: read_cameras(path, format="h36m-json", subject="S9"), path, field)
 
 
 def test_h36m_json_syntax_error_names_line(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text('{"intrinsics": {\n  "54138969": [1, 2,\n}')
-    assert_error(lambda: read_calibration(path, format="h36m-json"), path, r"line 3 column 1")
+    assert_error(lambda: read_cameras(path, format="h36m-json"), path, r"line 3 column 1")
 
 
 # --------------------------------------------------------------------------- H36M-Toolbox pkl
@@ -140,8 +140,8 @@ def test_h36m_toolbox_pickle_matches_json(tmp_path, tuple_form):
     path = toolbox_pickle(tmp_path, tuple_form)
     assert detect_format(path) == "h36m-pkl"
     for s in (1, 9, 11):
-        same_cameras(read_calibration(path, subject=s), h36m_cameras(f"S{s}"), atol=1e-8)
-    same_cameras(read_calibration(path, subject="S9"), h36m_cameras("S9"), atol=1e-8)
+        same_cameras(read_cameras(path, subject=s), h36m_cameras(f"S{s}"), atol=1e-8)
+    same_cameras(read_cameras(path, subject="S9"), h36m_cameras("S9"), atol=1e-8)
 
 
 class _Exploit:
@@ -164,14 +164,14 @@ class _Exploit:
 )
 def test_h36m_toolbox_pickle_corruptions(tmp_path, mutate, field, capsys):
     path = toolbox_pickle(tmp_path, mutate=mutate)
-    assert_error(lambda: read_calibration(path, subject=9), path, field)
+    assert_error(lambda: read_cameras(path, subject=9), path, field)
     assert "never run" not in capsys.readouterr().out
 
 
 def test_h36m_pickle_not_a_pickle(tmp_path):
     path = tmp_path / "camera_data.pkl"
     path.write_bytes(b"\x00garbage, not a pickle")
-    assert_error(lambda: read_calibration(path), path, r"file: expected a pickle")
+    assert_error(lambda: read_cameras(path), path, r"file: expected a pickle")
 
 
 # --------------------------------------------------------------------------- Total Capture
@@ -200,7 +200,7 @@ def test_totalcapture_fixture_exact_layout(tmp_path):
     path = tmp_path / "calibration.cal"
     path.write_text(TC_TEXT)
     assert detect_format(path) == "totalcapture"
-    cams = read_calibration(path)
+    cams = read_cameras(path)
     assert [c.name for c in cams] == ["cam1", "cam2"]
     c = cams[0]
     assert c.image_size == (1920, 1080)
@@ -217,7 +217,7 @@ def test_totalcapture_writer_round_trip(tmp_path):
     cams = ring_rig(8, image_size=(1920, 1080), dist=np.array([-0.27, 0, 0, 0, 0]))
     path = tmp_path / "rig.cal"
     write_totalcapture_cal(path, cams)
-    back = read_calibration(path)
+    back = read_cameras(path)
     for a, b in zip(cams, back):
         np.testing.assert_allclose(b.t, a.t, atol=1e-9)
         np.testing.assert_array_equal(b.R, a.R)
@@ -250,14 +250,14 @@ def _tc_replace(line_no, text):
 def test_totalcapture_corruptions(tmp_path, text, field):
     path = tmp_path / "calibration.cal"
     path.write_text(text)
-    assert_error(lambda: read_calibration(path), path, field)
+    assert_error(lambda: read_cameras(path), path, field)
 
 
 # --------------------------------------------------------------------------- Qualisys
 
 
 def test_qualisys_real_file_cameras_see_the_origin():
-    cams = read_calibration(QCA)
+    cams = read_cameras(QCA)
     assert [c.name for c in cams] == ["cam01", "cam02", "cam03", "cam04"]
     for c in cams:
         assert c.image_size == (1088, 1920)
@@ -289,10 +289,10 @@ def test_qualisys_fov_offset_resolution_and_inactive(tmp_path):
     text = text.replace(first_fov, '<fov_video bottom="1819" left="8" right="1087" top="100"/>', 1)
     path = tmp_path / "cropped.qca.txt"
     path.write_text(text)
-    full = {c.name: c for c in read_calibration(QCA)}
-    cams = {c.name: c for c in read_calibration(path)}
+    full = {c.name: c for c in read_cameras(QCA)}
+    cams = {c.name: c for c in read_cameras(path)}
     assert sorted(cams) == ["cam01", "cam02", "cam04"]
-    assert len(read_calibration(path, active_only=False)) == 4
+    assert len(read_cameras(path, active_only=False)) == 4
     a, b = cams["cam01"], full["cam01"]
     assert a.image_size == (1080, 1720)
     np.testing.assert_allclose(a.K[:2, 2], b.K[:2, 2] - [8, 100])
@@ -323,15 +323,15 @@ def test_qualisys_corruptions(tmp_path, old, new, field):
     assert old in text
     path = tmp_path / "Calib.qca.txt"
     path.write_text(text.replace(old, new, 1))
-    assert_error(lambda: read_calibration(path), path, field)
+    assert_error(lambda: read_cameras(path), path, field)
 
 
 def test_qualisys_structure_errors(tmp_path):
     path = tmp_path / "empty.qca.txt"
     path.write_text("<calibration><cameras></cameras></calibration>")
-    assert_error(lambda: read_calibration(path), path, r"<cameras>: expected at least one")
+    assert_error(lambda: read_cameras(path), path, r"<cameras>: expected at least one")
     path.write_text("<settings/>")
-    assert_error(lambda: read_calibration(path), path, r"root element: expected <calibration>")
+    assert_error(lambda: read_cameras(path), path, r"root element: expected <calibration>")
 
 
 # --------------------------------------------------------------------------- CMU Panoptic
@@ -358,17 +358,17 @@ def test_panoptic_fixture(tmp_path):
     doc, cams = panoptic_doc()
     path = corrupt_json(tmp_path, doc, "calibration_160422_ultimatum1.json")
     assert detect_format(path) == "panoptic"
-    got = read_calibration(path)
+    got = read_cameras(path)
     assert [c.name for c in got] == ["00_00", "01_01", "50_01"]
     assert got[1].image_size == (640, 480)
     for a, b in zip(got, cams):
         np.testing.assert_allclose(a.t, b.t, atol=1e-9)  # cm -> mm
         np.testing.assert_array_equal(a.dist, b.dist)
-    assert [c.name for c in read_calibration(path, camera_types="hd")] == ["00_00"]
-    assert [c.name for c in read_calibration(path, camera_types="kinect")] == ["50_01"]
-    assert [c.name for c in read_calibration(path, camera_types=("vga", "hd"))] == [
+    assert [c.name for c in read_cameras(path, camera_types="hd")] == ["00_00"]
+    assert [c.name for c in read_cameras(path, camera_types="kinect")] == ["50_01"]
+    assert [c.name for c in read_cameras(path, camera_types=("vga", "hd"))] == [
         "00_00", "01_01"]
-    assert [c.name for c in read_calibration(path, names=["50_01", "00_00"])] == [
+    assert [c.name for c in read_cameras(path, names=["50_01", "00_00"])] == [
         "50_01", "00_00"]
 
 
@@ -392,15 +392,15 @@ def test_panoptic_corruptions(tmp_path, mutate, field):
     doc, _ = panoptic_doc()
     mutate(doc)
     path = corrupt_json(tmp_path, doc, "calibration_x.json")
-    assert_error(lambda: read_calibration(path), path, field)
+    assert_error(lambda: read_cameras(path), path, field)
 
 
 def test_panoptic_filters_that_match_nothing(tmp_path):
     doc, _ = panoptic_doc()
     path = corrupt_json(tmp_path, doc, "calibration_x.json")
-    assert_error(lambda: read_calibration(path, camera_types="depth"), path,
+    assert_error(lambda: read_cameras(path, camera_types="depth"), path,
                  r"cameras: expected at least one camera of type")
-    assert_error(lambda: read_calibration(path, names=["99_99"]), path, r"99_99")
+    assert_error(lambda: read_cameras(path, names=["99_99"]), path, r"99_99")
 
 
 # --------------------------------------------------------------------------- imupose rig
@@ -413,7 +413,7 @@ def test_rig_json_round_trip_is_exact(tmp_path):
     assert detect_format(path) == "imupose-rig"
     back = load_rig(path)
     same_cameras(back, cams, atol=0)
-    same_cameras(read_calibration(path), cams, atol=0)
+    same_cameras(read_cameras(path), cams, atol=0)
     arrays = cameras_to_arrays(back)
     assert arrays["K"].shape == (7, 3, 3) and arrays["t"].shape == (7, 3)
 
@@ -436,7 +436,7 @@ def test_rig_json_corruptions(tmp_path, mutate, field):
     doc = json.loads(path.read_text())
     mutate(doc)
     path.write_text(json.dumps(doc))
-    assert_error(lambda: read_calibration(path), path, field)
+    assert_error(lambda: read_cameras(path), path, field)
     assert_error(lambda: load_rig(path), path, field)
 
 
@@ -452,10 +452,10 @@ def test_detection_by_content_and_dispatch_errors(tmp_path):
     odd.write_text(json.dumps(panoptic_doc()[0]))
     assert detect_format(odd) == "panoptic"
     odd.write_text("hello world\n")
-    assert_error(lambda: read_calibration(odd), odd, r"format: expected a calibration")
+    assert_error(lambda: read_cameras(odd), odd, r"format: expected a calibration")
     missing = tmp_path / "nope.cal"
-    assert_error(lambda: read_calibration(missing), missing, r"file: expected an existing")
+    assert_error(lambda: read_cameras(missing), missing, r"file: expected an existing")
     with pytest.raises(ImuposeError, match="takes options"):
-        read_calibration(QCA, subject="S9")
+        read_cameras(QCA, subject="S9")
     with pytest.raises(ImuposeError, match="expected one of"):
-        read_calibration(QCA, format="vicon")
+        read_cameras(QCA, format="vicon")

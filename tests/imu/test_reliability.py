@@ -9,6 +9,7 @@ import torch
 from imupose.errors import ImuposeError, ShapeError
 from imupose.fusion import OrientationFusion
 from imupose.imu.calibration_from_video import vector_angle_deg
+from imupose.imu.directions import LimbDirections
 from imupose.imu.quaternion import quat_wxyz_to_matrix, rotvec_to_quat_wxyz
 from imupose.imu.reliability import (
     ReliabilityConfig,
@@ -19,7 +20,6 @@ from imupose.imu.reliability import (
 )
 from imupose.imu.simulate import ImuNoiseConfig, simulate_imus
 from imupose.pipelines.estimate import estimate
-from imupose.imu.directions import LimbDirections
 from imupose.psm import PSMConfig, psm_poses
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.synthetic.camera_rigs import ring_rig

@@ -9,6 +9,7 @@ import pytest
 from _video_scene import TrackBackend, projected, rig, write_video
 
 from imupose.errors import ImuposeError, InputFileError
+from imupose.geometry.rig import Rig
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.synthetic.toy import toy_poses
 from imupose.video import VideoConfig, run_video
@@ -97,14 +98,12 @@ def test_find_swaps_keeps_majority_labelling():
     poses = toy_poses(TOTALCAPTURE16, 5, seed=1)
     x = projected(cams, poses).transpose(1, 0, 2, 3)  # (N, V, J, 2)
     conf = np.ones(x.shape[:3])
-    from imupose.geometry.camera import cameras_to_arrays
-
-    r = cameras_to_arrays(cams)
-    assert not find_swaps(x, conf, r["K"], r["dist"], r["R"], r["t"], TOTALCAPTURE16).any()
+    r = Rig.from_cameras(cams)
+    assert not find_swaps(x, conf, r, TOTALCAPTURE16).any()
     truth_swap = np.zeros((5, 3, 2), bool)
     truth_swap[:, 0, 0] = True  # legs of view 0
     bad = apply_swaps(x, truth_swap, TOTALCAPTURE16)
-    found = find_swaps(bad, conf, r["K"], r["dist"], r["R"], r["t"], TOTALCAPTURE16)
+    found = find_swaps(bad, conf, r, TOTALCAPTURE16)
     assert (found == truth_swap).all()
 
 

@@ -176,7 +176,7 @@ def _run_extrinsics(args) -> int:
     from imupose.formats.calibration.readers import read_calibration
     from imupose.viz.calibration import extrinsics_figure
 
-    intrinsics = read_calibration(args.intrinsics)
+    intrinsics = read_calibration(args.intrinsics).cameras()  # solved camera by camera
     folder, stem = report_paths(args.output, args.report_dir)
     if args.person:
         from imupose.calibrate.pipeline import run_person_extrinsics
@@ -276,7 +276,7 @@ def _compare_with_reference(cams, reference_path) -> dict:
     from imupose.calibrate.sources import Source
     from imupose.formats.calibration.readers import read_calibration
 
-    ref = match_sources(read_calibration(reference_path),
+    ref = match_sources(read_calibration(reference_path).cameras(),
                         [Source(c.name, "images", []) for c in cams])
     err = compare_rigs(np.stack([c.R for c in cams]), np.stack([c.t for c in cams]),
                        np.stack([c.R for c in ref]), np.stack([c.t for c in ref]))
@@ -301,7 +301,7 @@ def _renamed(cameras, names):
 
 def _run_convert(args) -> int:
     from imupose.calibrate.pipeline import write_calibration
-    from imupose.formats.calibration.readers import detect_format, read_calibration
+    from imupose.formats.calibration.readers import detect_format, read_cameras
 
     fmt = args.fmt or detect_format(args.input)
     options = {}
@@ -309,7 +309,7 @@ def _run_convert(args) -> int:
         options["units"] = args.in_units
     if args.subject is not None:
         options["subject"] = args.subject
-    cams = read_calibration(args.input, format=fmt, **options)
+    cams = read_cameras(args.input, format=fmt, **options)  # with the reader's notes (extra)
     path = write_calibration(args.output, cams, args.units, {"converted_from": fmt})
     units = cams[0].extra.get("toml_units")
     note = f" (input translation read as {units})" if units else ""
