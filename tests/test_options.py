@@ -9,7 +9,7 @@ from typing import Literal
 import pytest
 import torch
 
-from imupose.errors import InputFileError
+from imupose.errors import ImuposeError, InputFileError
 from imupose.jsonio import MAX_JSON_DEPTH, load_json, nesting_depth, parse_json
 from imupose.options import (
     callable_schema,
@@ -113,6 +113,26 @@ def test_psm_methods_take_psm_config_fields_typed():
         "epsilon_mm": 100.0, "num_bins": 8}
     with pytest.raises(InputFileError, match="-O num_bins: expected an integer, got 2.5"):
         method_options("psm", ["num_bins=2.5"])
+
+
+def test_the_fuser_takes_fusion_config_fields_typed_and_only_those():
+    import dataclasses
+
+    from imupose.commands.estimate import fuser_options
+    from imupose.fusion.config import FusionConfig, fusion_config
+
+    assert fuser_options(["lam=0.3", "num_depths=1e2", "root_band_mm=null"]) == {
+        "lam": 0.3, "num_depths": 100, "root_band_mm": None}
+    with pytest.raises(InputFileError, match="--fuse-option num_depths: expected an integer"):
+        fuser_options(["num_depths=2.5"])
+    with pytest.raises(InputFileError, match="--fuse-option config: expected an option"):
+        fuser_options(["config=1"])  # the dataclass itself is not a command-line value
+    # The defaults live in FusionConfig alone; the overrides replace fields by name.
+    assert fusion_config() == FusionConfig()
+    assert fusion_config(FusionConfig(num_depths=8), lam=0.3) == dataclasses.replace(
+        FusionConfig(), num_depths=8, lam=0.3)
+    with pytest.raises(ImuposeError, match=r"unknown option\(s\) \['lamda'\]"):
+        fusion_config(lamda=0.3)
 
 
 # --------------------------------------------------------------------------- jsonio

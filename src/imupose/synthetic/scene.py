@@ -34,13 +34,8 @@ from tqdm import tqdm
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
 from imupose.formats.bvh import load_motion
-from imupose.geometry.camera import (
-    cameras_to_arrays,
-    crop_affine,
-    project_points,
-    root_box,
-    scale_affine,
-)
+from imupose.geometry.camera import crop_affine, root_box, scale_affine
+from imupose.geometry.rig import Rig
 from imupose.imu.quaternion import matrix_to_quat_wxyz
 from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, simulate_imus
 from imupose.synthetic.body import BodyShape
@@ -159,9 +154,9 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
     """Build the synthetic dataset of ``config`` (see the module docstring)."""
     rng = np.random.default_rng(config.seed)
     cameras = make_rig(config.rig, config.ring)
-    rig = cameras_to_arrays(cameras)
-    K, dist, R, t = rig["K"], rig["dist"], rig["R"], rig["t"]
-    sizes = np.array([c.image_size for c in cameras], dtype=np.int64)  # (V, 2)
+    rig = Rig.from_cameras(cameras)
+    K, dist, R, t = rig.to_arrays().values()  # writable copies for the renderer's kernels
+    sizes = rig.image_size  # (V, 2)
     center = capture_center(cameras)
 
     joints, bones, dirs, quats, clip_index, frame_ids, shapes = [], [], [], [], [], [], []
@@ -174,7 +169,7 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
         keep = np.arange(0, motion.joints.shape[0], config.step)[: config.max_frames]
         motion = replace(motion, joints=motion.joints[keep],
                          bone_rotations=motion.bone_rotations[keep])
-        placed = _place_in_view(motion, center, config, rng, rig, sizes)
+        placed = _place_in_view(motion, center, config, rng, rig)
         dt = motion.frame_time * config.step
         imu = simulate_imus(placed.bone_rotations, placed.limb_dirs, dt, config.imu, rng,
                             up=WORLD_UP)
@@ -192,7 +187,7 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
     skeleton = placed.skeleton
     joints_3d = np.concatenate(joints)  # (N, J, 3)
     clip_index = np.concatenate(clip_index)
-    N, V = len(joints_3d), len(cameras)
+    N, V = len(joints_3d), rig.num_views
     W, H = config.heatmap_size
     need = N * V * skeleton.num_joints * W * H * 4
     if config.render_images:
@@ -203,7 +198,7 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
             f"max_memory_gb = {config.max_memory_gb:g}; keep fewer frames (step, max_frames)"
         )
 
-    joints_2d = project_points(joints_3d[:, None], K, dist, R, t)  # (N, V, J, 2) image px
+    joints_2d = rig.project(joints_3d)  # (N, V, J, 2) image px
     centre, box = root_box(joints_3d[:, None, skeleton.root], K, R, t, config.box_mm)
     crop_from_image = crop_affine(centre, box, config.image_size)  # (N, V, 2, 3)
     heatmap_from_image = scale_affine(crop_from_image, config.image_size, config.heatmap_size)
@@ -235,14 +230,12 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
 
     subject = "+".join(names)
     actions = {clip_action(n) for n in names}
-    bundle = Bundle(
-        skeleton=skeleton, heatmaps=heatmaps, K=K, dist=dist, R=R, t=t,
-        heatmap_from_image=heatmap_from_image,
+    bundle = Bundle.from_rig(
+        skeleton, heatmaps, rig, heatmap_from_image,
         imu_limbs=np.array(skeleton.imu_limbs), limb_dirs=np.concatenate(dirs),
         joints_3d=joints_3d, joints_2d=joints_2d, visibility=visibility,
         frame_ids=np.concatenate(frame_ids), subject=subject,
         action=actions.pop() if len(actions) == 1 else "mixed",
-        image_size=sizes, camera_names=np.array([c.name for c in cameras]),
     )
 
     images = None
@@ -266,7 +259,7 @@ def build_synthetic_dataset(config: SceneConfig, progress: bool = True) -> Synth
                             clip_index=clip_index)
 
 
-def _place_in_view(motion, center, config, rng, rig, sizes):
+def _place_in_view(motion, center, config, rng, rig: Rig):
     """Place the clip; with random yaw, the best of ``yaw_tries`` random headings.
 
     Long walks leave a real rig's field of view for some headings; keeping the heading
@@ -277,8 +270,9 @@ def _place_in_view(motion, center, config, rng, rig, sizes):
     best, best_score = None, -1.0
     for _ in range(tries):
         placed = place_motion(motion, center, config.placement, rng)
-        uv = project_points(placed.joints[:, None], rig["K"], rig["dist"], rig["R"], rig["t"])
-        score = float(np.mean(np.all((uv >= 0) & (uv < sizes[None, :, None, :] - 1), -1)))
+        uv = rig.project(placed.joints)  # (T, V, J, 2)
+        score = float(np.mean(np.all((uv >= 0) & (uv < rig.image_size[None, :, None, :] - 1),
+                                     -1)))
         if score > best_score:
             best, best_score = placed, score
     return best
