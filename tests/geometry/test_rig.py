@@ -78,6 +78,7 @@ def test_subset_by_indices_mask_and_names(rig):
     ([4], r"view indices in \[0, 4\)"),
     ([], "at least one view"),
     ([0.5], "view indices"),
+    (2, "a sequence of view indices"),
 ])
 def test_subset_refuses_what_is_not_a_view(rig, views, message):
     with pytest.raises(ShapeError, match=message):
@@ -134,6 +135,9 @@ def test_project_matches_each_camera_and_keeps_batch_dims(cams, rig):
         np.testing.assert_array_equal(uv[:, v], cam.project(X))
     behind = rig.centres()[:1] - 1000.0 * rig.R[0, 2]  # 1 m behind camera 0
     assert np.isnan(rig.project(behind)[0]).all()
+    np.testing.assert_array_equal(rig.project(X.tolist()), uv)  # lists are arrays too
+    on_grid = torch.tensor([[0, 0, 1000]])  # integer tensors are computed in float64
+    np.testing.assert_array_equal(rig.project(on_grid).numpy(), rig.project(on_grid.numpy()))
 
 
 @pytest.mark.parametrize("dtype, atol", [(torch.float64, 1e-9), (torch.float32, 2e-2)])

@@ -178,6 +178,9 @@ class Rig:
     def view_indices(self, views) -> np.ndarray:
         """``(V',)`` int64 view indices of ``views`` (as :meth:`subset` takes them)."""
         V = self.num_views
+        if isinstance(views, str) or np.ndim(views) != 1:
+            raise ShapeError(f"Rig.subset: expected a sequence of view indices, a ({V},) bool "
+                             f"mask or camera names, got {views!r}"[:200])
         items = list(views) if not isinstance(views, np.ndarray) else views.tolist()
         if items and all(isinstance(v, str) for v in items):
             missing = [v for v in items if v not in self.names]
@@ -225,8 +228,7 @@ class Rig:
     def _like(self, x):
         """The four arrays in the form ``x`` is in: numpy, or tensors of its dtype/device."""
         if isinstance(x, torch.Tensor):
-            dtype = x.dtype if x.is_floating_point() else torch.float64
-            return self.to_tensors(dtype, x.device)
+            return self.to_tensors(x.dtype, x.device)
         return self.K, self.dist, self.R, self.t
 
     def project(self, points, affine=None):
@@ -241,10 +243,12 @@ class Rig:
         """
         if np.ndim(points) < 2 or np.shape(points)[-1] != 3:
             raise ShapeError(f"points: expected shape (..., J, 3), got {tuple(np.shape(points))}")
-        pts = points[..., None, :, :]  # (..., 1, J, 3): broadcast over the views
         if not isinstance(points, torch.Tensor):
-            pts = np.asarray(points, dtype=np.float64)[..., None, :, :]
-        return project_points(pts, *self._like(points), affine)
+            points = np.asarray(points, dtype=np.float64)
+        elif not points.is_floating_point():
+            points = points.double()
+        # (..., 1, J, 3): broadcast over the views
+        return project_points(points[..., None, :, :], *self._like(points), affine)
 
     def triangulate(self, pixels, confidence=None, *, ransac: bool = False, **options):
         """Triangulate ``(..., V, P, 2)`` image pixels into ``(..., P, 3)`` world mm.
@@ -262,6 +266,9 @@ class Rig:
         if isinstance(pixels, torch.Tensor):
             return solve(pixels, *self.to_tensors(torch.float64, pixels.device),
                          confidence=confidence, **options)
+        pixels = np.asarray(pixels, dtype=np.float64)
+        if confidence is not None and not isinstance(confidence, torch.Tensor):
+            confidence = np.asarray(confidence, dtype=np.float64)
         return solve(pixels, self.K, self.dist, self.R, self.t, confidence=confidence,
                      **options)
 

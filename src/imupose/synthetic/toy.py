@@ -12,14 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from imupose.formats.bundle import Bundle
-from imupose.geometry.camera import (
-    Camera,
-    apply_affine,
-    cameras_to_arrays,
-    crop_affine,
-    project_points,
-    root_box,
-)
+from imupose.geometry.camera import Camera, apply_affine, crop_affine, root_box
+from imupose.geometry.rig import Rig
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import Skeleton
 
@@ -98,7 +92,7 @@ def toy_poses(skeleton: Skeleton, num_frames: int, seed: int = 0, fps: float = 2
 def clean_bundle(
     skeleton: Skeleton,
     joints_3d: np.ndarray,
-    cameras: list[Camera],
+    cameras: list[Camera] | Rig,
     heatmap_size: tuple[int, int] = (64, 64),
     sigma: float = 2.0,
     box_mm: float = 2000.0,
@@ -112,23 +106,25 @@ def clean_bundle(
     Args:
         joints_3d: ``(N, J, 3)`` world joints, mm.
     """
-    rig = cameras_to_arrays(cameras)
-    K, dist, R, t = rig["K"], rig["dist"], rig["R"], rig["t"]  # (V, 3, 3) (V, 5) ...
+    rig = cameras if isinstance(cameras, Rig) else Rig.from_cameras(cameras)
     root = joints_3d[:, skeleton.root]  # (N, 3)
-    centre, size = root_box(root[:, None], K[None], R[None], t[None], box_mm)  # (N, V, 2)
+    centre, size = root_box(root[:, None], rig.K[None], rig.R[None], rig.t[None],
+                            box_mm)  # (N, V, 2)
     A = crop_affine(centre, size, heatmap_size)  # (N, V, 2, 3)
-    joints_2d = project_points(joints_3d[:, None], K[None], dist[None], R[None], t[None])
+    joints_2d = rig.project(joints_3d)  # (N, V, J, 2) image px
     heat_px = apply_affine(joints_2d, A)  # (N, V, J, 2)
     heatmaps = gaussian_heatmaps(heat_px, heatmap_size, sigma).astype(np.float32)
-    sizes = np.array([c.image_size for c in cameras])  # (V, 2)
+    sizes = rig.image_size  # (V, 2); None only for a Rig of unknown image sizes
+    if sizes is None:
+        sizes = np.array([c.image_size for c in rig.cameras()])
     inside = (joints_2d >= -0.5).all(-1) & (joints_2d < sizes[None, :, None] - 0.5).all(-1)
     limbs = skeleton.imu_limb_indices  # (L, 2)
     d = joints_3d[:, limbs[:, 1]] - joints_3d[:, limbs[:, 0]]  # (N, L, 3)
     parents = np.array(skeleton.parents)
     non_root = [j for j in range(skeleton.num_joints) if parents[j] >= 0]
     lengths = np.linalg.norm(joints_3d[:, non_root] - joints_3d[:, parents[non_root]], axis=-1)
-    return Bundle.from_cameras(
-        skeleton, heatmaps, cameras, A,
+    return Bundle.from_rig(
+        skeleton, heatmaps, rig, A,
         imu_limbs=np.array(skeleton.imu_limbs, dtype=str).reshape(-1, 2),
         limb_dirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
         limb_lengths_mm=lengths.mean(0), joints_3d=joints_3d, joints_2d=joints_2d,
