@@ -22,10 +22,10 @@ The ``orn`` fuser fuses frame batch by frame batch with the bundle's rig, crops 
 limb directions. Its options are ``config`` (a :class:`FusionConfig`, whose defaults are
 the fuser's), any :class:`FusionConfig` field by name (e.g. ``lam=0.3``, typed against
 the dataclass on the command line: ``--fuse-option lam=0.3``), ``batch_frames``,
-``reliability`` and ``limb_weights``. Limb lengths come from the bundle's ``limb_lengths_mm`` or the
-training-statistics defaults (:mod:`imupose.fusion.priors`). With ``root_band_mm`` the
-depth hypotheses are narrowed around the root depth *triangulated from the heatmaps*
-(ground truth never enters inference).
+``reliability`` and ``limb_weights``. Limb lengths come from the bundle's
+``limb_lengths_mm`` or the training-statistics defaults (:mod:`imupose.fusion.priors`).
+With ``root_band_mm`` the depth hypotheses are narrowed around the root depth
+*triangulated from the heatmaps* (ground truth never enters inference).
 """
 
 from __future__ import annotations
