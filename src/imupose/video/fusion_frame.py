@@ -65,7 +65,7 @@ def write_fusion_frame(result, path: str | os.PathLike) -> str:
     layer = OrientationFusion(FusionConfig(**{**opts, "mode": "cross"}), limbs)
     lengths = imu_limb_lengths(b.skeleton, limbs, b.limb_lengths_mm)
     hm = torch.from_numpy(np.ascontiguousarray(b.heatmaps[n:n + 1], dtype=np.float32))
-    responses = per_view_responses(layer, hm, b.K, b.dist, b.R, b.t,
+    responses = per_view_responses(layer, hm, *result.rig.to_tensors(),
                                    b.heatmap_from_image[n:n + 1], b.limb_dirs[n:n + 1],
                                    lengths, view=v, joint=j)
     frame = next(read_frames(result.videos[v], int(result.frames[n, v]), 1))

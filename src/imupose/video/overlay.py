@@ -15,7 +15,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from imupose.errors import ImuposeError
-from imupose.geometry.camera import Camera, project_points
+from imupose.geometry.camera import Camera
 from imupose.io_safety import atomic_path
 from imupose.skeleton import Skeleton
 from imupose.video.io import read_frames
@@ -86,7 +86,7 @@ def overlay_frame(frames: list[np.ndarray], pose: np.ndarray, cameras: list[Came
 
     drawn = []
     for v, (frame, cam) in enumerate(zip(frames, cameras)):
-        uv = project_points(pose[None], cam.K, cam.dist, cam.R, cam.t)[0]  # (J, 2)
+        uv = cam.project(pose[None])[0]  # (J, 2)
         thick = max(2, round(3 * frame.shape[0] / max(height, 1) / 2))
         im = draw_skeleton(frame.copy(), uv, skeleton, thick,
                            None if detections is None else detections[v])
