@@ -237,3 +237,17 @@ def test_project_and_triangulate_refuse_wrong_shapes(rig):
         rig.project(np.zeros((5, 2)))
     with pytest.raises(ShapeError, match=r"pixels: expected shape \(\.\.\., 4, P, 2\)"):
         rig.triangulate(np.zeros((3, 5, 2)))
+
+
+def test_read_calibration_names_the_file_when_its_cameras_cannot_form_a_rig(tmp_path, monkeypatch,
+                                                                           cams):
+    from imupose.errors import InputFileError
+    from imupose.formats.calibration import readers
+
+    path = tmp_path / "rig.json"
+    save_rig(path, cams)
+    odd = dataclasses.replace(cams[0], image_size=(0, 0))  # a Camera holds it, a Rig may not
+    monkeypatch.setitem(readers.READERS, "imupose-rig", lambda p: [odd])
+    with pytest.raises(InputFileError, match=r"rig\.json: cameras: expected cameras that form "
+                                             r"a rig, got Rig\.image_size"):
+        read_calibration(path)

@@ -28,7 +28,7 @@ import inspect
 from os import PathLike
 from pathlib import Path
 
-from imupose.errors import ImuposeError, InputFileError
+from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.formats.calibration._checks import load_json, read_text
 from imupose.formats.calibration.anipose_toml import looks_like_calib_toml, read_calib_toml
 from imupose.formats.calibration.h36m import read_h36m_json, read_h36m_pkl
@@ -101,7 +101,11 @@ def detect_format(path: str | PathLike) -> str:
 def read_calibration(path: str | PathLike, format: str | None = None, **kwargs) -> Rig:
     """Read any supported calibration file into a :class:`Rig` (names and image sizes
     kept, cameras in the file's order); arguments and errors as :func:`read_cameras`."""
-    return Rig.from_cameras(read_cameras(path, format, **kwargs))
+    cameras = read_cameras(path, format, **kwargs)
+    try:
+        return Rig.from_cameras(cameras)
+    except ShapeError as e:  # what a camera may hold but a rig may not (e.g. a 0x0 image)
+        raise InputFileError(path, "cameras", "cameras that form a rig", str(e)) from None
 
 
 def read_cameras(path: str | PathLike, format: str | None = None, **kwargs) -> list[Camera]:
