@@ -65,13 +65,13 @@ def write_fusion_frame(result, path: str | os.PathLike) -> str:
     layer = OrientationFusion(FusionConfig(**{**opts, "mode": "cross"}), limbs)
     lengths = imu_limb_lengths(b.skeleton, limbs, b.limb_lengths_mm)
     hm = torch.from_numpy(np.ascontiguousarray(b.heatmaps[n:n + 1], dtype=np.float32))
-    responses = per_view_responses(layer, hm, b.K, b.dist, b.R, b.t,
+    responses = per_view_responses(layer, hm, *result.rig.to_tensors(),
                                    b.heatmap_from_image[n:n + 1], b.limb_dirs[n:n + 1],
                                    lengths, view=v, joint=j)
     frame = next(read_frames(result.videos[v], int(result.frames[n, v]), 1))
     h, w = b.heatmaps.shape[-2:]
     crop = heatmap_crop(frame, b.heatmap_from_image[n, v], (w, h))
-    names = [c.name for c in result.cameras]
+    names = list(result.rig.names)
     name = b.skeleton.joint_names[j]
     fig = plot_fusion_on_frame(
         crop, b.heatmaps[n, v, j], result.fused_heatmaps[n, v, j], responses, name, names, v,
