@@ -10,6 +10,9 @@ preset's order.
 
 from __future__ import annotations
 
+# The 13 Xsens sensor names are the file format's: defined beside its parser.
+from imupose.formats.imu.totalcapture import XSENS_SENSORS  # noqa: F401 (re-exported)
+
 VICON_JOINTS: tuple[str, ...] = (
     "Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Head",
     "RightShoulder", "RightArm", "RightForeArm", "RightHand",
@@ -26,10 +29,6 @@ TOTALCAPTURE16_FROM_VICON: dict[str, str] = {
     "rwrist": "RightHand",
 }
 
-XSENS_SENSORS: tuple[str, ...] = (
-    "Head", "Sternum", "Pelvis", "L_UpArm", "R_UpArm", "L_LowArm", "R_LowArm",
-    "L_UpLeg", "R_UpLeg", "L_LowLeg", "R_LowLeg", "L_Foot", "R_Foot",
-)
 
 # IMU limb (parent, child) of totalcapture16 -> the Xsens sensor on that limb.
 SENSOR_OF_LIMB: dict[tuple[str, str], str] = {

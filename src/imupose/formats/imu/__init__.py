@@ -1,5 +1,14 @@
-"""IMU recordings as suits write them, read into one :class:`ImuRecording`."""
+"""IMU recordings as suits write them, read into one :class:`ImuRecording`.
 
+:func:`read_imu` reads any supported format (:data:`IMU_FORMATS`, docs/imu_formats.md),
+:func:`write_imu` writes them; :mod:`.sensor_map` ties sensors to skeleton limbs;
+:func:`summarize_recording` is what ``imupose imu inspect`` prints.
+"""
+
+from imupose.formats.imu.io import IMU_FORMATS, detect_imu_format, read_imu, write_imu
 from imupose.formats.imu.recording import ImuRecording
+from imupose.formats.imu.sensor_map import SensorMap, limb_sensors, load_sensor_map
+from imupose.formats.imu.summary import summarize_recording
 
-__all__ = ["ImuRecording"]
+__all__ = ["IMU_FORMATS", "ImuRecording", "SensorMap", "detect_imu_format", "limb_sensors",
+           "load_sensor_map", "read_imu", "summarize_recording", "write_imu"]
