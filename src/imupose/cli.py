@@ -34,6 +34,7 @@ _register("train", "imupose.commands.train", "train the 2D network (SN or ORN en
 _register("video", "imupose.commands.video", "3D poses from calibrated videos (+ overlay video)")
 _register("export", "imupose.commands.export", "export estimated poses (BVH, TRC, JSON, NPZ)")
 _register("calibrate", "imupose.commands.calibrate", "make or convert camera calibrations")
+_register("imu", "imupose.commands.imu", "inspect IMU recordings (sensors, rate, gaps, clock)")
 _register("export-bundle", "imupose.commands.export_bundle",
           "export a dataset split + 2D model as multi-view bundles")
 
