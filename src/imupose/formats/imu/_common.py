@@ -22,6 +22,15 @@ from ._rotations import UNIT_TOLERANCE
 MAX_LINE_BYTES = 1 << 20  # no export writes a line of 1 MiB; a binary blob might
 
 
+def _show(values) -> str:
+    """Numbers for a message: ``[0.5, nan, 0.25, 1]``, six significant digits."""
+    return "[" + ", ".join(f"{float(v):.6g}" for v in values) + "]"
+
+
+def article(what: str) -> str:
+    return f"an {what}" if what[:1].lower() in "aeiou" else f"a {what}"
+
+
 def check_regular_file(path: str | PathLike, what: str) -> Path:
     """``path`` as a Path if it is an existing regular file, else one InputFileError."""
     p = Path(path)
@@ -32,11 +41,11 @@ def check_regular_file(path: str | PathLike, what: str) -> Path:
     except OSError as e:
         raise InputFileError(p, "file", f"a readable {what}", e.strerror or str(e)) from None
     if stat.S_ISDIR(st.st_mode):
-        raise InputFileError(p, "file", f"a {what}", "a directory")
+        raise InputFileError(p, "file", article(what), "a directory")
     if not stat.S_ISREG(st.st_mode):  # a FIFO would block, /dev/zero never ends
         raise InputFileError(p, "file", f"a regular {what}", "a special file")
     if st.st_size == 0:
-        raise InputFileError(p, "file", f"a {what}", "an empty file")
+        raise InputFileError(p, "file", article(what), "an empty file")
     return p
 
 
@@ -58,15 +67,15 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
                 return
             lineno += 1
             if len(raw) > MAX_LINE_BYTES:
-                raise InputFileError(path, f"line {lineno}", f"a {what} (text lines)",
+                raise InputFileError(path, f"line {lineno}", f"{article(what)} (text lines)",
                                      f"a line over {MAX_LINE_BYTES} bytes (a binary file?)")
             if b"\0" in raw:
-                raise InputFileError(path, f"line {lineno}", f"a {what} (text)",
+                raise InputFileError(path, f"line {lineno}", f"{article(what)} (text)",
                                      "a NUL byte (a binary file)")
             try:
                 text = raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
             except UnicodeDecodeError as e:
-                raise InputFileError(path, f"line {lineno}", f"a {what} in UTF-8 text",
+                raise InputFileError(path, f"line {lineno}", f"{article(what)} in UTF-8 text",
                                      f"an undecodable byte at column {e.start + 1}") from None
             yield lineno, text.rstrip("\r\n")
 
@@ -95,9 +104,9 @@ def checked_quat(path, where: str, field: str, q: np.ndarray) -> np.ndarray:
         return np.full(4, np.nan)
     if nan.any():
         raise InputFileError(path, f"{where}, {field}", "4 numbers or no reading (all NaN)",
-                             list(q))
+                             _show(q))
     if not np.isfinite(q).all():
-        raise InputFileError(path, f"{where}, {field}", "a finite quaternion", list(q))
+        raise InputFileError(path, f"{where}, {field}", "a finite quaternion", _show(q))
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > UNIT_TOLERANCE:
         raise InputFileError(path, f"{where}, {field}", "a unit quaternion w x y z",
@@ -118,7 +127,7 @@ def check_quats(path, field: str, q: np.ndarray, where_of) -> np.ndarray:
                           (infinite, "a finite quaternion"), (off, "a unit quaternion w x y z")):
         if bad.any():
             i = int(np.argmax(bad))
-            got = f"norm {norm[i]:.6g}" if expected.startswith("a unit") else list(q[i])
+            got = f"norm {norm[i]:.6g}" if expected.startswith("a unit") else _show(q[i])
             raise InputFileError(path, f"{where_of(i)}, {field}", expected, got)
     q[missing] = np.nan
     ok = ~missing
@@ -152,7 +161,7 @@ def check_increasing(path, times: np.ndarray, field: str, where_of) -> None:
     if bad.any():
         i = int(np.argmax(bad)) + 1
         raise InputFileError(path, f"{where_of(i)}, {field}", "strictly increasing time stamps",
-                             f"{times[i - 1]!r} then {times[i]!r}")
+                             f"{float(times[i - 1])!r} then {float(times[i])!r}")
 
 
 def merge_streams(source, names: list[str], times: list[np.ndarray], quats: list[np.ndarray],

@@ -16,7 +16,7 @@ import numpy as np
 
 from imupose.errors import InputFileError
 
-from ._common import iter_lines, parse_number
+from ._common import article, iter_lines, parse_number
 
 MAX_HEADER_LINES = 200
 
@@ -78,7 +78,7 @@ def read_table(path: Path, what: str, is_labels: Callable[[list[str]], bool],
                 idx = [columns.index(w) for w in wanted]
             elif lineno >= MAX_HEADER_LINES:
                 raise InputFileError(path, f"lines 1-{lineno}",
-                                     f"a line of column labels (a {what})", "none")
+                                     f"a line of column labels ({article(what)})", "none")
             else:
                 header.append(line)
             continue
@@ -93,7 +93,7 @@ def read_table(path: Path, what: str, is_labels: Callable[[list[str]], bool],
         rows.append([parse_number(path, f"line {lineno}", columns[i], cells[i]) for i in idx])
         lines.append(lineno)
     if columns is None:
-        raise InputFileError(path, "column labels", f"a line of column labels (a {what})",
+        raise InputFileError(path, "column labels", f"a line of column labels ({article(what)})",
                              "none")
     if not rows:
         raise InputFileError(path, "rows", "at least one sample after the column labels",
@@ -125,7 +125,7 @@ def orientation_columns(columns: list[str]) -> tuple[str, tuple[str, ...]]:
 def table_quats(path: Path, table: Table, kind: str, labels: tuple[str, ...]) -> np.ndarray:
     """``(N, 4)`` checked sensor-to-global quaternions from the orientation columns
     (NaN rows: no reading); a bad value is an error naming the line and columns."""
-    from ._common import check_quats
+    from ._common import _show, check_quats
     from ._rotations import euler_deg_to_quat, matrix_problem, matrix_to_quat
 
     n = len(table.lines)
@@ -140,7 +140,7 @@ def table_quats(path: Path, table: Table, kind: str, labels: tuple[str, ...]) ->
     if partial.any():
         i = int(np.argmax(partial))
         raise InputFileError(path, f"{table.where(i)}, {labels[0]}..{labels[-1]}",
-                             "all orientation cells or none", list(vals[i]))
+                             "all orientation cells or none", _show(vals[i]))
     out = np.full((n, 4), np.nan)
     ok = ~missing
     if kind == "euler":

@@ -42,7 +42,7 @@ from imupose.io_safety import atomic_output
 from ._common import check_quats, check_regular_file, median_rate
 from .recording import ImuRecording
 
-WHAT = "Xsens MVNX file (.mvnx)"
+WHAT = "MVNX file (Xsens MVN, .mvnx)"
 NAMESPACE = "http://www.xsens.com/mvn/mvnx"
 MVN_SEGMENTS_23 = (
     "Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head", "RightShoulder", "RightUpperArm",
@@ -73,9 +73,9 @@ def refuse_dtd(path, head: bytes) -> None:
         while i < len(head) and head[i:i + 1] in b" \t\r\n":
             i += 1
         if head.startswith(b"<?", i):
-            end = head.find(b"?>", i)
+            end, close = head.find(b"?>", i), 2
         elif head.startswith(b"<!--", i):
-            end = head.find(b"-->", i)
+            end, close = head.find(b"-->", i + 4), 3
         elif head.startswith(b"<!", i):
             line = head.count(b"\n", 0, i) + 1
             raise InputFileError(path, f"line {line}", "an MVNX document without a document "
@@ -93,7 +93,7 @@ def refuse_dtd(path, head: bytes) -> None:
         if end < 0:
             raise InputFileError(path, "prolog", "a complete XML declaration or comment",
                                  "end of data")
-        i = end + 2
+        i = end + close
 
 
 class _Grow:
