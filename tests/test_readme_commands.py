@@ -84,6 +84,8 @@ CHECKS: dict[str, str] = {
     r"^imupose (estimate|evaluate|synth|video|export|export-bundle)( |$)":
         "run: test_every_subcommand_has_help",
     r"^imupose calibrate ": "tests/commands/test_cmd_calibrate.py::test_intrinsics_from_a_folder",
+    r"^imupose imu inspect ":
+        "tests/commands/test_cmd_imu.py::test_imu_inspect_reports_rate_gaps_clock_and_nan",
     r"^imupose CMD: error: ":
         "tests/commands/test_cmd_hostile.py::test_real_process_prints_one_line",
     r"^python benchmarks/report_screenshot\.py ": "run: test_report_screenshot",

@@ -38,7 +38,8 @@ def _same(a: ImuRecording, b: ImuRecording, tol_t: float = 1e-9, tol_q: float = 
 # ----------------------------------------------------------------------------- real files
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in REAL.glob("*_*.txt") if not p.name.startswith("LICENSE")))
+@pytest.mark.parametrize("name", sorted(p.name for p in REAL.glob("*_*.txt")
+                                         if not p.name.startswith("LICENSE")))
 def test_every_real_mt_manager_variant_reads(name):
     rec = read_imu(REAL / name)
     assert rec.format == "mt-txt" and rec.rate_hz == 100.0
@@ -54,8 +55,7 @@ def test_every_real_mt_manager_variant_reads(name):
 def test_quaternion_matrix_and_euler_of_one_real_sample_agree():
     """The MT Manager export with all three outputs: our Mat[i][j] and Euler reading give
     the file's own quaternion (to its 6 decimals)."""
-    from imupose.formats.imu._table import (
-        EULER_MT, MATRIX, QUAT_MT, read_table, table_quats)
+    from imupose.formats.imu._table import EULER_MT, MATRIX, QUAT_MT, read_table, table_quats
 
     p = REAL / "MT2022_ACC_GYRO_ROT_ALL_TAB_NAN_00B42D4B.txt"
     table = read_table(p, "t", lambda c: c[0] == "PacketCounter",
