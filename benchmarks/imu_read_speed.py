@@ -13,6 +13,7 @@ size of the arrays it returns.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import platform
@@ -40,12 +41,24 @@ def _recording(names, T: int, seed: int) -> ImuRecording:
     return ImuRecording(np.arange(T) / RATE, names, q, RATE)
 
 
+def _peak_rss_kb() -> float:
+    """This process's peak RSS (kB): ``VmHWM`` (reset by exec, unlike ``ru_maxrss``, which
+    Linux carries over from the parent that forked the process)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1])
+    except OSError:
+        pass
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
 def _child(path: str) -> None:
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss0 = _peak_rss_kb()
     t0 = time.perf_counter()
     rec = read_mvnx(path)
     seconds = time.perf_counter() - t0
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss1 = _peak_rss_kb()
     out_mb = (rec.quat_wxyz.nbytes + rec.times_s.nbytes) / 2**20
     del rec
     tracemalloc.start()
@@ -82,6 +95,7 @@ def main() -> None:
             write_mvnx(path, sensors=_recording(MVN_SENSORS_17, T, 1),
                        segments=_recording(MVN_SEGMENTS_23, T, 2))
             write_s = time.perf_counter() - t0
+            gc.collect()
             res = subprocess.run([sys.executable, __file__, "--child", str(path)], env=env,
                                  capture_output=True, text=True, check=True)
             r = json.loads(res.stdout)

@@ -191,3 +191,63 @@ def test_mt_counter_wraps_but_does_not_go_back(tmp_path):
     with pytest.raises(InputFileError, match=r"line 5, column 'PacketCounter': expected time "
                        "stamps that increase"):
         read_imu(p)
+
+
+def _mutate(data: bytes, rng: np.random.Generator) -> bytes:
+    b = bytearray(data)
+    kind = rng.integers(5)
+    i = int(rng.integers(len(b)))
+    if kind == 0:  # overwrite a few bytes with printable junk
+        for k in range(i, min(len(b), i + int(rng.integers(1, 8)))):
+            b[k] = int(rng.choice(list(b"0123456789.,-\t ;<>/=\"naninf")))
+    elif kind == 1:  # delete a span
+        del b[i:i + int(rng.integers(1, 200))]
+    elif kind == 2:  # duplicate a span
+        j = i + int(rng.integers(1, 200))
+        b[i:i] = b[i:j]
+    elif kind == 3:  # truncate
+        del b[i:]
+    else:  # a random byte
+        b[i] = int(rng.integers(256))
+    return bytes(b)
+
+
+@pytest.mark.parametrize("fmt", IMU_FORMATS)
+def test_seeded_mutations_read_or_fail_with_one_error(tmp_path, fmt):
+    """60 seeded mutations of a good file per format: each reads (a valid recording) or
+    raises InputFileError; nothing else escapes (no IndexError, ValueError traceback...)."""
+    rec = random_recording(T=25, S=2, rate=rate_of(fmt))
+    path = write_one(tmp_path, fmt, rec)
+    f = _file_of(path)
+    good = f.read_bytes()
+    rng = np.random.default_rng(13)
+    outcomes = {"read": 0, "error": 0}
+    for _ in range(60):
+        f.write_bytes(_mutate(good, rng))
+        try:
+            back = read_imu(path, format=fmt)
+        except InputFileError as e:
+            assert "\n" not in str(e)
+            outcomes["error"] += 1
+        else:
+            assert np.all(np.diff(back.times_s) > 0)
+            ok = back.valid()
+            assert np.allclose(np.linalg.norm(back.quat_wxyz[ok], axis=-1), 1.0)
+            outcomes["read"] += 1
+    assert outcomes["error"] > 0
+
+
+def test_mvnx_labels_repeated_or_absent(tmp_path):
+    p = tmp_path / "dup.mvnx"
+    p.write_text('<mvnx><subject frameRate="60"><sensors><sensor label="A"/><sensor label="A"/>'
+                 '</sensors><frames><frame time="0" type="normal"><sensorOrientation>'
+                 "1 0 0 0 1 0 0 0</sensorOrientation></frame></frames></subject></mvnx>")
+    with pytest.raises(InputFileError, match=r"dup\.mvnx: <sensors>: expected distinct sensor "
+                       r"labels, got repeated \['A'\]"):
+        read_imu(p)
+    p = tmp_path / "none.mvnx"
+    p.write_text('<frames><frame time="0" type="normal"><orientation></orientation></frame>'
+                 "</frames>")
+    with pytest.raises(InputFileError, match=r"none\.mvnx: <segments>: expected a <segments> "
+                       "label list or a segmentCount"):
+        read_imu(p)

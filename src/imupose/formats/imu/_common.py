@@ -114,24 +114,32 @@ def checked_quat(path, where: str, field: str, q: np.ndarray) -> np.ndarray:
     return q / norm
 
 
-def check_quats(path, field: str, q: np.ndarray, where_of) -> np.ndarray:
-    """Vectorised :func:`checked_quat` over ``(N, 4)``; ``where_of(i)`` names row ``i``."""
-    q = np.array(q, dtype=np.float64)
-    nan = np.isnan(q)
-    missing = nan.all(-1) | (~nan.any(-1) & ~q.any(-1))
-    partial = nan.any(-1) & ~nan.all(-1)
-    infinite = np.isinf(q).any(-1)
-    norm = np.linalg.norm(np.where(nan, 0.0, q), axis=-1)
-    off = ~missing & ~partial & ~infinite & (np.abs(norm - 1.0) > UNIT_TOLERANCE)
-    for bad, expected in ((partial, "4 numbers or no reading (all NaN)"),
-                          (infinite, "a finite quaternion"), (off, "a unit quaternion w x y z")):
-        if bad.any():
-            i = int(np.argmax(bad))
-            got = f"norm {norm[i]:.6g}" if expected.startswith("a unit") else _show(q[i])
-            raise InputFileError(path, f"{where_of(i)}, {field}", expected, got)
-    q[missing] = np.nan
-    ok = ~missing
-    q[ok] /= norm[ok, None]
+def check_quats(path, field: str, q: np.ndarray, where_of, inplace: bool = False,
+                block: int = 1 << 16) -> np.ndarray:
+    """Vectorised :func:`checked_quat` over ``(N, 4)``; ``where_of(i)`` names row ``i``.
+
+    Works block by block (and in place with ``inplace``), so that checking a long
+    recording needs no temporaries the size of the recording.
+    """
+    q = np.asarray(q, dtype=np.float64) if inplace else np.array(q, dtype=np.float64)
+    for b0 in range(0, len(q), block):
+        qb = q[b0:b0 + block]  # a view: written in place
+        nan = np.isnan(qb)
+        missing = nan.all(-1) | (~nan.any(-1) & ~qb.any(-1))
+        partial = nan.any(-1) & ~nan.all(-1)
+        infinite = np.isinf(qb).any(-1)
+        norm = np.linalg.norm(np.where(nan, 0.0, qb), axis=-1)
+        off = ~missing & ~partial & ~infinite & (np.abs(norm - 1.0) > UNIT_TOLERANCE)
+        for bad, expected in ((partial, "4 numbers or no reading (all NaN)"),
+                              (infinite, "a finite quaternion"),
+                              (off, "a unit quaternion w x y z")):
+            if bad.any():
+                i = int(np.argmax(bad))
+                got = f"norm {norm[i]:.6g}" if expected.startswith("a unit") else _show(qb[i])
+                raise InputFileError(path, f"{where_of(b0 + i)}, {field}", expected, got)
+        qb[missing] = np.nan
+        ok = ~missing
+        qb[ok] /= norm[ok, None]
     return q
 
 

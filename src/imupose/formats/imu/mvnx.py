@@ -96,21 +96,27 @@ def refuse_dtd(path, head: bytes) -> None:
         i = end + close
 
 
-class _Grow:
-    """A ``(n, S, 4)`` float buffer that doubles: the samples of a stream of unknown length."""
+class _Chunks:
+    """``(n, S, 4)`` samples of a stream of unknown length, in fixed-size chunks: no
+    copying while reading, one concatenation at the end (peak: twice the output)."""
 
-    def __init__(self, width: int) -> None:
-        self.data = np.empty((1024, width, 4))
+    def __init__(self, width: int, size: int = 4096) -> None:
+        self.width, self.size = width, size
+        self.chunks: list[np.ndarray] = []
         self.n = 0
 
     def add(self, row: np.ndarray) -> None:
-        if self.n == len(self.data):
-            self.data = np.concatenate([self.data, np.empty_like(self.data)])
-        self.data[self.n] = row
+        k = self.n % self.size
+        if k == 0:
+            self.chunks.append(np.empty((self.size, self.width, 4)))
+        self.chunks[-1][k] = row
         self.n += 1
 
     def array(self) -> np.ndarray:
-        return self.data[:self.n]
+        out = np.concatenate(self.chunks)[:self.n] if len(self.chunks) > 1 else \
+            self.chunks[0][:self.n]
+        self.chunks = []
+        return out
 
 
 def read_mvnx(path: str | PathLike, source: str = "auto") -> ImuRecording:
@@ -149,9 +155,8 @@ def _parse(path, f, source: str) -> ImuRecording:
     counts: dict[str, int] = {}
     subject: dict[str, str] = {}
     chosen: str | None = None if source == "auto" else source
-    buf: _Grow | None = None
+    buf: _Chunks | None = None
     times: list[float] = []
-    indices: list[str] = []
     skipped: dict[str, int] = {}
     parents: list[ET.Element] = []
     root_seen = False
@@ -190,7 +195,8 @@ def _parse(path, f, source: str) -> ImuRecording:
                 chosen = "sensors" if "sensorOrientation" in texts else "segments"
             names = _names(labels, counts, chosen)
             if buf is None:
-                buf = _Grow(len(names))
+                _check_names(path, names, chosen)
+                buf = _Chunks(len(names))
             where = f"frame {k} (index {elem.get('index', '?')!s})"
             text = texts.get(ELEMENT[chosen])
             if text is None:
@@ -208,7 +214,6 @@ def _parse(path, f, source: str) -> ImuRecording:
                                      f"{len(names)} {chosen})", f"{vals.size} values")
             buf.add(vals.reshape(len(names), 4))
             times.append(_time_ms(path, where, elem, subject))
-            indices.append(where)
         elem.clear()
         if parents:
             parents[-1].remove(elem)  # keep memory flat: nothing holds the frame any more
@@ -219,12 +224,13 @@ def _parse(path, f, source: str) -> ImuRecording:
     bad = np.diff(t) <= 0
     if bad.any():
         i = int(np.argmax(bad)) + 1
-        raise InputFileError(path, f"{indices[i]}, attribute 'time'",
+        raise InputFileError(path, f"frame {i}, attribute 'time'",
                              "times (ms) that increase frame to frame",
                              f"{times[i - 1]!r} then {times[i]!r}")
     S = len(names)
+    # Normal frames are numbered from 0 in file order (MVN's own 'index' counts the same way).
     q = check_quats(path, f"<{ELEMENT[chosen]}>", buf.array().reshape(-1, 4),
-                    lambda i: f"{indices[i // S]}, {chosen[:-1]} {names[i % S]!r}")
+                    lambda i: f"frame {i // S}, {chosen[:-1]} {names[i % S]!r}", inplace=True)
     rate = _rate(path, subject, t)
     meta = {"element": ELEMENT[chosen], "frame": "MVN global: z up, x magnetic north unless "
             "the heading was reset"}
@@ -257,6 +263,16 @@ def _names(labels, counts, chosen: str) -> tuple[str, ...]:
     if chosen == "segments" and n == 23:
         return MVN_SEGMENTS_23
     return tuple(f"{chosen[:-1]}{i + 1}" for i in range(n))
+
+
+def _check_names(path, names: tuple[str, ...], chosen: str) -> None:
+    if not names:
+        raise InputFileError(path, f"<{chosen}>", f"a <{chosen}> label list or a "
+                             f"{chosen[:-1]}Count on <frames>", "neither")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputFileError(path, f"<{chosen}>", f"distinct {chosen[:-1]} labels",
+                             f"repeated {dup}")
 
 
 def _time_ms(path, where: str, elem, subject) -> float:
