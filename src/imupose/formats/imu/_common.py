@@ -28,7 +28,11 @@ def _show(values) -> str:
 
 
 def article(what: str) -> str:
-    return f"an {what}" if what[:1].lower() in "aeiou" else f"a {what}"
+    """``"a"``/``"an"`` + ``what`` by sound: "an MVNX file", "an Xsens export", "a Movella"."""
+    word = what.split(" ", 1)[0]
+    spelled = word.isupper() or word.startswith("X")  # initialisms and "ex-sens"
+    vowel_sound = word[:1].lower() in "aeiou" or (spelled and word[:1] in "FHLMNRSX")
+    return f"an {what}" if vowel_sound else f"a {what}"
 
 
 def check_regular_file(path: str | PathLike, what: str) -> Path:
