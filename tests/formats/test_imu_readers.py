@@ -196,3 +196,25 @@ def test_detect_refuses_an_unknown_file(tmp_path):
     p.write_text("hello\n")
     with pytest.raises(InputFileError, match=r"notes\.txt: format: expected an IMU recording"):
         detect_imu_format(p)
+
+
+@pytest.mark.parametrize("hint", [0, 3, 40, 41, 500])
+def test_mvnx_sample_buffer_any_capacity_hint(hint):
+    """The reader's buffer gives the same samples whether the frame count hint is exact,
+    short or long."""
+    from imupose.formats.imu.mvnx import _Chunks
+
+    rows = np.random.default_rng(0).normal(size=(40, 3, 4))
+    buf = _Chunks(3, hint, size=7)
+    for r in rows:
+        buf.add(r)
+    assert np.array_equal(buf.array(), rows)
+
+
+def test_mvnx_frame_count_across_read_blocks(tmp_path):
+    from imupose.formats.imu.mvnx import count_normal_frames
+
+    p = tmp_path / "x"
+    p.write_bytes(b'<frame type="normal">' * 100)
+    with open(p, "rb") as f:
+        assert count_normal_frames(f, chunk=5) == 100

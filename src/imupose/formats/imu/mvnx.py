@@ -96,25 +96,46 @@ def refuse_dtd(path, head: bytes) -> None:
         i = end + close
 
 
-class _Chunks:
-    """``(n, S, 4)`` samples of a stream of unknown length, in fixed-size chunks: no
-    copying while reading, one concatenation at the end (peak: twice the output)."""
+def count_normal_frames(f, chunk: int = 1 << 20) -> int:
+    """How many ``type="normal"`` strings the file holds: a capacity hint (exact for MVN's
+    exports), so that the samples go straight into one array of the final size."""
+    pattern = b'type="normal"'
+    count, tail = 0, b""
+    while True:
+        block = f.read(chunk)
+        if not block:
+            return count
+        data = tail + block
+        count += data.count(pattern)
+        # keep a partial match at the end for the next block, never a whole one twice
+        tail = data[-(len(pattern) - 1):]
 
-    def __init__(self, width: int, size: int = 4096) -> None:
+
+class _Chunks:
+    """``(n, S, 4)`` samples of a stream: a first chunk of the hinted size, further chunks
+    of ``size`` if the hint was short. With an exact hint nothing is ever copied (peak: the
+    output); otherwise one concatenation at the end (peak: twice the output)."""
+
+    def __init__(self, width: int, hint: int = 0, size: int = 4096) -> None:
         self.width, self.size = width, size
         self.chunks: list[np.ndarray] = []
         self.n = 0
+        self.next_size = max(int(hint), 1)
+        self.free = 0
 
     def add(self, row: np.ndarray) -> None:
-        k = self.n % self.size
-        if k == 0:
-            self.chunks.append(np.empty((self.size, self.width, 4)))
-        self.chunks[-1][k] = row
+        if self.free == 0:
+            self.chunks.append(np.empty((self.next_size, self.width, 4)))
+            self.free, self.next_size = self.next_size, self.size
+        self.chunks[-1][len(self.chunks[-1]) - self.free] = row
+        self.free -= 1
         self.n += 1
 
     def array(self) -> np.ndarray:
-        out = np.concatenate(self.chunks)[:self.n] if len(self.chunks) > 1 else \
-            self.chunks[0][:self.n]
+        if len(self.chunks) == 1 and self.free <= max(16, self.n // 10):
+            out = self.chunks[0][:self.n]
+        else:
+            out = np.concatenate(self.chunks)[:self.n]
         self.chunks = []
         return out
 
@@ -142,15 +163,17 @@ def read_mvnx(path: str | PathLike, source: str = "auto") -> ImuRecording:
     with f:
         refuse_dtd(path, f.read(_PROLOG_BYTES))
         f.seek(0)
+        hint = count_normal_frames(f)
+        f.seek(0)
         try:
-            return _parse(path, f, source)
+            return _parse(path, f, source, hint)
         except ET.ParseError as e:
             line, col = e.position
             raise InputFileError(path, f"line {line}, column {col + 1}",
                                  "well-formed MVNX XML", str(e).split(":")[0]) from None
 
 
-def _parse(path, f, source: str) -> ImuRecording:
+def _parse(path, f, source: str, hint: int = 0) -> ImuRecording:
     labels: dict[str, list[str]] = {"segments": [], "sensors": []}
     counts: dict[str, int] = {}
     subject: dict[str, str] = {}
@@ -196,7 +219,7 @@ def _parse(path, f, source: str) -> ImuRecording:
             names = _names(labels, counts, chosen)
             if buf is None:
                 _check_names(path, names, chosen)
-                buf = _Chunks(len(names))
+                buf = _Chunks(len(names), hint)
             where = f"frame {k} (index {elem.get('index', '?')!s})"
             text = texts.get(ELEMENT[chosen])
             if text is None:
