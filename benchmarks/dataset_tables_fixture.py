@@ -38,8 +38,8 @@ from imupose.datasets.protocols import (  # noqa: E402
     totalcapture_table3,
 )
 from imupose.formats.bundle import load_bundle  # noqa: E402
+from imupose.formats.estimate_file import load_estimate  # noqa: E402
 from imupose.metrics import joint_errors, pa_joint_errors  # noqa: E402
-from imupose.pipelines.evaluate import read_estimate  # noqa: E402
 from imupose.pipelines.methods import FUSERS  # noqa: E402
 from imupose.skeleton import H36M17  # noqa: E402
 
@@ -81,9 +81,9 @@ def run_bundles(bundle_dir: Path, est_dir: Path) -> dict:
             t0 = time.perf_counter()
             call("estimate", str(path), *opts, "-o", str(out), "--no-progress")
             timing[name] = timing.get(name, 0.0) + time.perf_counter() - t0
-            est = read_estimate(out)
-            e = joint_errors(est["poses_3d"], gt.joints_3d)  # (N, J)
-            pa = pa_joint_errors(est["poses_3d"], gt.joints_3d)
+            est = load_estimate(out)
+            e = joint_errors(est.poses_3d, gt.joints_3d)  # (N, J)
+            pa = pa_joint_errors(est.poses_3d, gt.joints_3d)
             per["joint"].setdefault(name, []).append(e)
             per["mpjpe"].setdefault(name, []).append(np.nanmean(e, axis=1))
             per["pa"].setdefault(name, []).append(np.nanmean(pa, axis=1))

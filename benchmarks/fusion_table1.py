@@ -19,8 +19,8 @@ from dataclasses import replace
 
 import torch
 
+from imupose.evaluation import MaskPolicy, evaluate
 from imupose.pipelines.estimate import estimate
-from imupose.pipelines.evaluate import evaluate
 from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
 from imupose.synthetic.splits import TEST_CLIPS
 
@@ -58,11 +58,9 @@ def main() -> None:
                           fuse_options={"mode": fuse_mode} if fuse_mode else None,
                           progress=True)
         timing[label] = time.perf_counter() - t0
-        rows.append({"skeleton": bundle.skeleton, "method": label,
-                     "poses_3d": result["poses_3d"], "joints_2d": result["joints_2d"],
-                     "frame_ids": bundle.frame_ids})
-    tables = evaluate(rows, bundle)
-    all_joints = evaluate(rows, replace(bundle, visibility=None))[-1]
+        rows.append(replace(result, method=label, fused_heatmaps=None))
+    tables = evaluate(rows, bundle, policy=MaskPolicy("visible"))
+    all_joints = evaluate(rows, bundle, policy=MaskPolicy("known"))[-1]
     all_joints.title = "PCKh (%) of the 2D detections, all joints (as the paper's Table 1)"
     tables[-1].title = "PCKh (%) of the 2D detections, visible joints only"
     dropped = float((~(bundle.limb_dirs == bundle.limb_dirs).all(-1)).mean())

@@ -87,15 +87,15 @@ KILLED_EXPORT = """
 import os, pathlib, signal, sys
 import numpy as np
 import imupose.formats.poses as ex
-from imupose.pipelines.evaluate import read_estimate
+from imupose.formats.estimate_file import load_estimate
 def die(*a, **k):
     os.kill(os.getpid(), signal.SIGTERM)
 real_write_text, real_savez = pathlib.Path.write_text, np.savez
 pathlib.Path.write_text = lambda self, *a, **k: (real_write_text(self, *a, **k), die())[0]
 np.savez = lambda *a, **k: (real_savez(*a, **k), die())[0]
 os.fsync = die
-est = read_estimate("est.npz")
-ex.export_poses(sys.argv[1], est["poses_3d"], est["skeleton"], sys.argv[2])
+est = load_estimate("est.npz")
+ex.export_poses(sys.argv[1], est.poses_3d, est.skeleton, sys.argv[2])
 """
 
 

@@ -15,8 +15,8 @@ import argparse
 import time
 from dataclasses import replace
 
+from imupose.evaluation import MaskPolicy, evaluate
 from imupose.pipelines.estimate import estimate
-from imupose.pipelines.evaluate import evaluate
 from imupose.synthetic.heatmap_sim import SN_PCKH_HALF, SN_PCKH_SIXTH
 from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
 from imupose.synthetic.splits import TEST_CLIPS
@@ -44,13 +44,11 @@ def main() -> None:
     bundle = data.bundle
     built = time.perf_counter() - start
     result = estimate(bundle, "triangulate")
-    est = {"skeleton": bundle.skeleton, "method": "triangulate (simulated SimpleBaseline)",
-           **{k: result[k] for k in ("poses_3d", "joints_2d") if k in result},
-           "frame_ids": bundle.frame_ids}
-    tables = evaluate([est], bundle)
+    est = replace(result, method="triangulate (simulated SimpleBaseline)")
+    tables = evaluate([est], bundle, policy=MaskPolicy("visible"))
     # The paper's Total Capture PCKh counts every joint (no visibility labels there): the
-    # same table without the bundle's visibility mask.
-    all_joints = evaluate([est], replace(bundle, visibility=None))[-1]
+    # same table with every joint of known ground truth.
+    all_joints = evaluate([est], bundle, policy=MaskPolicy("known"))[-1]
     all_joints.title = "PCKh of the 2D detections, all joints (as the paper's Table 1)"
     tables[-1].title = "PCKh of the 2D detections, visible joints only"
     print(f"synthetic test bundle: clips {', '.join(data.clips)}; rig {args.rig}; "

@@ -130,3 +130,67 @@ def test_missing_model_is_a_clear_error(tmp_path):
 def test_demo_config_rejects_zero_frames():
     with pytest.raises(ImuposeError, match="frames"):
         DemoConfig(frames=0)
+
+
+def test_imupose_evaluate_on_the_demo_outputs_reproduces_its_tables(demo_run, capsys):
+    """`imupose evaluate` on estimates/*.npz + bundle.npz prints the demo's numbers: the
+    same rows of Table 1 (per heatmap set), Table 2, triangulation and PA-MPJPE, to the
+    last bit (both score with imupose.evaluation under the same mask policy)."""
+    result, out, _ = demo_run
+    files = sorted((out / "estimates").glob("*.npz"))
+    assert len(files) == 6
+    capsys.readouterr()
+    assert main(["evaluate", *map(str, files), "--gt", str(out / "bundle.npz"), "--json"]) == 0
+    evaluated = {t["title"]: t for t in json.loads(capsys.readouterr().out)["tables"]}
+    assert set(evaluated) == {"MPJPE", "PA-MPJPE", "PCKh of the 2D detections"}
+
+    def rows(table):
+        return {r["method"]: r["values"] for r in table["rows"]}
+
+    demo = {t.title: t.to_dict() for t in result.tables}
+    mpjpe, pa = rows(evaluated["MPJPE"]), rows(evaluated["PA-MPJPE"])
+    for title in ("Table 2: 3D MPJPE", "3D MPJPE of triangulation"):
+        for label, values in rows(demo[title]).items():
+            assert mpjpe[label] == values, (title, label)
+        # The notes of missing predictions are the same lines.
+        assert set(demo[title]["notes"]) <= set(evaluated["MPJPE"]["notes"])
+    assert rows(demo["PA-MPJPE (after similarity Procrustes)"]) == pa
+    # Table 1: each estimate carries the 2D detections of its heatmaps (SN or ORN).
+    pck = rows(evaluated["PCKh of the 2D detections"])
+    checked = 0
+    for label, values in rows(demo["Table 1: PCKh of the 2D joints"]).items():
+        heatmaps, threshold = label.rsplit(" @", 1)
+        if heatmaps == "ORN same-view":  # 2D only (Table 1), no 3D estimate file
+            continue
+        for method in ("triangulation", "PSM", "ORPSM"):
+            assert pck[f"{heatmaps} + {method} @{threshold}"] == values, label
+            checked += 1
+    assert checked == 2 * 3 * 3
+    assert demo["Table 1: PCKh of the 2D joints"]["notes"] == \
+        evaluated["PCKh of the 2D detections"]["notes"]
+    # ... and the printed digits.
+    capsys.readouterr()
+    assert main(["evaluate", str(out / "estimates/orn_orpsm.npz"),
+                 "--gt", str(out / "bundle.npz")]) == 0
+    text = capsys.readouterr().out
+    t2 = next(t for t in result.tables if t.title.startswith("Table 2")).render()
+    line = next(ln for ln in t2.splitlines() if ln.startswith("ORN + ORPSM"))
+    assert line.split()[3:] == next(ln for ln in text.splitlines()
+                                    if ln.startswith("ORN + ORPSM")).split()[3:]
+
+
+def test_demo_estimates_are_what_estimate_returns(demo_run):
+    result, out, _ = demo_run
+    from imupose.formats.estimate_file import load_estimate
+
+    assert list(result.estimates) == list(result.poses)
+    for label, est in result.estimates.items():
+        assert est.method == label and est.poses_3d is result.poses[label]
+        back = load_estimate(out / "estimates" / f"{label.lower().replace(' + ', '_')}.npz")
+        assert back.method == label and back.fps is not None
+        np.testing.assert_array_equal(back.poses_3d, est.poses_3d)
+        np.testing.assert_array_equal(back.joints_2d, est.joints_2d)
+        np.testing.assert_array_equal(back.drop_reason, est.drop_reason)
+        assert back.fused_heatmaps is None  # not written (size)
+    np.testing.assert_array_equal(result.estimates["ORN + triangulation"].fused_heatmaps,
+                                  result.heatmaps["ORN"])

@@ -27,7 +27,7 @@ def test_clean_heatmaps_triangulate_to_ground_truth(scene):
     assert err < 0.05
     assert out["joints_2d"].shape == (12, 4, 16, 2)
     np.testing.assert_allclose(out["joints_2d"], bundle.joints_2d, atol=1e-2)
-    assert str(out["method"]) == "triangulate" and str(out["skeleton"]) == "totalcapture16"
+    assert out.method == "triangulate" and out.skeleton.name == "totalcapture16"
     # Integer argmax is ~ a heatmap pixel (31 mm) off per view: the refinement matters.
     coarse = mpjpe(est.estimate(bundle, "triangulate", refine="none")["poses_3d"], poses)
     assert coarse > 20 * err

@@ -8,18 +8,17 @@ from scipy.spatial.transform import Rotation
 
 from imupose.cli import main
 from imupose.errors import ImuposeError, InputFileError, ShapeError
+from imupose.formats.estimate_file import Estimate, load_estimate, save_estimate
 from imupose.formats.poses import (
     Y_UP_FROM_Z_UP,
     bvh_motion,
     export_poses,
     read_bvh_poses,
     read_trc,
-    save_estimate,
     to_output_frame,
     write_bvh,
     write_trc,
 )
-from imupose.pipelines.evaluate import read_estimate
 from imupose.skeleton import H36M17, TOTALCAPTURE16
 
 
@@ -138,9 +137,9 @@ def test_json_npz_and_cli(tmp_path):
     poses = rigid_poses(sk, n=4)
     poses[0, 0] = np.nan
     est = tmp_path / "est.npz"
-    save_estimate(est, poses, sk, method="orpsm", frame_ids=np.arange(4) + 10, fps=25.0)
-    back = read_estimate(est)
-    np.testing.assert_array_equal(back["frame_ids"], np.arange(4) + 10)
+    save_estimate(est, Estimate(poses, sk, "orpsm", frame_ids=np.arange(4) + 10, fps=25.0))
+    back = load_estimate(est)
+    np.testing.assert_array_equal(back.frame_ids, np.arange(4) + 10)
     assert main([ "export", str(est), "--format", "json", "-o", str(tmp_path / "p.json")]) == 0
     data = json.loads((tmp_path / "p.json").read_text())
     assert data["skeleton"]["joint_names"] == list(sk.joint_names)

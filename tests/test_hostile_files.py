@@ -359,17 +359,17 @@ def test_unwritable_outputs_are_one_clear_error(bundle_path, tmp_path, capsys, m
 def _writers(tmp_path: Path, estimate_path: Path):
     """Every writer imupose has, as (name, callable(path))."""
     from imupose.formats.calibration.totalcapture import write_totalcapture_cal
-    from imupose.formats.poses import export_poses, save_estimate
+    from imupose.formats.estimate_file import load_estimate, save_estimate
+    from imupose.formats.poses import export_poses
     from imupose.models.checkpoint import save_checkpoint
     from imupose.models.orn import SN
-    from imupose.pipelines.evaluate import read_estimate
     from imupose.psm.api import save_limb_lengths
     from imupose.report import write_tables
     from imupose.tables import Table
     from imupose.training.config import TrainConfig
 
-    est = read_estimate(estimate_path)
-    poses, sk = est["poses_3d"], est["skeleton"]
+    est = load_estimate(estimate_path)
+    poses, sk = est.poses_3d, est.skeleton
     cams = h36m_cameras("S9")
     net = SN(sk, "resnet18", 8, (8, 8, 8))
 
@@ -377,7 +377,7 @@ def _writers(tmp_path: Path, estimate_path: Path):
         write_tables(p.parent, [Table("t", ("a",))])  # tables.json (then tables.csv)
 
     out = [("write_npz", lambda p: write_npz(p, {"a": np.zeros(2)})),
-           ("save_estimate", lambda p: save_estimate(p, poses, sk)),
+           ("save_estimate", lambda p: save_estimate(p, est)),
            ("save_rig", lambda p: save_rig(p, cams)),
            ("write_totalcapture_cal", lambda p: write_totalcapture_cal(p, cams)),
            ("save_limb_lengths", lambda p: save_limb_lengths(p, sk, np.full(sk.num_joints - 1,
@@ -496,12 +496,13 @@ def test_evaluate_refuses_repeated_frame_ids(bundle_path, estimate_path, tmp_pat
 
 
 def test_evaluate_refuses_repeated_ground_truth_frame_ids(estimate_path, bundle_path):
-    from imupose.pipelines.evaluate import evaluate, read_estimate
+    from imupose.evaluation import evaluate
+    from imupose.formats.estimate_file import load_estimate
 
     gt = load_bundle(bundle_path)
     gt.frame_ids = np.array([0, 1, 2, 2, 4, 5])
-    est = read_estimate(estimate_path)
-    est["frame_ids"] = np.arange(6)
+    est = load_estimate(estimate_path)
+    est.frame_ids = np.arange(6)
     with pytest.raises(InputFileError, match="gt.npz.*frame_ids.*unique"):
         evaluate([est], gt, gt_path="gt.npz")
 

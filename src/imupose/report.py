@@ -37,6 +37,7 @@ import numpy as np
 
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
+from imupose.formats.estimate_file import Estimate
 from imupose.io_safety import check_output, ensure_output_dir, write_bytes, write_text
 from imupose.metrics import joint_errors
 from imupose.tables import Table
@@ -105,9 +106,9 @@ def _fusion_figure(data: ReportData) -> Figure | None:
         return None
     import torch
 
+    from imupose.evaluation import gt_joints_2d
     from imupose.fusion import FusionConfig, OrientationFusion, imu_limb_lengths
     from imupose.geometry.camera import apply_affine
-    from imupose.pipelines.evaluate import gt_joints_2d
     from imupose.viz.common import figure_png
     from imupose.viz.fusion_figure import per_view_responses, plot_fusion_example
 
@@ -291,50 +292,46 @@ def write_report(out_dir: str | os.PathLike, data: ReportData) -> Path:
     return page
 
 
-def evaluation_report(out_dir: str | os.PathLike, estimates: list[dict], gt: Bundle,
+def evaluation_report(out_dir: str | os.PathLike, estimates: list[Estimate], gt: Bundle,
                       tables: list[Table], gt_path: str | None = None) -> Path:
     """The report of ``imupose evaluate --report DIR`` for any estimate/bundle pair.
 
-    ``estimates`` as :func:`imupose.pipelines.evaluate.read_estimate` returns them; frames are those
-    of the first estimate (matched to ``gt`` by ``frame_ids``, else by position). Figs. 5
-    and 6 compare the first estimate (baseline) with the last; Fig. 4 appears when the
-    last estimate file carries ``fused_heatmaps`` and the bundle IMU directions.
+    ``estimates`` as :func:`imupose.formats.estimate_file.load_estimate` returns them;
+    frames are those of the first estimate (matched to ``gt`` by ``frame_ids``, else by
+    position, :func:`imupose.evaluation.match_frames`). Figs. 5 and 6 compare the first
+    estimate (baseline) with the last; Fig. 4 appears when the last estimate carries
+    ``fused_heatmaps`` (in memory, or in its file) and the bundle IMU directions.
     """
-    from imupose.pipelines.evaluate import _match_frames
+    from imupose.evaluation import match_frames, unique_label
+    from imupose.formats.estimate_file import load_estimate
 
     if not estimates:
         raise ImuposeError("report: no estimates")
-    frames = _match_frames(estimates[0], gt, gt_path)
+    frames = match_frames(estimates[0], gt, gt_path)
     sub = gt.subset(frames)
     poses: dict[str, np.ndarray] = {}
     for est in estimates:
-        idx = _match_frames(est, gt, gt_path)
+        idx = match_frames(est, gt, gt_path)
         lookup = {int(f): i for i, f in enumerate(idx)}
         if not set(frames.tolist()) <= set(lookup):
-            raise ImuposeError(f"report: {est['method']} does not cover the frames of "
-                               f"{estimates[0]['method']}")
-        label, k = est["method"], 2
-        while label in poses:
-            label, k = f"{est['method']} ({k})", k + 1
-        poses[label] = est["poses_3d"][[lookup[int(f)] for f in frames]]
+            raise ImuposeError(f"report: {est.method} does not cover the frames of "
+                               f"{estimates[0].method}")
+        poses[unique_label(est.method, poses)] = est.poses_3d[[lookup[int(f)] for f in frames]]
     labels = list(poses)
+    last = estimates[-1]
+    fh = last.fused_heatmaps
+    if fh is None and last.path is not None:
+        fh = load_estimate(last.path, fused_heatmaps=True).fused_heatmaps
     fused = None
-    last = estimates[-1].get("path")
-    if last is not None:
-        with np.load(last, allow_pickle=False) as archive:
-            if "fused_heatmaps" in archive.files:
-                fh = archive["fused_heatmaps"]
-                if fh.shape[1:] == gt.heatmaps.shape[1:] and len(fh) == len(
-                        estimates[-1]["poses_3d"]):
-                    order = _match_frames(estimates[-1], gt)
-                    pos = {int(f): i for i, f in enumerate(order)}
-                    fused = fh[[pos[int(f)] for f in frames]].astype(np.float32)
+    if fh is not None and fh.shape[1:] == gt.heatmaps.shape[1:]:
+        pos = {int(f): i for i, f in enumerate(match_frames(last, gt))}
+        fused = fh[[pos[int(f)] for f in frames]].astype(np.float32)
     intro = [f"Ground truth: {gt_path or 'bundle'} ({sub.num_frames} frames, "
              f"{sub.num_views} views, skeleton {sub.skeleton.name}).",
-             "Estimates: " + ", ".join(f"{e['method']} ({e.get('path', '-')})"
+             "Estimates: " + ", ".join(f"{e.method} ({e.path or '-'})"
                                        for e in estimates) + "."]
     data = ReportData(title="imupose evaluation report", gt=sub, poses=poses, tables=tables,
                       baseline=labels[0], compared=labels[-1], intro=intro,
                       heatmaps_after=fused, facts={"gt": gt_path, "estimates": [
-                          e.get("path") for e in estimates]})
+                          e.path for e in estimates]})
     return write_report(out_dir, data)

@@ -451,9 +451,9 @@ def test_export_bundle_raw_end_to_end(tmp_path):
     import json
 
     from imupose.formats.bundle import load_bundle
+    from imupose.formats.estimate_file import load_estimate
     from imupose.heatmaps import decode_heatmaps, heatmap_to_image
     from imupose.metrics import joint_errors
-    from imupose.pipelines.evaluate import read_estimate
 
     seqs = [s for s in TOTALCAPTURE.sequences("test") if s[0] in (1, 4)]
     _, truths = write_release(tmp_path / "tc", seqs, num_frames=2)
@@ -486,7 +486,7 @@ def test_export_bundle_raw_end_to_end(tmp_path):
         out = tmp_path / f"{e['file']}.est.npz"
         _cli("estimate", str(tmp_path / "b" / e["file"]), "--method", "triangulate",
              "-o", str(out), "--no-progress")
-        err = joint_errors(read_estimate(out)["poses_3d"], b.joints_3d).mean(1)
+        err = joint_errors(load_estimate(out).poses_3d, b.joints_3d).mean(1)
         subjects += [e["subject"]] * 2
         actions += [e["action"]] * 2
         subactions += [e["subaction"]] * 2

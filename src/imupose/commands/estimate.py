@@ -1,8 +1,9 @@
 """``imupose estimate BUNDLE --method M [--fuse] -o OUT.npz``: 3D poses from a bundle.
 
-Writes ``poses_3d`` ``(N, J, 3)`` mm, ``skeleton``, ``method``, the decoded 2D detections
-``joints_2d`` ``(N, V, J, 2)`` / ``confidence_2d`` ``(N, V, J)``, ``frame_ids`` and, with
-``--fuse``, ``fused_heatmaps`` ``(N, V, J, H, W)``. Method options go as ``-O KEY=VALUE``
+Writes the estimate file (:mod:`imupose.formats.estimate_file`): ``poses_3d`` ``(N, J, 3)``
+mm, ``skeleton``, ``method``, the decoded 2D detections ``joints_2d`` ``(N, V, J, 2)`` /
+``confidence_2d`` ``(N, V, J)``, ``drop_reason``, ``frame_ids`` and, with ``--fuse``,
+``fused_heatmaps`` ``(N, V, J, H, W)``. Method options go as ``-O KEY=VALUE``
 (e.g. ``-O ransac=true -O threshold_px=15``), fusion options as ``--fuse-option``; both
 are typed against the method's / fuser's parameters (:mod:`imupose.options`), so
 ``-O num_bins=2.5`` or an unknown key is one clear error before any work starts.
@@ -44,23 +45,23 @@ def fuser_options(items: list[str], flag: str = "--fuse-option") -> dict:
                          f"fuser {name!r}")
 
 
-def summary_suffix(result: dict, bundle) -> str:
+def summary_suffix(result, bundle) -> str:
     """``"; IMU reliability ...; 16 joints NaN (no signal 16; 1 whole frames)"`` or ""."""
     from imupose.dropped import describe_drops
 
     parts = []
-    weights = result.get("limb_weights")
+    weights = result.limb_weights
     if weights is not None and weights.size:
         low = weights < 0.5
         parts.append(f"IMU reliability weighting on ({int(low.sum())} of {weights.size} "
                      "sensor readings down-weighted below 0.5)")
-    method = str(result.get("method", ""))
+    method = result.method
     if bundle.limb_dirs is not None and ("+fuse" in method or method.startswith("orpsm")):
         missing = np.isnan(bundle.limb_dirs).any(-1)
         if missing.any():
             parts.append(f"{int(missing.sum())} IMU readings missing (their terms dropped)")
-    behind = result.get("views_behind")
-    drops = describe_drops(result["drop_reason"], int(behind.sum()) if behind is not None
+    behind = result.views_behind
+    drops = describe_drops(result.drop_reason, int(behind.sum()) if behind is not None
                            else 0)
     if drops:
         parts.append(drops)
@@ -87,7 +88,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.formats.bundle import load_bundle, write_npz
+    from imupose.formats.bundle import load_bundle
+    from imupose.formats.estimate_file import save_estimate
     from imupose.io_safety import check_output, command_inputs
     from imupose.metrics import mpjpe
     from imupose.pipelines.estimate import estimate
@@ -103,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
                       progress=not args.no_progress,
                       reliability=not getattr(args, "no_reliability", False), **options)
     with command_inputs(args.bundle):
-        write_npz(args.output, result)
-    poses = result["poses_3d"]
-    line = f"wrote {args.output}: poses_3d {poses.shape} mm by {result['method']}"
+        save_estimate(args.output, result)
+    poses = result.poses_3d
+    line = f"wrote {args.output}: poses_3d {poses.shape} mm by {result.method}"
     if bundle.joints_3d is not None:
         err = mpjpe(poses, bundle.joints_3d)
         line += (f"; MPJPE against the bundle's joints_3d {err:.2f} mm" if np.isfinite(err)

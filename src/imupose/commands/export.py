@@ -23,17 +23,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from imupose.formats.estimate_file import load_estimate
     from imupose.formats.poses import check_fps, export_poses
     from imupose.io_safety import check_output, command_inputs
-    from imupose.pipelines.evaluate import read_estimate
 
     with command_inputs(args.estimate):
         check_output(args.output)  # before reading: `-o` may not be the estimate itself
-        est = read_estimate(args.estimate)
+        est = load_estimate(args.estimate)
         fps = (check_fps(args.fps, "--fps") if args.fps is not None
-               else est.get("fps", 60.0))  # read_estimate checked the file's 'fps'
-        path = export_poses(args.output, est["poses_3d"], est["skeleton"], args.format,
-                            fps=fps, frame_ids=est.get("frame_ids"), method=est["method"],
-                            up=args.up)
-    print(f"wrote {path} ({len(est['poses_3d'])} frames, {est['skeleton'].name}, {fps:g} fps)")
+               else est.fps or 60.0)  # load_estimate checked the file's 'fps'
+        path = export_poses(args.output, est.poses_3d, est.skeleton, args.format,
+                            fps=fps, frame_ids=est.frame_ids, method=est.method, up=args.up)
+    print(f"wrote {path} ({est.num_frames} frames, {est.skeleton.name}, {fps:g} fps)")
     return 0

@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from imupose import io_safety
 from imupose.errors import ImuposeError, InputFileError, ShapeError
-from imupose.io_safety import atomic_output
+from imupose.formats.estimate_file import Estimate, save_estimate
 from imupose.skeleton import Skeleton
 
 FORMATS = ("npz", "json", "bvh", "trc")
@@ -100,24 +100,6 @@ def from_output_frame(points: np.ndarray, up: str = "z") -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- NPZ / JSON
-
-
-def save_estimate(path, poses, skeleton: Skeleton, method: str = "estimate", joints_2d=None,
-                  frame_ids=None, fps: float | None = None) -> None:
-    """An ``imupose estimate`` style ``.npz`` (readable by ``imupose evaluate``/``export``)
-    plus the skeleton's ``joint_names``/``parents`` and ``fps``."""
-    poses = _check_poses(poses, skeleton)
-    arrays = {"poses_3d": poses, "skeleton": np.array(skeleton.name),
-              "method": np.array(method), "joint_names": np.array(skeleton.joint_names),
-              "parents": np.array(skeleton.parents, dtype=np.int64)}
-    if joints_2d is not None:
-        arrays["joints_2d"] = np.asarray(joints_2d, dtype=np.float64)
-    if frame_ids is not None:
-        arrays["frame_ids"] = np.asarray(frame_ids, dtype=np.int64)
-    if fps is not None:
-        arrays["fps"] = np.array(check_fps(fps))
-    with atomic_output(path, "wb") as f:
-        np.savez(f, **arrays)
 
 
 def poses_json(poses, skeleton: Skeleton, fps: float | None = None, frame_ids=None,
@@ -419,6 +401,7 @@ def export_poses(path, poses, skeleton: Skeleton, fmt: str | None = None, fps: f
     elif fmt == "json":
         io_safety.write_text(path, json.dumps(poses_json(poses, skeleton, fps, frame_ids,
                                                          method)))
-    else:
-        save_estimate(path, poses, skeleton, method or "estimate", frame_ids=frame_ids, fps=fps)
+    else:  # the estimate file (imupose.formats.estimate_file), as imupose estimate writes it
+        save_estimate(path, Estimate(_check_poses(poses, skeleton), skeleton,
+                                     method or "estimate", frame_ids=frame_ids, fps=fps))
     return path

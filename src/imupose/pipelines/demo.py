@@ -10,12 +10,19 @@ Data (everything ships inside the package, nothing is downloaded or read from ou
   size (:func:`imupose.synthetic.render.render_views`);
 - 2D: the shipped trained network ``imupose/assets/models/orn_small.pt``.
 
-Pipeline::
+Pipeline (a scene, then what ``imupose estimate`` and ``imupose evaluate`` do)::
 
-    crops --network--> H_SN                         (SN: per-view heatmaps)
-    H_SN --ORN fusion, Eq. 2 (same view)--> H_same  (Table 1 only)
-    H_SN --ORN fusion, Eq. 3 (cross view)--> H_ORN
-    {H_SN, H_ORN} x {triangulation, PSM, ORPSM} -> 3D poses (root triangulated by PSM)
+    scene --network--> bundle with H_SN               (SN: per-view heatmaps)
+    estimate(bundle, m)                    m in {triangulate, psm, orpsm}   -> SN rows
+    estimate(bundle, triangulate, fuse)    ORN fusion, Eq. 3 (cross view)   -> H_ORN
+    estimate(bundle, triangulate, fuse, mode=same)  Eq. 2 (same view)       (Table 1 only)
+    estimate(bundle with H_ORN, m)         m in {psm, orpsm}                -> ORN rows
+    imupose.evaluation: Table 1 (PCKh), Table 2 (MPJPE), triangulation, PA-MPJPE
+    imupose.report: the HTML report; estimates/*.npz, bundle.npz for imupose evaluate
+
+The ORN rows with PSM / ORPSM reuse the fused heatmaps of the ORN triangulation instead of
+fusing again (``estimate(bundle, m, fuse=True)`` gives the same poses, fusion is the
+demo's slowest stage).
 
 SN here is the shipped network's output *before* its fusion layer (one network, as the
 fusion layer has no parameters). Limb lengths for fusion and (OR)PSM are the training-set
@@ -36,22 +43,19 @@ import torch
 from tqdm.auto import tqdm
 
 from imupose.errors import ImuposeError
+from imupose.evaluation import DEFAULT_POLICY, MaskPolicy, mpjpe_table, pa_mpjpe_table
+from imupose.evaluation import in_image as joints_in_image
+from imupose.evaluation import pckh_table as evaluation_pckh_table
 from imupose.formats.bundle import Bundle
-from imupose.heatmaps import decode_to_image
-from imupose.metrics import (
-    PCKH_THRESHOLDS,
-    joint_errors,
-    pa_joint_errors,
-    pckh_correct,
-    pckh_threshold_px,
-)
+from imupose.formats.estimate_file import Estimate
+from imupose.metrics import joint_errors
 from imupose.pipelines.estimate import estimate
 from imupose.psm.api import PSMConfig, load_limb_lengths
 from imupose.report import ReportData
 from imupose.synthetic.mocap import package_demo_dir
 from imupose.synthetic.scene import SceneConfig, SyntheticDataset, build_synthetic_dataset
 from imupose.synthetic.splits import SHIPPED_CLIPS
-from imupose.tables import Table, joint_group_table
+from imupose.tables import Table
 
 MODEL_FILE = "orn_small.pt"
 LIMB_LENGTHS_FILE = "limb_lengths_train.json"
@@ -139,6 +143,8 @@ class DemoResult:
         tables: Table 1, Table 2, triangulation, PA-MPJPE.
         seconds: wall time per stage; model_path: the checkpoint used.
         fusion_options: the ORN fuser's options (as the model was trained).
+        estimates: the keys of ``poses`` -> what ``estimate()`` returned (labelled so;
+            ``estimates/*.npz`` are these).
     """
 
     dataset: SyntheticDataset
@@ -150,6 +156,7 @@ class DemoResult:
     model_path: Path
     config: DemoConfig
     fusion_options: dict
+    estimates: dict[str, Estimate] = field(default_factory=dict)
 
     @property
     def bundle(self) -> Bundle:
@@ -221,50 +228,38 @@ def fusion_options(model, cfg: DemoConfig) -> dict:
 
 def in_image(bundle: Bundle) -> np.ndarray:
     """``(N, V, J)`` bool: the true 2D joint lies inside the view's image."""
-    size = bundle.image_size[None, :, None, :]  # (1, V, 1, 2)
-    j2 = bundle.joints_2d
-    return np.isfinite(j2).all(-1) & np.all((j2 >= -0.5) & (j2 <= size - 0.5), axis=-1)
+    return joints_in_image(bundle.joints_2d, bundle.image_size)
 
 
-def pckh_table(title: str, joints_2d: dict[str, np.ndarray], bundle: Bundle) -> Table:
-    """Table 1 layout: rows ``"<heatmaps> @1/2"`` etc., all joints inside the image."""
-    root = bundle.joints_3d[:, bundle.skeleton.root]
-    mask = in_image(bundle)
-    rows = {}
-    for label, det in joints_2d.items():
-        for name, frac in PCKH_THRESHOLDS.items():
-            radius = pckh_threshold_px(root, bundle.K, bundle.R, bundle.t, frac)  # (N, V)
-            rows[f"{label} @{name}"] = pckh_correct(det, bundle.joints_2d, radius[..., None],
-                                                    mask)
-    table = joint_group_table(title, rows, bundle.skeleton, unit="%", scale=100.0)
-    table.notes.append("2D detections in original-image pixels; threshold t x 300 mm at the "
-                       "root's depth; every joint inside the image, occluded or not.")
-    return table
+def pckh_table(title: str, joints_2d: dict[str, np.ndarray], bundle: Bundle,
+               policy: MaskPolicy = DEFAULT_POLICY) -> Table:
+    """Table 1 layout: rows ``"<heatmaps> @1/2"`` etc. (:func:`imupose.evaluation.
+    pckh_table`; by default every joint inside the image)."""
+    return evaluation_pckh_table(title, joints_2d, bundle, policy)
 
 
 def demo_tables(poses: dict[str, np.ndarray], joints_2d: dict[str, np.ndarray],
                 bundle: Bundle) -> list[Table]:
-    """Table 1 (PCKh), Table 2 (MPJPE of (OR)PSM), triangulation MPJPE, PA-MPJPE."""
+    """Table 1 (PCKh), Table 2 (MPJPE of (OR)PSM), triangulation MPJPE, PA-MPJPE, all
+    scored by :mod:`imupose.evaluation` (as ``imupose evaluate`` scores the estimates)."""
     gt, sk = bundle.joints_3d, bundle.skeleton
-    err = {k: joint_errors(p, gt) for k, p in poses.items()}
-    t1 = pckh_table("Table 1: PCKh of the 2D joints", joints_2d, bundle)
-    t2 = joint_group_table("Table 2: 3D MPJPE", {k: err[k] for k in
-                           ("SN + PSM", "SN + ORPSM", "ORN + PSM", "ORN + ORPSM")}, sk)
-    tri = joint_group_table("3D MPJPE of triangulation", {k: err[k] for k in
-                            ("SN + triangulation", "ORN + triangulation")}, sk)
-    pa = joint_group_table("PA-MPJPE (after similarity Procrustes)",
-                           {k: pa_joint_errors(p, gt) for k, p in poses.items()}, sk)
-    for t in (t2, tri):
-        missing = {k: int(np.isnan(err[k]).sum()) for k in err}
-        t.notes.extend(f"{k}: {m} joint predictions missing (NaN), left out"
-                       for k, m in missing.items() if m and any(k == r[0] for r in t.rows))
-    return [t1, t2, tri, pa]
+
+    def rows(*labels):
+        return {k: poses[k] for k in labels}
+
+    return [
+        pckh_table("Table 1: PCKh of the 2D joints", joints_2d, bundle),
+        mpjpe_table("Table 2: 3D MPJPE", rows("SN + PSM", "SN + ORPSM", "ORN + PSM",
+                                              "ORN + ORPSM"), gt, sk),
+        mpjpe_table("3D MPJPE of triangulation", rows("SN + triangulation",
+                                                      "ORN + triangulation"), gt, sk),
+        pa_mpjpe_table("PA-MPJPE (after similarity Procrustes)", poses, gt, sk),
+    ]
 
 
 def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
     """Build the scene, run SN / ORN and triangulation / PSM / ORPSM, score them."""
     from imupose.models.checkpoint import load_model
-    from imupose.pipelines.methods import orn_fuser
 
     cfg = cfg or DemoConfig()
     seconds: dict[str, float] = {}
@@ -294,23 +289,34 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
     lap("network")
 
     opts = fusion_options(model, cfg)
-    heatmaps = {SN: sn}
-    heatmaps[ORN_SAME] = orn_fuser(bundle, **{**opts, "mode": "same"}, progress=cfg.progress)
-    heatmaps[ORN] = orn_fuser(bundle, **{**opts, "mode": "cross"}, progress=cfg.progress)
+    # ORN: the fuser of `imupose estimate --fuse`, with the options the model was trained
+    # with; the same-view variant only feeds Table 1.
+    fused = {mode: estimate(bundle, "triangulate", fuse=True, progress=cfg.progress,
+                            fuse_options={**opts, "mode": mode})
+             for mode in ("same", "cross")}
     lap("ORN fusion")
 
-    joints_2d = {k: decode_to_image(h, bundle.heatmap_from_image)[0]
-                 for k, h in heatmaps.items()}
-    poses = {}
+    estimates = {}
     for hm_label in (SN, ORN):
-        b = replace(bundle, heatmaps=heatmaps[hm_label])
+        b = bundle if hm_label == SN else replace(bundle, heatmaps=fused["cross"].fused_heatmaps)
         for label, method in METHODS:
-            opt = {} if method == "triangulate" else {"config": cfg.psm, "device": cfg.device}
-            poses[f"{hm_label} + {label}"] = estimate(
-                b, method, progress=cfg.progress, **opt)["poses_3d"]
+            key = f"{hm_label} + {label}"
+            if method == "triangulate":
+                est = fused["cross"] if hm_label == ORN else estimate(b, method,
+                                                                       progress=cfg.progress)
+            else:
+                est = estimate(b, method, progress=cfg.progress, config=cfg.psm,
+                               device=cfg.device)
+            estimates[key] = replace(est, method=key)
     lap("3D (triangulation, PSM, ORPSM)")
+    heatmaps = {SN: sn, ORN_SAME: fused["same"].fused_heatmaps,
+                ORN: fused["cross"].fused_heatmaps}
+    joints_2d = {SN: estimates[f"{SN} + triangulation"].joints_2d,
+                 ORN_SAME: fused["same"].joints_2d, ORN: fused["cross"].joints_2d}
+    poses = {k: e.poses_3d for k, e in estimates.items()}
     tables = demo_tables(poses, joints_2d, bundle)
-    return DemoResult(ds, heatmaps, joints_2d, poses, tables, seconds, model_path, cfg, opts)
+    return DemoResult(ds, heatmaps, joints_2d, poses, tables, seconds, model_path, cfg, opts,
+                      estimates)
 
 
 def describe(result: DemoResult) -> str:
@@ -367,7 +373,8 @@ def write_outputs(result: DemoResult, out_dir: str | Path, rerun: bool = False) 
     ``orn_orpsm.{json,bvh,trc}`` (:mod:`imupose.formats.poses`) and with ``rerun`` ``demo.rrd``.
     """
     from imupose.formats.bundle import save_bundle
-    from imupose.formats.poses import export_poses, save_estimate
+    from imupose.formats.estimate_file import save_estimate
+    from imupose.formats.poses import export_poses
     from imupose.io_safety import ensure_output_dir
     from imupose.report import write_report
 
@@ -377,11 +384,10 @@ def write_outputs(result: DemoResult, out_dir: str | Path, rerun: bool = False) 
     save_bundle(out / "bundle.npz", b, compress=True)
     ensure_output_dir(out / "estimates")
     fps = 1.0 / (result.dataset.imu_raw["frame_time"][0])
-    for label, poses in result.poses.items():
-        hm = ORN if label.startswith(ORN + " ") else SN
-        save_estimate(out / "estimates" / f"{_file_label(label)}.npz", poses, b.skeleton,
-                      method=label, joints_2d=result.joints_2d[hm], frame_ids=b.frame_ids,
-                      fps=fps)
+    for label, est in _estimates(result).items():
+        # Without the fused heatmaps (126 MB each for the default demo).
+        save_estimate(out / "estimates" / f"{_file_label(label)}.npz",
+                      replace(est, fused_heatmaps=None, fps=fps))
     for fmt in ("json", "bvh", "trc"):
         path = out / f"orn_orpsm.{fmt}"
         export_poses(path, result.poses[BEST], b.skeleton, fmt, fps=fps, frame_ids=b.frame_ids)
@@ -392,6 +398,17 @@ def write_outputs(result: DemoResult, out_dir: str | Path, rerun: bool = False) 
 
         messages.append(log_demo_rerun(out / "demo.rrd", result, BEST))
     return messages
+
+
+def _estimates(result: DemoResult) -> dict[str, Estimate]:
+    """The run's estimates (from poses and 2D detections for a result made without them)."""
+    if result.estimates:
+        return result.estimates
+    b = result.bundle
+    return {label: Estimate(poses, b.skeleton, label, frame_ids=b.frame_ids,
+                            joints_2d=result.joints_2d[ORN if label.startswith(ORN + " ")
+                                                       else SN])
+            for label, poses in result.poses.items()}
 
 
 def _file_label(label: str) -> str:

@@ -30,6 +30,7 @@ import numpy as np
 from imupose.dropped import NO_SIGNAL, TOO_FEW_VIEWS
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
+from imupose.formats.estimate_file import Estimate
 from imupose.heatmaps import decode_to_image
 from imupose.pipelines.methods import FUSERS, METHODS
 
@@ -81,7 +82,7 @@ def estimate(
     progress: bool = False,
     reliability: bool = False,
     **options,
-) -> dict[str, np.ndarray]:
+) -> Estimate:
     """Estimate 3D poses for every frame of ``bundle``.
 
     Args:
@@ -95,13 +96,14 @@ def estimate(
             default); a method option ``reliability`` overrides it.
         **options: keyword options for the method.
     Returns:
-        ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8 (why a
-        joint is NaN, :mod:`imupose.dropped`); ``joints_2d`` ``(N, V, J, 2)`` image
+        An :class:`~imupose.formats.estimate_file.Estimate` (what ``imupose estimate``
+        writes): ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8
+        (why a joint is NaN, :mod:`imupose.dropped`); ``joints_2d`` ``(N, V, J, 2)`` image
         pixels and ``confidence_2d`` ``(N, V, J)`` decoded from the heatmaps the method
         used; ``fused_heatmaps`` ``(N, V, J, H, W)`` float32 when ``fuse``;
         ``limb_weights`` ``(N, L)`` when reliability weighted the IMUs; ``views_behind``
-        ``(N, V, J)`` bool when cheirality excluded view detections; ``method`` and
-        ``skeleton`` names (str arrays).
+        ``(N, V, J)`` bool when cheirality excluded view detections; ``method``
+        (``"orpsm+fuse"``), the bundle's ``skeleton`` and ``frame_ids``.
     """
     if method not in METHODS:
         raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
@@ -158,11 +160,8 @@ def estimate(
     behind = result.get("views_behind")
     if behind is not None and np.any(behind):
         out["views_behind"] = np.asarray(behind, dtype=bool)
-    out["method"] = np.array(method + ("+fuse" if fuse else ""))
-    out["skeleton"] = np.array(bundle.skeleton.name)
-    if bundle.frame_ids is not None:
-        out["frame_ids"] = bundle.frame_ids
-    return out
+    return Estimate(skeleton=bundle.skeleton, method=method + ("+fuse" if fuse else ""),
+                    frame_ids=bundle.frame_ids, **out)
 
 
 def _drop_reasons(poses: np.ndarray, reasons, confidence: np.ndarray) -> np.ndarray:

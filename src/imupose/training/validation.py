@@ -6,7 +6,9 @@ parameter-free layer can be applied to any heatmaps). For an SN run the rows rea
 "SN", "SN + fusion same-view", "SN + fusion cross-view"; for an ORN run the network's own
 output is the pre-fusion heatmap and "ORN cross-view" is what ORN outputs. Predictions
 are decoded (argmax + sub-pixel), mapped to original-image pixels through the crop affine
-and scored with PCKh@t (threshold ``t * 300 mm`` at the root depth, DESIGN.md).
+and scored by :mod:`imupose.evaluation` with PCKh@t (threshold ``t * 300 mm`` at the root
+depth) under :data:`VALIDATION_POLICY`: every joint of known ground truth counts (the
+batches carry no image size), a missing detection is wrong.
 """
 
 from __future__ import annotations
@@ -15,10 +17,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from imupose.evaluation import MaskPolicy, PCKhJoints, pckh_mask, pckh_outcomes
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
-from imupose.metrics import PCKH_THRESHOLDS, pckh_correct, pckh_threshold_px
+from imupose.metrics import PCKH_THRESHOLDS
 from imupose.skeleton import Skeleton
 from imupose.tables import JOINT_TYPE_COLUMNS, joint_group_values
+
+VALIDATION_POLICY = MaskPolicy(PCKhJoints.KNOWN)
 
 
 def _row_names(fusion_enabled: bool) -> dict[str, str]:
@@ -55,17 +60,17 @@ def predict_correct(model, loader, cfg, device, max_batches=None, quiet=True,
                                    b["heatmap_from_image"], b["limb_dirs"], b["limb_lengths"])
         gt = batch["joints_2d"].double().numpy()  # (B, V, J, 2)
         root = batch["joints_3d"][:, skeleton.root].double().numpy()  # (B, 3)
-        K, R, t = (batch[k].double().numpy() for k in ("K", "R", "t"))
-        radii = {name: np.stack([pckh_threshold_px(root[i:i + 1], K[i], R[i], t[i], thr)[0]
-                                 for i in range(len(root))])  # (B, V)
-                 for name, thr in PCKH_THRESHOLDS.items()}
+        K, R, t = (batch[k].double().numpy() for k in ("K", "R", "t"))  # (B, V, ...)
+        mask, _ = pckh_mask(gt, VALIDATION_POLICY)  # (B, V, J)
         A = batch["heatmap_from_image"].double()
         for method, h in outputs.items():
             coords, _ = decode_heatmaps(h.double().cpu())  # (B, V, J, 2) heatmap px
             pred = heatmap_to_image(coords, A).numpy()  # (B, V, J, 2) image px
-            for name, r in radii.items():
-                ok = pckh_correct(pred, gt, r[..., None])  # (B, V, J)
-                out.setdefault(method, {}).setdefault(name, []).append(ok)
+            for i in range(len(root)):  # each sample has its own cameras
+                ok = pckh_outcomes(pred[i:i + 1], gt[i:i + 1], root[i:i + 1], K[i], R[i],
+                                   t[i], mask[i:i + 1], VALIDATION_POLICY)  # (1, V, J) each
+                for name, o in ok.items():
+                    out.setdefault(method, {}).setdefault(name, []).append(o)
     return {m: {k: np.concatenate(v) for k, v in d.items()} for m, d in out.items()}
 
 

@@ -35,8 +35,9 @@ from tqdm.auto import tqdm
 from imupose.detect.base import Backend, make_backend
 from imupose.dropped import describe_drops
 from imupose.errors import ImuposeError
-from imupose.formats.bundle import Bundle, save_bundle, write_npz
+from imupose.formats.bundle import Bundle, save_bundle
 from imupose.formats.calibration.readers import read_calibration
+from imupose.formats.estimate_file import Estimate, save_estimate
 from imupose.geometry.camera import Camera, cameras_to_arrays
 from imupose.io_safety import ensure_output_dir, write_text
 from imupose.pipelines.estimate import estimate
@@ -277,15 +278,16 @@ def estimate_from_detections(
     est = estimate(bundle, config.method, fuse=config.fuse, fuse_options=config.fuse_options,
                    progress=config.progress, reliability=config.reliability,
                    **config.method_options)
-    poses = est["poses_3d"]
-    reproj = reprojection_errors(poses, est["joints_2d"], est["confidence_2d"], bundle.K,
+    poses = est.poses_3d
+    reproj = reprojection_errors(poses, est.joints_2d, est.confidence_2d, bundle.K,
                                  bundle.dist, bundle.R, bundle.t, config.min_confidence)
+    behind = est.views_behind
     result = VideoResult(cameras, videos, infos, sync, offsets, frames, bundle, poses,
-                         est["joints_2d"], est["confidence_2d"], reproj,
+                         est.joints_2d, est.confidence_2d, reproj,
                          config.method + ("+fuse" if config.fuse else ""), config, swaps,
-                         drop_reason=est["drop_reason"],
-                         views_behind=int(est.get("views_behind", np.zeros(0)).sum()),
-                         fused_heatmaps=est.get("fused_heatmaps"))
+                         drop_reason=est.drop_reason,
+                         views_behind=0 if behind is None else int(behind.sum()),
+                         fused_heatmaps=est.fused_heatmaps)
     result.notes = notes + plausibility_flags(result.reprojection_table(), result.limb_table(),
                                               config.max_median_px)
     if out_dir is not None:
@@ -350,14 +352,11 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
     sk = result.skeleton
     names = np.array([c.name for c in result.cameras], dtype=str)
     paths = {}
-    arrays = {
-        "poses_3d": result.poses_3d, "skeleton": np.array(sk.name),
-        "joint_names": np.array(sk.joint_names, dtype=str), "camera_names": names,
+    arrays = {  # the estimate file's extra keys (imupose.formats.estimate_file)
+        "camera_names": names,
         "videos": np.array(result.videos, dtype=str), "offsets": result.offsets,
-        "frames": result.frames, "joints_2d": result.joints_2d,
-        "confidence_2d": result.confidence_2d, "reprojection_px": result.reprojection_px,
-        "limb_lengths_mm": limb_lengths(result.poses_3d, sk), "method": np.array(result.method),
-        "fps": np.array(result.infos[0].fps),
+        "frames": result.frames, "reprojection_px": result.reprojection_px,
+        "limb_lengths_mm": limb_lengths(result.poses_3d, sk),
     }
     if result.swaps is not None:
         arrays["swaps"] = result.swaps
@@ -369,7 +368,10 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
         if result.sync.interval is not None:
             arrays["sync_interval"] = result.sync.interval
     paths["poses.npz"] = str(out / "poses.npz")
-    write_npz(paths["poses.npz"], arrays)
+    save_estimate(paths["poses.npz"], Estimate(
+        result.poses_3d, sk, result.method, joints_2d=result.joints_2d,
+        confidence_2d=result.confidence_2d, drop_reason=result.drop_reason,
+        frame_ids=result.bundle.frame_ids, fps=result.infos[0].fps, extras=arrays))
     doc = {
         "skeleton": sk.name, "joint_names": list(sk.joint_names), "units": "mm",
         "method": result.method, "cameras": names.tolist(), "videos": result.videos,
