@@ -43,9 +43,8 @@ import torch
 from tqdm.auto import tqdm
 
 from imupose.errors import ImuposeError
-from imupose.evaluation import DEFAULT_POLICY, MaskPolicy, mpjpe_table, pa_mpjpe_table
 from imupose.evaluation import in_image as joints_in_image
-from imupose.evaluation import pckh_table as evaluation_pckh_table
+from imupose.evaluation import mpjpe_table, pa_mpjpe_table, pckh_table
 from imupose.formats.bundle import Bundle
 from imupose.formats.estimate_file import Estimate
 from imupose.metrics import joint_errors
@@ -229,13 +228,6 @@ def fusion_options(model, cfg: DemoConfig) -> dict:
 def in_image(bundle: Bundle) -> np.ndarray:
     """``(N, V, J)`` bool: the true 2D joint lies inside the view's image."""
     return joints_in_image(bundle.joints_2d, bundle.image_size)
-
-
-def pckh_table(title: str, joints_2d: dict[str, np.ndarray], bundle: Bundle,
-               policy: MaskPolicy = DEFAULT_POLICY) -> Table:
-    """Table 1 layout: rows ``"<heatmaps> @1/2"`` etc. (:func:`imupose.evaluation.
-    pckh_table`; by default every joint inside the image)."""
-    return evaluation_pckh_table(title, joints_2d, bundle, policy)
 
 
 def demo_tables(poses: dict[str, np.ndarray], joints_2d: dict[str, np.ndarray],
