@@ -12,7 +12,8 @@ here::
     import imupose
 
     bundle = imupose.load_bundle("bundle.npz")
-    result = imupose.estimate(bundle, "orpsm")  # result["poses_3d"]: (N, J, 3) world mm
+    result = imupose.estimate(bundle, "orpsm")  # an Estimate: .poses_3d (N, J, 3) world mm
+    imupose.save_estimate("orpsm.npz", result)
 """
 
 import importlib as _importlib
@@ -43,8 +44,13 @@ _LAZY: dict[str, str] = {
     "run_demo": "imupose.pipelines.demo",
     "SceneConfig": "imupose.synthetic.scene",
     "build_synthetic_dataset": "imupose.synthetic.scene",
-    # INTEGRATOR: Rig, Estimate, load_estimate, save_estimate go here once their modules
-    # exist (the rig value object and the estimate file, issue 16 items 2 and 3).
+    # the estimate file and its scoring
+    "Estimate": "imupose.formats.estimate_file",
+    "load_estimate": "imupose.formats.estimate_file",
+    "save_estimate": "imupose.formats.estimate_file",
+    "MaskPolicy": "imupose.evaluation",
+    "evaluate": "imupose.evaluation",
+    # INTEGRATOR: Rig goes here once its module exists (issue 16 item 2).
 }
 
 __all__ = [

@@ -127,6 +127,12 @@ class Estimate:
     def keys(self) -> list[str]:
         return [k for k in self.to_arrays() if k not in _SKELETON_KEYS]
 
+    def __iter__(self):
+        return iter(self.keys())
+
+    def __len__(self) -> int:
+        return len(self.keys())
+
 
 _ARRAY_FIELDS = ("joints_2d", "confidence_2d", "drop_reason", "limb_weights", "views_behind",
                  "fused_heatmaps", "frame_ids")
