@@ -21,8 +21,8 @@ Pipeline (a scene, then what ``imupose estimate`` and ``imupose evaluate`` do)::
     imupose.report: the HTML report; estimates/*.npz, bundle.npz for imupose evaluate
 
 The ORN rows with PSM / ORPSM reuse the fused heatmaps of the ORN triangulation instead of
-fusing again (``estimate(bundle, m, fuse=True)`` gives the same poses, fusion is the
-demo's slowest stage).
+fusing again in each ``estimate(bundle, m, fuse=True)`` (fusion is the demo's slowest
+stage).
 
 SN here is the shipped network's output *before* its fusion layer (one network, as the
 fusion layer has no parameters). Limb lengths for fusion and (OR)PSM are the training-set
