@@ -61,3 +61,20 @@ def test_mismatched_inputs(estimate_path, clean_bundle_path, tmp_path, capsys):
     write_npz(unknown, {**arrays, "frame_ids": arrays["frame_ids"] + 100})
     assert main(["evaluate", str(unknown), "--gt", str(clean_bundle_path)]) == 2
     assert "frame_ids" in capsys.readouterr().err
+
+
+def test_pckh_mask_policy_options(estimate_path, clean_bundle_path, capsys):
+    from imupose.commands.evaluate import PCKH_JOINTS, PCKH_MISSING
+    from imupose.evaluation import MissingPrediction, PCKhJoints
+
+    assert PCKH_JOINTS == tuple(p.value for p in PCKhJoints)
+    assert PCKH_MISSING == tuple(m.value for m in MissingPrediction)
+    assert main(["evaluate", str(estimate_path), "--gt", str(clean_bundle_path)]) == 0
+    assert "every joint inside the image, occluded or not." in capsys.readouterr().out
+    assert main(["evaluate", str(estimate_path), "--gt", str(clean_bundle_path),
+                 "--pckh-joints", "visible", "--pckh-missing", "left-out"]) == 0
+    out = capsys.readouterr().out
+    assert "only the joints visible" in out and "Missing (NaN) detections left out." in out
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(estimate_path), "--gt", str(clean_bundle_path),
+              "--pckh-joints", "all"])
