@@ -12,7 +12,8 @@ here::
     import imupose
 
     bundle = imupose.load_bundle("bundle.npz")
-    result = imupose.estimate(bundle, "orpsm")  # result["poses_3d"]: (N, J, 3) world mm
+    result = imupose.estimate(bundle, "orpsm")  # an Estimate: .poses_3d (N, J, 3) world mm
+    imupose.save_estimate("orpsm.npz", result)
 """
 
 import importlib as _importlib
@@ -30,8 +31,12 @@ _LAZY: dict[str, str] = {
     "load_bundle": "imupose.formats.bundle",
     "save_bundle": "imupose.formats.bundle",
     "read_calibration": "imupose.formats.calibration",
+    "ImuRecording": "imupose.formats.imu",
+    "read_imu": "imupose.formats.imu",
     # geometry and the algorithms
+    "Rig": "imupose.geometry.rig",
     "Camera": "imupose.geometry",
+    "LimbDirections": "imupose.imu",
     "triangulate": "imupose.geometry",
     "FusionConfig": "imupose.fusion",
     "OrientationFusion": "imupose.fusion",
@@ -43,8 +48,12 @@ _LAZY: dict[str, str] = {
     "run_demo": "imupose.pipelines.demo",
     "SceneConfig": "imupose.synthetic.scene",
     "build_synthetic_dataset": "imupose.synthetic.scene",
-    # INTEGRATOR: Rig, Estimate, load_estimate, save_estimate go here once their modules
-    # exist (the rig value object and the estimate file, issue 16 items 2 and 3).
+    # the estimate file and its scoring
+    "Estimate": "imupose.formats.estimate_file",
+    "load_estimate": "imupose.formats.estimate_file",
+    "save_estimate": "imupose.formats.estimate_file",
+    "MaskPolicy": "imupose.evaluation",
+    "evaluate": "imupose.evaluation",
 }
 
 __all__ = [
