@@ -59,8 +59,8 @@ def training_bundle(per_clip: int, seed: int, mocap_dir: str | None, clips=TRAIN
     model = load_model(shipped_model_path(), device="cpu")
     step = max(1, 84 // per_clip)  # the demo's spacing of frames within a clip
     scene = SceneConfig(clips=tuple(clips), mocap_dir=mocap_dir, rig="h36m:S9", step=step,
-                        max_frames=per_clip, image_size=tuple(model.config.data.image_size),
-                        heatmap_size=tuple(model.config.data.heatmap_size),
+                        max_frames=per_clip, image_size=tuple(model.config.image_size),
+                        heatmap_size=tuple(model.config.heatmap_size),
                         render_images=True, seed=seed)
     ds = build_synthetic_dataset(scene, progress=False)
     prior = load_limb_lengths(asset_path(LIMB_LENGTHS_FILE), ds.bundle.skeleton)

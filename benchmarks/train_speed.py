@@ -50,7 +50,7 @@ def fake_batch(cfg, B: int, V: int, J: int, L: int):
 def time_model(cfg, fusion: bool, steps: int = 5) -> float:
     cfg.fusion.enabled = fusion
     sk = get_skeleton(cfg.data.skeleton)
-    model = build_model(cfg, sk)
+    model = build_model(cfg.model_config(), sk)
     opt = torch.optim.Adam(model.parameters(), 1e-3)
     V = 4
     images, geo, target, weight = fake_batch(cfg, cfg.batch_size, V, sk.num_joints,

@@ -36,8 +36,8 @@ def tiny_model(tmp_path_factory):
     cfg.fusion.enabled, cfg.fusion.options = True, {"num_depths": 8}
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
-    save_checkpoint(path, build_model(cfg, TOTALCAPTURE16), cfg, TOTALCAPTURE16,
-                    np.full(8, 300.0))
+    mc = cfg.model_config()
+    save_checkpoint(path, build_model(mc, TOTALCAPTURE16), mc, np.full(8, 300.0))
     return path
 
 

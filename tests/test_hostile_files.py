@@ -206,7 +206,7 @@ def test_old_checkpoint_with_numpy_rng_state_still_reads(tmp_path):
     array): the scoped allow-list rebuilds it; any other numpy dtype is refused."""
     from imupose.training.train import set_rng_state
 
-    old = {"format": FORMAT, "version": VERSION, "config": {}, "skeleton": "h36m17",
+    old = {"format": FORMAT, "version": 1, "config": {}, "skeleton": "h36m17",
            "limb_lengths": [], "model": {},
            "rng": {"python": __import__("random").getstate(),
                    "numpy": np.random.get_state(), "torch": torch.get_rng_state()}}
@@ -361,12 +361,12 @@ def _writers(tmp_path: Path, estimate_path: Path):
     from imupose.formats.calibration.totalcapture import write_totalcapture_cal
     from imupose.formats.poses import export_poses, save_estimate
     from imupose.models.checkpoint import save_checkpoint
+    from imupose.models.config import ModelConfig
     from imupose.models.orn import SN
     from imupose.pipelines.evaluate import read_estimate
     from imupose.psm.api import save_limb_lengths
     from imupose.report import write_tables
     from imupose.tables import Table
-    from imupose.training.config import TrainConfig
 
     est = read_estimate(estimate_path)
     poses, sk = est["poses_3d"], est["skeleton"]
@@ -382,8 +382,8 @@ def _writers(tmp_path: Path, estimate_path: Path):
            ("write_totalcapture_cal", lambda p: write_totalcapture_cal(p, cams)),
            ("save_limb_lengths", lambda p: save_limb_lengths(p, sk, np.full(sk.num_joints - 1,
                                                                              300.0))),
-           ("save_checkpoint", lambda p: save_checkpoint(p, net, TrainConfig(), sk,
-                                                         [300.0] * 8)),
+           ("save_checkpoint", lambda p: save_checkpoint(p, net, ModelConfig(
+               "resnet18", 8, (8, 8, 8), sk.name), [300.0] * 8)),
            ("write_tables", tables)]
     out += [(f"export {fmt}", (lambda f: lambda p: export_poses(p, poses, sk, f))(fmt))
             for fmt in ("bvh", "trc", "json", "npz")]

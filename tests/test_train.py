@@ -135,7 +135,7 @@ def test_load_model_rejects_corrupt_and_mismatched(tmp_path):
     cfg = from_dict(TrainConfig, tiny_config(tmp_path), None)
     cfg.fusion.enabled = False
     model = SN(model_skeleton(), "resnet18", 8, (16, 16, 16))
-    save_checkpoint(tmp_path / "ok.pt", model, cfg, model.skeleton, [300.0] * 8, half=True)
+    save_checkpoint(tmp_path / "ok.pt", model, cfg.model_config(), [300.0] * 8, half=True)
     loaded = load_model(tmp_path / "ok.pt")
     for k, v in model.state_dict().items():
         if v.is_floating_point():
@@ -147,14 +147,18 @@ def test_load_model_rejects_corrupt_and_mismatched(tmp_path):
     with pytest.raises(InputFileError, match="format"):
         load_model(tmp_path / "other.pt")
     obj = torch.load(tmp_path / "ok.pt", weights_only=True)  # the layout needs no pickle
-    obj["config"]["model"]["width"] = 16  # weights of width 8, config says 16
+    obj["model_config"]["width"] = 16  # weights of width 8, config says 16
     torch.save(obj, tmp_path / "mismatch.pt")
     with pytest.raises(InputFileError, match="shape"):
         load_model(tmp_path / "mismatch.pt")
-    obj["config"]["model"]["widht"] = 8
+    obj["model_config"]["widht"] = 8
     torch.save(obj, tmp_path / "badcfg.pt")
-    with pytest.raises(InputFileError, match="widht"):
+    with pytest.raises(InputFileError, match="model_config.widht"):
         load_model(tmp_path / "badcfg.pt")
+    obj["model_config"] = {"image_size": [60, 64]}
+    torch.save(obj, tmp_path / "badsize.pt")
+    with pytest.raises(InputFileError, match="badsize.pt.*multiples of 32"):
+        load_model(tmp_path / "badsize.pt")
     with pytest.raises(InputFileError, match="absent.pt"):
         load_model(tmp_path / "absent.pt")
 

@@ -526,12 +526,12 @@ def test_export_bundle_toolbox_feeds_crops_to_the_model(toolbox, tmp_path):
 
 
 def test_training_frame_source_feeds_the_multiview_dataset(toolbox):
-    from imupose.datasets.multiview_frames import TrainingFrameSource
+    from imupose.training.data import AdapterSource
     from imupose.training.samples import MultiViewDataset, check_frame
 
     paths, _, _ = toolbox
     frames = read_toolbox_frames(*paths["folder"])[:2]
-    source = TrainingFrameSource(frames, (64, 64))
+    source = AdapterSource(frames, (64, 64))
     f0 = source[0]
     check_frame(f0, 16)
     np.testing.assert_array_equal(f0.images, frames[0].crops((64, 64))[..., ::-1])
@@ -594,8 +594,8 @@ def test_export_bundle_with_a_checkpoint(toolbox, tmp_path):
     cfg.model.arch, cfg.model.width, cfg.model.deconv_channels = "resnet18", 8, (16, 16, 16)
     cfg.data.image_size, cfg.data.heatmap_size = (64, 64), (16, 16)
     ckpt = tmp_path / "model.pt"
-    save_checkpoint(ckpt, build_model(cfg, TOTALCAPTURE16), cfg, TOTALCAPTURE16,
-                    np.full(8, 300.0))
+    mc = cfg.model_config()
+    save_checkpoint(ckpt, build_model(mc, TOTALCAPTURE16), mc, np.full(8, 300.0))
     paths, _, _ = toolbox
     pkl, images = paths["zip"]
     _cli("export-bundle", "--dataset", "totalcapture", "--source", str(pkl), "--images",

@@ -118,8 +118,8 @@ def tiny_checkpoint(tmp_path):
     cfg.data.image_size, cfg.data.heatmap_size = (64, 96), (16, 24)
     torch.manual_seed(0)
     path = tmp_path / "model.pt"
-    save_checkpoint(path, build_model(cfg, TOTALCAPTURE16), cfg, TOTALCAPTURE16,
-                    np.full(8, 300.0))
+    mc = cfg.model_config()
+    save_checkpoint(path, build_model(mc, TOTALCAPTURE16), mc, np.full(8, 300.0))
     return path
 
 
@@ -129,11 +129,10 @@ class _SpotNet(torch.nn.Module):
 
     def __init__(self):
         super().__init__()
-        from imupose.training.config import TrainConfig
+        from imupose.models.config import ModelConfig
 
         self.skeleton = TOTALCAPTURE16
-        self.config = TrainConfig()
-        self.config.data.image_size, self.config.data.heatmap_size = (64, 96), (16, 24)
+        self.config = ModelConfig(image_size=(64, 96), heatmap_size=(16, 24))
         self.calls = []
 
     def pose_net(self, x):  # (1, 3, 96, 64) uint8

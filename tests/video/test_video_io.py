@@ -106,9 +106,9 @@ def test_cli_video_runs_end_to_end_with_a_checkpoint(tmp_path, capsys):
     cfg.data.image_size, cfg.data.heatmap_size = (64, 64), (16, 16)
     torch.manual_seed(0)
     ckpt = tmp_path / "model.pt"
-    model = build_model(cfg, TOTALCAPTURE16)
+    model = build_model(cfg.model_config(), TOTALCAPTURE16)
     torch.nn.init.constant_(model.pose_net.final_layer.bias, 0.5)  # positive heatmaps
-    save_checkpoint(ckpt, model, cfg, TOTALCAPTURE16, np.full(8, 300.0))
+    save_checkpoint(ckpt, model, cfg.model_config(), np.full(8, 300.0))
     calib = tmp_path / "rig.json"
     save_rig(calib, rig(2))
     videos = [write_video(tmp_path / f"cam0{i}.avi", 5 + i, seed=i) for i in (1, 2)]

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from imupose.datasets.multiview_frames import MultiViewFrame
@@ -33,15 +32,17 @@ from imupose.formats.bundle import Bundle, save_bundle
 from imupose.geometry.camera import apply_affine, scale_affine
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.io_safety import ensure_output_dir, write_text
+from imupose.models.inference import crops_to_heatmaps
 from imupose.skeleton import Skeleton
 
 
 class ModelHeatmaps:
-    """Heatmaps of a 2D network on the view crops.
+    """Heatmaps of a 2D network on the view crops
+    (:func:`imupose.models.inference.crops_to_heatmaps`).
 
     Args:
-        predict: ``(B, 3, H, W)`` uint8 RGB crops -> ``(B, J, h, w)`` heatmaps (torch), e.g.
-            :meth:`from_checkpoint`.
+        predict: an SN/ORN (its 2D network runs), or any callable ``(B, 3, H, W)`` uint8
+            RGB crops -> ``(B, J, h, w)`` heatmaps (torch); :meth:`from_checkpoint` loads one.
         crop_size: ``(W, H)`` network input. batch_size: views per forward pass.
     """
 
@@ -59,32 +60,19 @@ class ModelHeatmaps:
         from imupose.models.checkpoint import load_model
 
         model = load_model(path, device=device, fusion=False)
-        size = tuple(model.config.data.image_size)
-
-        def predict(images: torch.Tensor) -> torch.Tensor:
-            return model.per_view(images[:, None])[:, 0]  # (B, J, h, w)
-
-        out = cls(predict, size, batch_size, device)
+        out = cls(model, tuple(model.config.image_size), batch_size, device)
         out.skeleton = model.skeleton
         return out
 
     def __call__(self, frames: list[MultiViewFrame], crop_from_image: np.ndarray) -> np.ndarray:
         """``(N, V, J, h, w)`` float32 heatmaps of the frames' crops."""
         W, H = self.crop_size
-        crops = []
+        crops = np.empty((len(frames), frames[0].num_views, H, W, 3), np.uint8)  # RGB
         for n, fr in enumerate(frames):
             for v, img in enumerate(fr.read_images()):
                 crop = cv2.warpAffine(img, crop_from_image[n, v], (W, H), flags=cv2.INTER_LINEAR)
-                crops.append(cv2.cvtColor(crop, cv2.COLOR_BGR2RGB))
-        out = []
-        with torch.no_grad():
-            for b in range(0, len(crops), self.batch_size):
-                x = torch.from_numpy(np.stack(crops[b:b + self.batch_size]))  # (B, H, W, 3)
-                x = x.permute(0, 3, 1, 2).contiguous().to(self.device)  # (B, 3, H, W)
-                out.append(self.predict(x).float().cpu().numpy())
-        hm = np.concatenate(out)  # (N*V, J, h, w)
-        V = frames[0].num_views
-        return np.maximum(hm.reshape(len(frames), V, *hm.shape[1:]), 0)  # (N, V, J, h, w)
+                crops[n, v] = cv2.cvtColor(crop, cv2.COLOR_BGR2RGB)
+        return crops_to_heatmaps(self.predict, crops, self.batch_size, self.device)
 
 
 @dataclass

@@ -35,6 +35,7 @@ from imupose.detect.base import (
 )
 from imupose.geometry.camera import scale_affine
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
+from imupose.models.inference import crops_to_heatmaps
 
 
 class ImuposeBackend(Backend):
@@ -65,7 +66,7 @@ class ImuposeBackend(Backend):
         self.model = model.eval()
         self.device = torch.device(device)
         self.model.to(self.device)
-        cfg = model.config.data
+        cfg = model.config  # its ModelConfig (imupose.models.config)
         self.skeleton = model.skeleton
         self.image_size = (int(cfg.image_size[0]), int(cfg.image_size[1]))
         self.heatmap_size = (int(cfg.heatmap_size[0]), int(cfg.heatmap_size[1]))
@@ -90,10 +91,8 @@ class ImuposeBackend(Backend):
                        self.margin, (W, H))  # (2, 3) image -> crop
         crop = cv2.warpAffine(image, A, self.image_size, flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-        rgb = np.ascontiguousarray(crop[..., ::-1].transpose(2, 0, 1))  # (3, h, w)
-        x = torch.from_numpy(rgb).unsqueeze(0).to(self.device)  # (1, 3, h, w) uint8
-        with torch.no_grad():
-            hm = self.model.pose_net(x)[0].clamp_min(0).float().cpu().numpy()  # (J, h/4, w/4)
+        rgb = np.ascontiguousarray(crop[..., ::-1])[None, None]  # (1, 1, h, w, 3) uint8
+        hm = crops_to_heatmaps(self.model, rgb, 1, self.device)[0, 0]  # (J, h/4, w/4)
         return hm, scale_affine(A, self.image_size, self.heatmap_size)
 
     def _box_of(self, hm: np.ndarray, A: np.ndarray) -> np.ndarray:

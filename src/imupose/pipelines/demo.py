@@ -32,11 +32,10 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import torch
-from tqdm.auto import tqdm
 
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
+from imupose.fusion.config import FusionConfig
 from imupose.heatmaps import decode_to_image
 from imupose.metrics import (
     PCKH_THRESHOLDS,
@@ -45,6 +44,7 @@ from imupose.metrics import (
     pckh_correct,
     pckh_threshold_px,
 )
+from imupose.models.inference import crops_to_heatmaps
 from imupose.pipelines.estimate import estimate
 from imupose.psm.api import PSMConfig, load_limb_lengths
 from imupose.report import ReportData
@@ -59,9 +59,13 @@ LIMB_LENGTHS_FILE = "limb_lengths_train.json"
 SN, ORN_SAME, ORN = "SN", "ORN same-view", "ORN"
 METHODS = (("triangulation", "triangulate"), ("PSM", "psm"), ("ORPSM", "orpsm"))
 BASELINE, BEST = "SN + PSM", "ORN + ORPSM"
-# Fusion settings for a network trained without fusion (SN): those of configs/orn_small.yaml.
-SN_FUSION_OPTIONS = {"lam": 0.5, "depth_min_mm": 500.0, "depth_max_mm": 8000.0,
-                     "num_depths": 32}
+# Fusion settings for a network trained without fusion (SN): FusionConfig's defaults (the
+# one place they live) with 32 depth hypotheses instead of 100, for the CPU.
+SN_FUSION = replace(FusionConfig(), num_depths=32)
+# The FusionConfig fields the demo's fuser takes from the model (the rest: the fuser's own).
+FUSER_FIELDS = ("lam", "depth_min_mm", "depth_max_mm", "num_depths", "sampling",
+                "root_band_mm")
+SN_FUSION_OPTIONS = {k: getattr(SN_FUSION, k) for k in FUSER_FIELDS}
 
 
 def asset_path(*parts: str) -> Path:
@@ -186,34 +190,22 @@ def _trim(ds: SyntheticDataset, n: int) -> SyntheticDataset:
 
 def network_heatmaps(model, images: np.ndarray, batch_size: int = 16,
                      progress: bool = True) -> np.ndarray:
-    """Per-view heatmaps of ``model`` (SN, before any fusion).
+    """Per-view heatmaps of ``model`` (SN, before any fusion):
+    :func:`imupose.models.inference.crops_to_heatmaps`.
 
     Args:
         images: ``(N, V, H, W, 3)`` uint8 RGB crops at the model's input size.
     Returns:
         ``(N, V, J, H/4, W/4)`` float32, clipped at 0 (heatmaps are non-negative).
     """
-    N, V = images.shape[:2]
-    flat = images.reshape(N * V, *images.shape[2:])  # (N*V, H, W, 3)
-    device = next(model.parameters()).device
-    out = []
-    with torch.no_grad():
-        for s in tqdm(range(0, len(flat), batch_size), desc="network (SN)", unit="batch",
-                      disable=not progress):
-            x = torch.from_numpy(flat[s:s + batch_size]).permute(0, 3, 1, 2)  # (B, 3, H, W)
-            hm = model.per_view(x.contiguous().to(device)[:, None])[:, 0]  # (B, J, h, w)
-            out.append(hm.float().cpu().numpy())
-    hm = np.concatenate(out)  # (N*V, J, h, w)
-    return np.maximum(hm.reshape(N, V, *hm.shape[1:]), 0.0).astype(np.float32)
+    return crops_to_heatmaps(model, images, batch_size, progress=progress)
 
 
 def fusion_options(model, cfg: DemoConfig) -> dict:
-    """The fuser options the model was trained with (depth range, K, lambda, sampling);
-    :data:`SN_FUSION_OPTIONS` for a model trained without fusion."""
-    opts = dict(model.config.fusion.options) if model.config.fusion.enabled else {}
-    opts = {**SN_FUSION_OPTIONS, **opts}
-    keep = {k: opts[k] for k in ("lam", "depth_min_mm", "depth_max_mm", "num_depths",
-                                 "sampling", "root_band_mm") if k in opts}
+    """The fuser options of the model's fusion layer, as it was trained (depth range, K,
+    lambda, sampling): :data:`SN_FUSION` for a model trained without fusion."""
+    fusion = model.config.fusion if model.config.fusion is not None else SN_FUSION
+    keep = {k: getattr(fusion, k) for k in FUSER_FIELDS}
     if cfg.fusion_depths is not None:
         keep["num_depths"] = int(cfg.fusion_depths)
     return keep
@@ -278,8 +270,8 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
 
     model_path = require_model(cfg.model)
     model = load_model(model_path, device=cfg.device)
-    image_size = tuple(model.config.data.image_size)
-    heatmap_size = tuple(model.config.data.heatmap_size)
+    image_size = tuple(model.config.image_size)
+    heatmap_size = tuple(model.config.heatmap_size)
     if model.skeleton.name != "totalcapture16":
         raise ImuposeError(f"{model_path}: the demo needs a totalcapture16 model, got "
                            f"{model.skeleton.name!r}")

@@ -21,11 +21,16 @@ from typing import Any, Literal
 import yaml
 
 from imupose.errors import ImuposeError, InputFileError
+from imupose.fusion.config import FusionConfig
+from imupose.models.config import ModelConfig
 from imupose.options import check_device, coerce, from_mapping, parse_value, yaml_load
 
 
 @dataclass
-class ModelConfig:
+class ModelSection:
+    """The network to train (the rest of its :class:`~imupose.models.config.ModelConfig`
+    comes from the data and fusion sections: :meth:`TrainConfig.model_config`)."""
+
     arch: Literal["resnet18", "resnet34", "resnet50"] = "resnet50"
     width: int = 64  # ResNet base channels (torchvision: 64)
     deconv_channels: tuple[int, int, int] = (256, 256, 256)
@@ -89,7 +94,8 @@ class DataConfig:
 class FusionSection:
     enabled: bool = False  # False: SN; True: ORN trained end-to-end
     # Keyword arguments of imupose.fusion.config.FusionConfig (lam, depth_min_mm,
-    # depth_max_mm, num_depths, mode "cross"|"same", ...), checked against its fields.
+    # depth_max_mm, num_depths, mode "cross"|"same", ...), checked against its fields;
+    # what is not given takes FusionConfig's default (the one place the defaults live).
     options: dict[str, Any] = field(default_factory=dict)
     # The fused loss ignores pixels whose target is below this (the background).
     background_threshold: float = 0.01
@@ -109,7 +115,7 @@ class OptimConfig:
 
 @dataclass
 class TrainConfig:
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelSection = field(default_factory=ModelSection)
     data: DataConfig = field(default_factory=DataConfig)
     fusion: FusionSection = field(default_factory=FusionSection)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -125,6 +131,24 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     threads: int | None = None  # torch intra-op threads per process; None: torch's default
+
+    def fusion_config(self, mode: str | None = None) -> FusionConfig:
+        """The fusion layer of ``fusion.options`` (``mode`` overrides; FusionConfig's
+        defaults for what the options leave out)."""
+        options = dict(self.fusion.options)
+        if mode is not None:
+            options["mode"] = mode
+        return FusionConfig(**options)
+
+    def model_config(self) -> ModelConfig:
+        """What the trained network's checkpoint carries: the model section, the data's
+        skeleton and sizes, and the fusion layer when ``fusion.enabled``."""
+        m, d = self.model, self.data
+        return ModelConfig(arch=m.arch, width=int(m.width),
+                           deconv_channels=tuple(int(c) for c in m.deconv_channels),
+                           skeleton=d.skeleton, image_size=tuple(d.image_size),
+                           heatmap_size=tuple(d.heatmap_size),
+                           fusion=self.fusion_config() if self.fusion.enabled else None)
 
 
 MAX_CONFIG_BYTES = 1 << 20  # a training config is a page of YAML; 1 MiB bounds the parse
@@ -149,8 +173,10 @@ _RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "data.synthetic.max_val_frames": (1, None, True),
 }
 # The fields that shape the network's weights: a resumed run or an ``init_from``
-# checkpoint must agree on them, or its weights cannot be loaded.
-ARCHITECTURE_FIELDS = ("model.arch", "model.width", "model.deconv_channels", "data.skeleton")
+# checkpoint must agree on them, or its weights cannot be loaded (training-config key ->
+# ModelConfig field).
+ARCHITECTURE_FIELDS = {"model.arch": "arch", "model.width": "width",
+                       "model.deconv_channels": "deconv_channels", "data.skeleton": "skeleton"}
 
 
 def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> TrainConfig:
@@ -321,10 +347,6 @@ def _validate_skeleton_and_views(cfg: TrainConfig, path) -> None:
 
 def _validate_fusion_options(cfg: TrainConfig, path) -> None:
     """``fusion.options`` typed and range-checked as :class:`FusionConfig` fields."""
-    try:
-        from imupose.fusion.config import FusionConfig
-    except ImportError:  # the fusion layer is optional for SN-only installs
-        return
     where = "fusion.options."
     hints = typing.get_type_hints(FusionConfig)
     options = {}
@@ -341,18 +363,22 @@ def _validate_fusion_options(cfg: TrainConfig, path) -> None:
     cfg.fusion.options = options
 
 
-def check_compatible(trained: dict | TrainConfig, cfg: TrainConfig, checkpoint,
+def check_compatible(trained: ModelConfig | TrainConfig | dict, cfg: TrainConfig, checkpoint,
                      purpose: str = "resume") -> None:
-    """Raise unless the checkpoint's config ``trained`` builds the same network as ``cfg``
-    (:data:`ARCHITECTURE_FIELDS`); ``purpose`` says what for (``"resume"``, ``"init_from"``).
+    """Raise unless the checkpoint's network ``trained`` (its ModelConfig, or a training
+    config or its dict) is the one ``cfg`` builds (:data:`ARCHITECTURE_FIELDS`);
+    ``purpose`` says what for (``"resume"``, ``"init_from"``).
 
     Raises:
         InputFileError: ``CHECKPOINT: config 'model.width': expected 8 (...), got 16``.
     """
     if isinstance(trained, dict):
         trained = from_dict(TrainConfig, trained, checkpoint, "config.")
-    for name in ARCHITECTURE_FIELDS:
-        old, new = _get(trained, name), _get(cfg, name)
+    if isinstance(trained, TrainConfig):
+        trained = trained.model_config()
+    want = cfg.model_config()
+    for name, attr in ARCHITECTURE_FIELDS.items():
+        old, new = getattr(trained, attr), getattr(want, attr)
         if isinstance(old, (list, tuple)):
             old, new = list(old), list(new)
         if old != new:

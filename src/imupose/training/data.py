@@ -320,24 +320,40 @@ def prerender(source, directory: str | os.PathLike, workers: int = 0,
 
 
 class AdapterSource:
-    """``MultiViewFrame``\\ s of the dataset adapters (Total Capture, Human3.6M) as Frames."""
+    """The dataset adapters' frames (Total Capture, Human3.6M: lists of
+    :class:`~imupose.datasets.multiview_frames.MultiViewFrame`) as a training source of
+    :class:`~imupose.training.samples.MultiViewDataset`: ``len`` and ``[i]`` give its
+    ``Frame`` (RGB crops of the toolbox boxes, crop affines, rig, ground truth with the
+    2D joints outside the image NaN, IMU directions, NaN where the frame has none).
 
-    def __init__(self, frames: list, image_size: tuple[int, int]) -> None:
-        self.frames, self.image_size = frames, tuple(image_size)
+    Args:
+        frames: the adapter's frames. crop_size: ``(W, H)`` of the network input.
+        convention: crop convention, see :func:`imupose.datasets.multiview_frames.box_affine`.
+    """
+
+    def __init__(self, frames: list, crop_size: tuple[int, int],
+                 convention: str = "imupose") -> None:
+        self.frames = frames
+        self.crop_size = (int(crop_size[0]), int(crop_size[1]))
+        self.convention = convention
 
     def __len__(self) -> int:
         return len(self.frames)
 
-    def __getitem__(self, i: int) -> Frame:
-        f = self.frames[i]
-        arr = cameras_to_arrays(f.cameras)
-        crops = f.crops(self.image_size)[..., ::-1]  # BGR -> RGB
-        L = len(f.skeleton.imu_limbs)
-        dirs = f.limb_dirs if f.limb_dirs is not None else np.full((L, 3), np.nan)
-        return Frame(images=np.ascontiguousarray(crops), crop_from_image=f.crop_affines(
-            self.image_size), K=arr["K"], dist=arr["dist"], R=arr["R"], t=arr["t"],
-            joints_2d=f.joints_2d, joints_3d=f.joints_3d, limb_dirs=dirs,
-            visibility=np.asarray(f.visibility) > 0)
+    def __getitem__(self, index: int) -> Frame:
+        fr = self.frames[index]
+        crops = fr.crops(self.crop_size, self.convention)[..., ::-1]  # BGR -> RGB
+        L = len(fr.skeleton.imu_limbs)
+        limb_dirs = fr.limb_dirs if fr.limb_dirs is not None else np.full((L, 3), np.nan)
+        uv = np.where(fr.visibility[..., None] > 0, fr.joints_2d, np.nan)  # no label outside
+        rig = cameras_to_arrays(fr.cameras)
+        return Frame(
+            images=np.ascontiguousarray(crops),
+            crop_from_image=fr.crop_affines(self.crop_size, self.convention),
+            K=rig["K"], dist=rig["dist"], R=rig["R"], t=rig["t"],
+            joints_2d=uv, joints_3d=fr.joints_3d, limb_dirs=limb_dirs,
+            visibility=fr.visibility > 0,
+        )
 
 
 @dataclass

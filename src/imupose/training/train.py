@@ -21,6 +21,7 @@ process.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 import random
@@ -38,7 +39,13 @@ from torch.utils.data import DataLoader, DistributedSampler, Subset
 from tqdm import tqdm
 
 from imupose.io_safety import atomic_output, check_output, ensure_output_dir
-from imupose.models.checkpoint import build_model, read_checkpoint, save_checkpoint
+from imupose.models.checkpoint import (
+    build_model,
+    model_config_of,
+    read_checkpoint,
+    save_checkpoint,
+    trained_on,
+)
 from imupose.models.orn import Geometry, pose_loss
 from imupose.training.config import TrainConfig, check_compatible, to_dict
 from imupose.training.data import (
@@ -103,10 +110,10 @@ def evaluate_checkpoint(cfg: TrainConfig, checkpoint: str, quiet: bool = False) 
     read_checkpoint(checkpoint)  # a bad file fails now, before the data are built
     data = build_datasets(cfg)
     model = load_model(checkpoint)
-    trained = model.config
-    trained.fusion.options = dict(cfg.fusion.options)  # evaluate with the config's fusion
-    trained.fusion.validate = True
-    tables = evaluate(model, validation_loader(data.val, cfg), data.skeleton, trained,
+    # The checkpoint's network (SN or ORN), scored with this config's fusion rows.
+    scored = dataclasses.replace(cfg, fusion=dataclasses.replace(
+        cfg.fusion, enabled=model.config.fused, validate=True))
+    tables = evaluate(model, validation_loader(data.val, cfg), data.skeleton, scored,
                       torch.device("cpu"), quiet=quiet)
     return tables
 
@@ -259,7 +266,7 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
 
     # ------------------------------------------------------------------ model, optimiser
     set_seed(cfg.seed)  # again: building the data may have drawn from the global RNGs
-    model = build_model(cfg, data.skeleton).to(env.device)
+    model = build_model(cfg.model_config(), data.skeleton).to(env.device)
     model.limb_lengths = data.limb_lengths  # the fusion prior travels with the model
     if cfg.model.pretrained and not resume:
         from imupose.models.resnet import load_backbone_weights
@@ -282,7 +289,7 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
     # ------------------------------------------------------------------ resume
     if resume and os.path.exists(ckpt_path):
         ck = read_checkpoint(ckpt_path)
-        check_compatible(ck["config"], cfg, ckpt_path, purpose="resume")
+        check_compatible(model_config_of(ck, ckpt_path), cfg, ckpt_path, purpose="resume")
         model.load_state_dict(ck["model"])
         optimizer.load_state_dict(ck["optimizer"])
         scheduler.load_state_dict(ck["scheduler"])
@@ -299,12 +306,13 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
 
     def checkpoint() -> None:
         if env.master:
-            save_checkpoint(ckpt_path, model, cfg, data.skeleton, data.limb_lengths,
-                            optimizer=optimizer, scheduler=scheduler, step=step, epoch=epoch,
-                            batch_in_epoch=batch_in_epoch, rng=rng_state())
+            save_training_checkpoint(ckpt_path, model, cfg, data.limb_lengths,
+                                     optimizer=optimizer, scheduler=scheduler, step=step,
+                                     epoch=epoch, batch_in_epoch=batch_in_epoch,
+                                     rng=rng_state())
             if cfg.keep_every and step % cfg.keep_every == 0:
-                save_checkpoint(os.path.join(run_dir, f"step_{step:06d}.pt"), model, cfg,
-                                data.skeleton, data.limb_lengths, step=step)
+                save_training_checkpoint(os.path.join(run_dir, f"step_{step:06d}.pt"), model,
+                                         cfg, data.limb_lengths, step=step)
 
     log = CsvLog(os.path.join(run_dir, "log.csv"), CSV_FIELDS) if env.master else None
     val_log = (CsvLog(os.path.join(run_dir, "val.csv"),
@@ -419,5 +427,17 @@ def train(cfg: TrainConfig, resume: bool = False, config_path: str | None = None
 
 
 def export_model(model: torch.nn.Module, cfg: TrainConfig, path: str) -> None:
-    """Write ``model`` alone (float16 weights, config, skeleton, limb-length prior)."""
-    save_checkpoint(path, model, cfg, model.skeleton, model.limb_lengths, half=True)
+    """Write ``model`` alone: float16 weights, its model config, the limb-length prior and
+    what it was trained on (no training state, no training config)."""
+    save_checkpoint(path, model, cfg.model_config(), model.limb_lengths, half=True,
+                    trained_on=trained_on(cfg.data.source))
+
+
+def save_training_checkpoint(path, model: torch.nn.Module, cfg: TrainConfig,
+                             limb_lengths: np.ndarray, **training_state) -> None:
+    """A checkpoint of the run: the model part (:func:`imupose.models.checkpoint.
+    save_checkpoint`) plus the whole training config and ``training_state`` (optimizer,
+    scheduler, counters, RNG) for ``--resume``."""
+    save_checkpoint(path, model, cfg.model_config(), limb_lengths,
+                    trained_on=trained_on(cfg.data.source), train_config=to_dict(cfg),
+                    **training_state)

@@ -38,7 +38,7 @@ def predict_correct(model, loader, cfg, device, max_batches=None, quiet=True,
     fusions = {}
     for mode in fusion_modes:
         try:
-            fusions[mode] = build_fusion(cfg, skeleton, mode).to(device)
+            fusions[mode] = build_fusion(cfg.fusion_config(), skeleton, mode).to(device)
         except ImportError:  # no fusion layer installed: the network's rows only
             break
     out: dict[str, dict[str, list]] = {}
