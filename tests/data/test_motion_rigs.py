@@ -10,7 +10,14 @@ from imupose.errors import ImuposeError
 from imupose.formats.bvh import load_motion
 from imupose.skeleton import TOTALCAPTURE16 as S
 from imupose.synthetic.motion import PlacementConfig, place_motion, rigidify, up_to_z
-from imupose.synthetic.rigs import RingConfig, capture_center, make_rig
+from imupose.synthetic.rigs import (
+    RigSpecError,
+    RingConfig,
+    capture_center,
+    make_rig,
+    make_rigs,
+    parse_rig_spec,
+)
 
 
 def test_up_to_z_is_a_rotation_taking_up_to_z():
@@ -86,3 +93,20 @@ def test_yaw_turns_about_z_only():
     db = b.joints[:, 1] - b.joints[:, 0]
     np.testing.assert_allclose(db[:, 0], -da[:, 1], atol=1e-9)
     np.testing.assert_allclose(db[:, 1], da[:, 0], atol=1e-9)
+
+
+def test_one_rig_grammar_for_scenes_and_training():
+    assert parse_rig_spec("h36m:S1,S5").subjects == ("S1", "S5")
+    assert parse_rig_spec(" H36M : S1 , S5 ").subjects == ("S1", "S5")
+    assert parse_rig_spec("h36m").subjects == ("S9",)
+    assert parse_rig_spec("ring:6").views == 6
+    rigs = make_rigs("h36m:S1,S9")
+    assert [len(r) for r in rigs] == [4, 4]
+    assert np.array_equal(rigs[1][0].R, make_rig("h36m:S9")[0].R)
+    with pytest.raises(RigSpecError, match="one rig"):
+        make_rig("h36m:S1,S5")
+    for bad, why in (("ring:1", "V >= 2"), ("ring", "V >= 2"), ("h36m:S1,,S5", "commas"),
+                     ("h36m:S99", "Human3.6M subjects"), ("dome:3", "'ring:V'")):
+        with pytest.raises(RigSpecError, match=why) as e:
+            make_rigs(bad)
+        assert e.value.spec == bad

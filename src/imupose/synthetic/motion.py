@@ -70,13 +70,17 @@ class PlacedMotion:
 
 
 def up_to_z(up_axis: int) -> np.ndarray:
-    """``(3, 3)`` right-handed rotation taking the unit ``up_axis`` (0/1/2) to +Z."""
+    """``(3, 3)`` right-handed rotation taking the unit ``up_axis`` (0/1/2) to +Z.
+
+    Exact signed permutations (``Rx(+90 deg)`` for Y up, ``Ry(-90 deg)`` for X up), not
+    ``axis_rotation`` of a quarter turn, whose ``cos(pi / 2)`` is 6e-17 instead of 0.
+    """
     if up_axis == 2:
         return np.eye(3)
     if up_axis == 1:
-        return axis_rotation(0, np.pi / 2)  # y -> z, z -> -y
+        return np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # y -> z, z -> -y
     if up_axis == 0:
-        return axis_rotation(1, -np.pi / 2)  # x -> z, z -> -x
+        return np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])  # x -> z, z -> -x
     raise ImuposeError(f"up_axis must be 0, 1 or 2, got {up_axis}")
 
 
@@ -130,7 +134,7 @@ def place_motion(
     root_xy = joints[:, skeleton.root, :2]
     shift[:2] = np.asarray(center, dtype=np.float64)[:2] - (root_xy.min(0) + root_xy.max(0)) / 2
     joints = joints + shift
-    bones = M @ motion.bone_rotations  # (F, L, 3, 3)
+    bones = np.einsum("ij,fljk->flik", M, motion.bone_rotations)  # (F, L, 3, 3)
     idx = skeleton.imu_limb_indices
     d = joints[:, idx[:, 1]] - joints[:, idx[:, 0]]  # (F, L, 3)
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)

@@ -1,9 +1,14 @@
-"""Camera rigs for synthetic scenes, chosen by a short spec string.
+"""Camera rigs for synthetic scenes, chosen by a short spec string (one grammar for the
+scene builder, ``imupose synth`` and training)::
 
-``"h36m:S9"`` is the real Human3.6M 4-camera rig of subject S9 (world Z up, mm, floor at
-z = 0: the camera centres are 1.48-1.59 m above it); ``"ring:V"`` is ``V`` cameras evenly on
-a circle (:class:`RingConfig`), also Z up with the floor at z = 0. Every rig of this module
-shares that world convention, so the synthetic motion is placed the same way on all.
+    SPEC := "h36m:" SUBJECT ("," SUBJECT)*    one real Human3.6M 4-camera rig per subject
+          | "ring:" V                         V >= 2 cameras evenly on a circle
+
+``"h36m:S9"`` is the real rig of subject S9 (world Z up, mm, floor at z = 0: the camera
+centres are 1.48-1.59 m above it); ``"h36m"`` alone means S9. ``"ring:V"`` is generated
+(:class:`RingConfig`), also Z up with the floor at z = 0. The kind is case-insensitive and
+blanks around the parts are ignored. Every rig of this module shares that world
+convention, so the synthetic motion is placed the same way on all.
 """
 
 from __future__ import annotations
@@ -38,31 +43,82 @@ class RingConfig:
     image_size: tuple[int, int] = (1000, 1000)
 
 
-def make_rig(spec: str, ring: RingConfig = RingConfig()) -> list[Camera]:
-    """Cameras for ``spec``: ``"h36m:S1"`` ... ``"h36m:S11"`` or ``"ring:V"`` (V >= 2)."""
+class RigSpecError(ImuposeError):
+    """A rig spec outside the grammar (module docstring); ``expected`` and ``got`` say how,
+    so a config reader can name its own file and key."""
+
+    def __init__(self, spec: str, expected: str, got: object | None = None) -> None:
+        self.spec, self.expected, self.got = spec, expected, got
+        tail = "" if got is None else f", got {got}"
+        super().__init__(f"rig {spec!r}: expected {expected}{tail}")
+
+
+@dataclass(frozen=True)
+class RigSpec:
+    """A parsed spec: ``kind`` ``"h36m"`` with its ``subjects``, or ``"ring"`` with
+    ``views`` cameras."""
+
+    kind: str
+    subjects: tuple[str, ...] = ()
+    views: int = 0
+
+    @property
+    def num_rigs(self) -> int:
+        return len(self.subjects) if self.kind == "h36m" else 1
+
+
+GRAMMAR = "'h36m:SUBJECT[,SUBJECT...]' or 'ring:V'"
+
+
+def parse_rig_spec(spec: str) -> RigSpec:
+    """The one parser of rig specs (module docstring); :class:`RigSpecError` otherwise."""
+    if not isinstance(spec, str):
+        raise RigSpecError(str(spec), GRAMMAR, type(spec).__name__)
     kind, _, arg = spec.partition(":")
     kind = kind.strip().lower()
     if kind == "h36m":
-        subject = arg.strip() or "S9"
-        try:
-            return h36m_cameras(subject)
-        except (KeyError, ValueError) as e:
-            raise ImuposeError(
-                f"rig {spec!r}: unknown Human3.6M subject {subject!r} ({e})"
-            ) from None
+        subjects = tuple(s.strip() for s in arg.split(",")) if arg.strip() else ("S9",)
+        if not all(subjects):
+            raise RigSpecError(spec, "Human3.6M subjects S1 ... S11, separated by commas",
+                               repr(arg))
+        return RigSpec("h36m", subjects=subjects)
     if kind == "ring":
         try:
-            V = int(arg)
+            views = int(arg.strip())
         except ValueError:
-            raise ImuposeError(f"rig {spec!r}: expected 'ring:V' with an integer V") from None
-        if V < 2:
-            raise ImuposeError(f"rig {spec!r}: a ring needs at least 2 cameras")
-        return ring_rig(
-            V, radius_mm=ring.radius_mm, height_mm=ring.height_mm,
+            views = 0
+        if views < 2:
+            raise RigSpecError(spec, "'ring:V' with V >= 2 cameras", repr(arg.strip()))
+        return RigSpec("ring", views=views)
+    raise RigSpecError(spec, GRAMMAR)
+
+
+def make_rigs(spec: str, ring: RingConfig = RingConfig()) -> list[list[Camera]]:
+    """The rigs of ``spec``: one per Human3.6M subject of ``"h36m:S1,S5"``, one ring."""
+    parsed = parse_rig_spec(spec)
+    if parsed.kind == "ring":
+        return [ring_rig(
+            parsed.views, radius_mm=ring.radius_mm, height_mm=ring.height_mm,
             target=(0.0, 0.0, ring.target_height_mm), image_size=ring.image_size,
             focal_px=ring.focal_px, up=WORLD_UP,
-        )
-    raise ImuposeError(f"rig {spec!r}: expected 'h36m:SUBJECT' or 'ring:V'")
+        )]
+    rigs = []
+    for subject in parsed.subjects:
+        try:
+            rigs.append(h36m_cameras(subject))
+        except (KeyError, ValueError) as e:
+            raise RigSpecError(spec, "Human3.6M subjects S1 ... S11",
+                               f"{subject!r} ({e})") from None
+    return rigs
+
+
+def make_rig(spec: str, ring: RingConfig = RingConfig()) -> list[Camera]:
+    """The cameras of a one-rig ``spec``: ``"h36m:S1"`` ... ``"h36m:S11"`` or ``"ring:V"``."""
+    parsed = parse_rig_spec(spec)
+    if parsed.num_rigs != 1:
+        raise RigSpecError(spec, "one rig ('h36m:SUBJECT' or 'ring:V')",
+                           f"{parsed.num_rigs} subjects")
+    return make_rigs(spec, ring)[0]
 
 
 def capture_center(cameras: list[Camera]) -> np.ndarray:

@@ -20,7 +20,7 @@ from typing import Any, Literal
 
 import yaml
 
-from imupose.errors import ImuposeError, InputFileError
+from imupose.errors import InputFileError
 from imupose.fusion.config import FusionConfig
 from imupose.models.config import ModelConfig
 from imupose.options import check_device, coerce, from_mapping, parse_value, yaml_load
@@ -256,29 +256,14 @@ def _check_range(cfg: TrainConfig, name: str, path) -> None:
 
 
 def rig_num_views(spec: str, path=None, key: str = "data.synthetic.rig") -> int:
-    """Cameras of a synthetic rig spec (``"h36m:S1,S5"``: 4; ``"ring:V"``: V)."""
-    kind, _, arg = spec.partition(":")
-    if kind == "h36m":
-        from imupose.synthetic.camera_rigs import h36m_cameras
+    """Cameras of a synthetic rig spec, the fewest over its rigs (``"h36m:S1,S5"``: 4;
+    ``"ring:V"``: V), parsed by :func:`imupose.synthetic.rigs.make_rigs`."""
+    from imupose.synthetic.rigs import RigSpecError, make_rigs
 
-        counts = set()
-        for subject in (arg or "S9").split(","):
-            try:
-                counts.add(len(h36m_cameras(subject.strip())))
-            except ImuposeError as e:
-                raise InputFileError(path, f"key {key!r}", "Human3.6M subjects S1 ... S11",
-                                     f"{subject!r} ({e})") from None
-        return min(counts)
-    if kind == "ring":
-        try:
-            n = int(arg or 4)
-        except ValueError:
-            n = 0
-        if n < 2:
-            raise InputFileError(path, f"key {key!r}", "'ring:V' with V >= 2 cameras",
-                                 repr(spec))
-        return n
-    raise InputFileError(path, f"key {key!r}", "'h36m:S9[,S11...]' or 'ring:V'", repr(spec))
+    try:
+        return min(len(cams) for cams in make_rigs(spec))
+    except RigSpecError as e:
+        raise InputFileError(path, f"key {key!r}", e.expected, e.got) from None
 
 
 def validate(cfg: TrainConfig, path: str | os.PathLike | None = None) -> None:

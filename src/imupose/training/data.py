@@ -12,10 +12,12 @@ Sources yield :class:`~imupose.training.samples.Frame`\\ s:
 - :class:`AdapterSource`: the Total Capture / Human3.6M adapters' ``MultiViewFrame`` lists
   (images cropped on the fly).
 
-Motion placement (world z up, floor z = 0, mm): the BVH world's up axis is turned onto z,
-the clip's root trajectory is centred on the rig's origin (the middle of the root's xy
-range), the lowest ankle of the clip is put 80 mm above the floor, and each clip gets a
-random heading about z.
+Motion and rigs come from the synthetic world, parsed and placed by the same functions as
+the demo's scenes: :func:`imupose.synthetic.rigs.make_rigs` (one rig per Human3.6M subject
+of ``"h36m:S1,S5"``, or ``"ring:V"``) and :func:`imupose.synthetic.motion.place_motion`
+with :data:`PLACEMENT`: the clip's up axis onto z, a random heading, the root's xy range
+centred on the world origin, the lowest ankle of the clip 80 mm above the floor, limbs as
+recorded (no rigidifying: the 2D network sees the mocap's own small length changes).
 """
 
 from __future__ import annotations
@@ -35,39 +37,23 @@ from tqdm import tqdm
 from imupose.errors import ImuposeError, InputFileError
 from imupose.geometry.camera import cameras_to_arrays, crop_affine, project_points, root_box
 from imupose.io_safety import write_text
-from imupose.skeleton import Skeleton, get_skeleton
+from imupose.skeleton import Skeleton
+from imupose.synthetic.motion import PlacementConfig, place_motion
+from imupose.synthetic.rigs import make_rigs
 from imupose.training.config import TrainConfig
 from imupose.training.samples import Frame, MultiViewDataset, check_frame
 
-ANKLE_HEIGHT_MM = 80.0
+# Training's placement (module docstring): the clip's minimum ankle height (percentile 0)
+# at 80 mm, centred on the world origin, as recorded; the heading is drawn per clip.
+PLACEMENT = PlacementConfig(random_yaw=True, ankle_height_mm=80.0, floor_percentile=0.0,
+                            rigid_limbs=False)
+ORIGIN = np.zeros(3)
 
 
 def rig_arrays(spec: str) -> list[dict[str, np.ndarray]]:
-    """``"h36m:S1,S5"`` (one rig per subject) or ``"ring:V"`` -> list of K/dist/R/t arrays."""
-    kind, _, arg = spec.partition(":")
-    if kind == "h36m":
-        from imupose.synthetic.camera_rigs import h36m_cameras
-
-        return [cameras_to_arrays(h36m_cameras(s)) for s in (arg or "S9").split(",")]
-    if kind == "ring":
-        from imupose.synthetic.camera_rigs import ring_rig
-
-        return [cameras_to_arrays(ring_rig(int(arg or 4)))]
-    raise ImuposeError(f"unknown rig {spec!r}; expected 'h36m:S9[,S11...]' or 'ring:V'")
-
-
-def _up_to_z(up_axis: int) -> np.ndarray:
-    """Proper rotation taking the BVH world's ``up_axis`` (0 x, 1 y, 2 z) onto +z."""
-    if up_axis == 2:
-        return np.eye(3)
-    if up_axis == 1:
-        return np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # (x, y, z) -> (x, -z, y)
-    return np.array([[0.0, 1, 0], [0, 0, 1], [1, 0, 0]])  # x up: (x, y, z) -> (y, z, x)
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    """The K/dist/R/t arrays of every rig of ``spec`` (:func:`imupose.synthetic.rigs.
+    make_rigs`: ``"h36m:S1,S5"`` one rig per subject, ``"ring:V"``)."""
+    return [cameras_to_arrays(cams) for cams in make_rigs(spec)]
 
 
 @dataclass
@@ -96,19 +82,13 @@ class SyntheticScene:
         joints, dirs, rig_idx, skeleton = [], [], [], None
         for ci, clip in enumerate(clips):
             motion = load_motion(clip_file(clip, mocap_dir))
-            skeleton = get_skeleton(motion.skeleton)
-            Rw = _rot_z(rng.uniform(-np.pi, np.pi)) @ _up_to_z(motion.up_axis)
-            x = motion.joints @ Rw.T  # (F, J, 3)
-            root = x[:, skeleton.root]
-            x[..., :2] -= (root[:, :2].min(0) + root[:, :2].max(0)) / 2
-            ankles = [skeleton.index(n) for n in ("lankle", "rankle")]
-            x[..., 2] -= x[:, ankles, 2].min() - ANKLE_HEIGHT_MM
-            limbs = skeleton.imu_limb_indices  # (L, 2)
-            d = x[:, limbs[:, 1]] - x[:, limbs[:, 0]]
-            d /= np.linalg.norm(d, axis=-1, keepdims=True)  # (F, L, 3)
+            # The heading from this scene's stream, in [-pi, pi), before its IMU noise.
+            placed = place_motion(motion, ORIGIN, PLACEMENT, None,
+                                  yaw=rng.uniform(-np.pi, np.pi))
+            skeleton, x = placed.skeleton, placed.joints  # (F, J, 3) world mm
             noise = REALISTIC_NOISE if imu_noise else ImuNoiseConfig()
-            bones = np.einsum("ij,fljk->flik", Rw, motion.bone_rotations)
-            imu = simulate_imus(bones, d, motion.frame_time, noise, rng)
+            imu = simulate_imus(placed.bone_rotations, placed.limb_dirs, motion.frame_time,
+                                noise, rng)
             keep = slice(None, None, step)
             joints.append(x[keep])
             dirs.append(imu.limb_dirs[keep])
