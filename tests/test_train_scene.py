@@ -66,3 +66,15 @@ def test_training_rings_are_the_scene_builders_rings():
     want = cameras_to_arrays(make_rigs("ring:3")[0])
     for k in ("K", "R", "t"):
         np.testing.assert_array_equal(scene.rigs[0][k], want[k])
+
+
+def test_the_cache_is_named_by_the_rigs_cameras_too():
+    from dataclasses import replace
+
+    from imupose.training.data import _cache_key
+
+    scene = SyntheticScene.from_clips(["002_03"], None, "ring:3", 40, None, 0, False)
+    moved = [dict(r, t=r["t"] + 1.0) for r in scene.rigs]
+    key = _cache_key(scene, "ring:3", (64, 64), 0, True)
+    assert key == _cache_key(scene, "ring:3", (64, 64), 0, True)
+    assert key != _cache_key(replace(scene, rigs=moved), "ring:3", (64, 64), 0, True)

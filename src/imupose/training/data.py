@@ -348,11 +348,16 @@ class TrainData:
 def _cache_key(scene: SyntheticScene, rig: str, size, seed: int, random_body: bool) -> str:
     """Names a cache by what its frames are made of: the placed motion and IMU directions
     themselves (so the folder or form the clips were read from does not matter, and other
-    motion never reuses a stale cache), the rig, the crop size and the render seed."""
+    motion never reuses a stale cache), the rigs' cameras themselves (not only their spec:
+    ``ring:V`` took the scene builder's ring geometry in cache version 3), the crop size
+    and the render seed."""
     h = hashlib.sha1()
     for a in (scene.joints, scene.limb_dirs, scene.rig_index):
         h.update(np.ascontiguousarray(a).tobytes())
-    h.update(json.dumps([rig, list(size), seed, random_body, 2]).encode())
+    for cams in scene.rigs:
+        for k in ("K", "dist", "R", "t"):
+            h.update(np.ascontiguousarray(cams[k], dtype=np.float64).tobytes())
+    h.update(json.dumps([rig, list(size), seed, random_body, 3]).encode())
     return h.hexdigest()[:12]
 
 
