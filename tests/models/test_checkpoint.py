@@ -126,6 +126,9 @@ def test_save_refuses_a_training_config_and_a_mismatched_model(tmp_path):
         save_checkpoint(tmp_path / "x.pt", model, TrainConfig(), [300.0] * 8)
     with pytest.raises(Exception, match="not the one its config describes"):
         save_checkpoint(tmp_path / "x.pt", model, TINY.with_fusion(None), [300.0] * 8)
+    save_checkpoint(tmp_path / "u.pt", model, TINY, [300.0] * 8)  # trained_on unknown
+    assert load_model(tmp_path / "u.pt").trained_on == {"source": "unknown",
+                                                        "domain": "unknown"}
     save_checkpoint(tmp_path / "x.pt", model, TINY, [300.0] * 3)
     with pytest.raises(InputFileError, match=r"limb_lengths.*8 numbers"):
         load_model(tmp_path / "x.pt")

@@ -109,7 +109,7 @@ def test_box_helpers():
 
 @pytest.fixture
 def tiny_checkpoint(tmp_path):
-    from imupose.models.checkpoint import build_model, save_checkpoint
+    from imupose.models.checkpoint import build_model, save_checkpoint, trained_on
     from imupose.training.config import TrainConfig
 
     cfg = TrainConfig()
@@ -119,7 +119,8 @@ def tiny_checkpoint(tmp_path):
     torch.manual_seed(0)
     path = tmp_path / "model.pt"
     mc = cfg.model_config()
-    save_checkpoint(path, build_model(mc, TOTALCAPTURE16), mc, np.full(8, 300.0))
+    save_checkpoint(path, build_model(mc, TOTALCAPTURE16), mc, np.full(8, 300.0),
+                    trained_on=trained_on("synthetic"))
     return path
 
 

@@ -66,6 +66,8 @@ def training_domain(obj: dict) -> dict:
     rec = obj.get("trained_on")
     if isinstance(rec, dict) and rec.get("domain") in ("synthetic", "real"):
         return {"source": str(rec.get("source", "unknown")), "domain": rec["domain"]}
+    if "config" not in obj:  # layout 2 says it in trained_on, or does not know
+        return {"source": "unknown", "domain": "unknown"}
     data = obj.get("config", {}).get("data", {}) if isinstance(obj.get("config"), dict) else {}
     source = data.get("source", "synthetic") if isinstance(data, dict) else "unknown"
     return {"source": str(source), "domain": SOURCE_DOMAINS.get(source, "unknown")}
