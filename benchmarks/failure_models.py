@@ -30,7 +30,9 @@ distance, 13.5 m: beyond the fusion's default 8 m depth range, its detections 3x
 jittered since it sees the person at a third of the resolution).
 
 Each cell runs through :func:`imupose.pipelines.estimate.estimate`'s methods and fuser
-(``psm``, ``orpsm``, the ``orn`` fuser), paper settings, no reliability weights.
+(``psm``, ``orpsm``, the ``orn`` fuser; ``orpsm`` gets the detector maps as ``fused_from``
+as ``estimate(..., fuse=True)`` passes them), paper settings, no reliability weights.
+``-O fused_unary=fused`` gives the ORPSM of before issue 19 (fused maps in the unary).
 
     python benchmarks/failure_models.py [--quick] [--split test|train]
         [--rigs h36m:S9,ring:4,...] [--models far,near,...] [--frames 10] [--step 12]
@@ -205,9 +207,11 @@ def run_cells(b, psm_options: dict, fuse_options: dict) -> dict[str, np.ndarray]
     """``{cell: (N, J, 3)}`` poses of the four cells on one clip bundle."""
     fused = FUSERS["orn"](b, **fuse_options)
     out = {}
-    for name, hm in (("SN", b.heatmaps), ("ORN", fused)):
+    for name, hm, source in (("SN", b.heatmaps, None), ("ORN", fused, b.heatmaps)):
         out[f"{name} + PSM"] = METHODS["psm"](b, hm, **psm_options)["poses_3d"]
-        out[f"{name} + ORPSM"] = METHODS["orpsm"](b, hm, **psm_options)["poses_3d"]
+        # fused_from: what estimate(..., fuse=True) passes (the detector maps)
+        out[f"{name} + ORPSM"] = METHODS["orpsm"](b, hm, fused_from=source,
+                                                  **psm_options)["poses_3d"]
     return out
 
 
@@ -289,6 +293,7 @@ def main() -> None:
         trade, trade_ok = trade_check(errors, bundles[0].skeleton)
         all_ok &= info["ok"] and trade_ok
         lines.append(line + f" {trade} |")
+        tqdm.write(lines[-1])
         if args.per_joint:
             tables.append(joint_group_table(f"{model} on {rig}: MPJPE (mm) by joint type",
                                             errors, bundles[0].skeleton).render())

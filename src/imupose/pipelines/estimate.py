@@ -143,6 +143,8 @@ def estimate(
             raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
                                f"expected {heatmaps.shape}")
         heatmaps = out["fused_heatmaps"] = fused
+        if _accepts(METHODS[method], "fused_from"):  # so it need not count the IMUs twice
+            options.setdefault("fused_from", bundle.heatmaps)
     result = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
                    **options)
     result = dict(result) if isinstance(result, dict) else {"poses_3d": result}

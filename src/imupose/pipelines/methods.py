@@ -42,6 +42,7 @@ from imupose.fusion.priors import imu_limb_lengths
 from imupose.geometry.triangulate import MIN_RAY_ANGLE_DEG, triangulate, triangulate_ransac
 from imupose.heatmaps import decode_to_image
 from imupose.psm.api import PSMConfig, estimate_psm
+from imupose.psm.potentials import tree_unary_heatmaps
 
 
 def triangulate_method(
@@ -98,7 +99,7 @@ _FIELDS = {f.name for f in dataclasses.fields(PSMConfig)}
 
 
 def _run(bundle, heatmaps, use_orientation, config, limb_lengths, limb_lengths_file, device,
-         progress, fields, limb_weights=None) -> dict:
+         progress, fields, limb_weights=None, fused_from=None) -> dict:
     unknown = sorted(set(fields) - _FIELDS)
     if unknown:
         raise ImuposeError(f"psm: unknown option(s) {unknown}; options: {sorted(_FIELDS)}")
@@ -106,6 +107,10 @@ def _run(bundle, heatmaps, use_orientation, config, limb_lengths, limb_lengths_f
     if use_orientation and bundle.limb_dirs is None:
         raise ImuposeError("orpsm needs IMU limb directions: the bundle has no 'limb_dirs' "
                            "(use --method psm)")
+    if use_orientation and fused_from is not None and config.fused_unary == "detector":
+        # The orientation term carries the IMU limbs the fusion used: not twice.
+        heatmaps = tree_unary_heatmaps(heatmaps, fused_from, bundle.imu_limb_indices,
+                                       bundle.limb_dirs, limb_weights)
     poses, reasons = estimate_psm(bundle, use_orientation, config, limb_lengths,
                                   limb_lengths_file, device, heatmaps=heatmaps,
                                   progress=progress, limb_weights=limb_weights,
@@ -122,8 +127,13 @@ def psm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_fi
 
 def orpsm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_file=None,
                  device=None, progress=False, reliability=False, reliability_source="psm",
-                 limb_weights=None, **fields) -> dict:
-    """PSM plus the IMU orientation pairwise term on the IMU limbs (ORPSM)."""
+                 limb_weights=None, fused_from=None, **fields) -> dict:
+    """PSM plus the IMU orientation pairwise term on the IMU limbs (ORPSM).
+
+    ``fused_from`` ``(N, V, J, H, W)``: the detector heatmaps ``heatmaps`` were ORN-fused
+    from (:func:`~imupose.pipelines.estimate.estimate` passes them with ``fuse``); with
+    ``fused_unary="detector"`` the unary reads them on the joints of the IMU limbs.
+    """
     if reliability and limb_weights is None and bundle.limb_dirs is not None:
         from imupose.imu.reliability import bundle_reliability
 
@@ -133,7 +143,7 @@ def orpsm_method(bundle, heatmaps, config=None, limb_lengths=None, limb_lengths_
         limb_weights = bundle_reliability(bundle, reliability_source, psm_config=base,
                                           device=device, progress=progress)
     return _run(bundle, heatmaps, True, config, limb_lengths, limb_lengths_file, device,
-                progress, fields, limb_weights)
+                progress, fields, limb_weights, fused_from)
 
 
 # Every PSMConfig field is an option of both methods: `imupose estimate -O` types them

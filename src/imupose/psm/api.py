@@ -61,6 +61,7 @@ from imupose.skeleton import Skeleton
 # Frames whose heatmaps peak above this are normalised to peak 1 (module doc): far above
 # any detector's peak, far below float32's overflow of a sum over views.
 NORMALISE_ABOVE = float(2 ** 20)
+FUSED_UNARIES = ("detector", "fused")
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,12 @@ class PSMConfig:
         max_grid_cells: limit on the grid cells held at once (see the module doc); the
             default (2^24) is 64x the paper's setting at batch 64.
         max_stencil_offsets: limit on the offsets of one limb-length shell.
+        fused_unary: what ORPSM's unary reads when it is given ORN-fused heatmaps together
+            with the detector maps they were fused from (``fused_from`` of the ``orpsm``
+            method): ``"detector"`` (default) the detector's map on the joints whose
+            limbs the orientation term already carries (the fused term would count the
+            IMU twice, :func:`~imupose.psm.potentials.tree_unary_heatmaps`,
+            ``docs/orpsm.md``), ``"fused"`` the fused maps as given (the paper's).
     """
 
     grid_size_mm: float = 2000.0
@@ -109,6 +116,7 @@ class PSMConfig:
     batch_size: int = 64
     max_grid_cells: int = 1 << 24
     max_stencil_offsets: int = 100_000
+    fused_unary: str = "detector"
 
     def __post_init__(self) -> None:
         checks = {
@@ -128,6 +136,9 @@ class PSMConfig:
             if getattr(self, key) not in ("bilinear", "bicubic"):
                 raise ImuposeError(f"PSMConfig: {key} must be 'bilinear' or 'bicubic', "
                                    f"got {getattr(self, key)!r}")
+        if self.fused_unary not in FUSED_UNARIES:
+            raise ImuposeError(f"PSMConfig: fused_unary must be one of {FUSED_UNARIES}, "
+                               f"got {self.fused_unary!r}")
         if self.orientation_mode not in ORIENTATION_MODES:
             raise ImuposeError(
                 f"PSMConfig: orientation_mode must be one of {ORIENTATION_MODES}, "

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
+from imupose.errors import ShapeError
 from imupose.geometry.camera import project_points
 
 ORIENTATION_MODES = ("cosine", "paper")
@@ -169,3 +171,56 @@ def orientation_log_potential_from_dot(
     cos = (dot / norm.clamp_min(1e-12)).clamp(-1.0, 1.0)
     pot = weight * cos if mode == "cosine" else weight * torch.log(cos.clamp_min(floor))
     return torch.where(missing | (norm == 0), torch.zeros_like(pot), pot)
+
+
+def tree_unary_heatmaps(
+    fused: np.ndarray,
+    detector: np.ndarray,
+    imu_limbs: np.ndarray,
+    limb_dirs: np.ndarray,
+    limb_weights: np.ndarray | None = None,
+) -> np.ndarray:
+    r"""The heatmaps ORPSM's unary should read when ``fused`` are ORN-fused ``detector`` maps.
+
+    ORN's fused map of joint ``j`` is ``lam H_j + (1 - lam) F_j``, ``F_j`` the neighbour's
+    heatmap carried along the IMU direction (a 2D, max-over-depth version of the message
+    ``max_{x_k} U_k(x_k) + O(x_k - x_j)`` that ORPSM's tree computes exactly in 3D over
+    the same limb). Reading the fused map in the unary counts that message twice and,
+    through the neighbour's own fused map, returns ``j``'s evidence to ``j`` (an echo):
+    a wrong neighbour peak then supports ``j`` at the wrong place shifted by the limb, in
+    the log domain by ``log((1 - lam) F) ~ -0.7`` instead of ``log(eps) ~ -6.9``, and the
+    IMU-consistent wrong pair wins (``docs/orpsm.md``). So on every joint fed by limbs of
+    the tree's orientation term the unary reads the detector's map instead::
+
+        a_j   = mean over the limbs l touching j with a reading of w_l  (1 if no weights)
+        out_j = a_j H_j + (1 - a_j) fused_j
+
+    ``a_j = 1`` (all its limbs in the tree at full weight) is exactly the detector map;
+    a limb the tree ignores (weight 0) keeps the fused evidence, which nothing else carries.
+    Joints no limb with a reading touches were not fused and stay as given.
+
+    Args:
+        fused, detector: ``(N, V, J, H, W)`` heatmaps, same shape.
+        imu_limbs: ``(L, 2)`` ``(parent, child)`` joint indices.
+        limb_dirs: ``(N, L, 3)`` IMU directions (NaN = no reading: that limb fused nothing).
+        limb_weights: optional ``(N, L)`` in ``[0, 1]``, the weights of the orientation term.
+    Returns:
+        ``(N, V, J, H, W)`` float32.
+    """
+    fused = np.asarray(fused)
+    detector = np.asarray(detector)
+    if fused.shape != detector.shape or fused.ndim != 5:
+        raise ShapeError(f"fused and detector heatmaps: expected the same (N, V, J, H, W) "
+                         f"shape, got {fused.shape} and {detector.shape}")
+    N, J = fused.shape[0], fused.shape[2]
+    limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
+    reading = np.isfinite(np.asarray(limb_dirs, dtype=np.float64)).all(-1)  # (N, L)
+    w = np.ones(reading.shape) if limb_weights is None else np.asarray(limb_weights, float)
+    wsum, count = np.zeros((N, J)), np.zeros((N, J))
+    for li, (p, c) in enumerate(limbs):
+        for j in (p, c):  # both ends of a limb were fused along it
+            wsum[:, j] += np.where(reading[:, li], w[:, li], 0.0)
+            count[:, j] += reading[:, li]
+    a = np.where(count > 0, wsum / np.maximum(count, 1), 0.0)[:, None, :, None, None]
+    out = a * detector.astype(np.float32) + (1.0 - a) * fused.astype(np.float32)
+    return out.astype(np.float32)
