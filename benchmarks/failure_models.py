@@ -99,7 +99,8 @@ def build_rig(rig: str, clips, frames: int, step: int, seed: int):
         if rig == "far6":
             b = _far_camera(b, FAR_FACTOR)
         sk = b.skeleton
-        true_len = np.linalg.norm(b.joints_3d - b.joints_3d[:, np.clip(np.asarray(sk.parents), 0, None)], axis=-1)
+        parent = np.clip(np.asarray(sk.parents), 0, None)
+        true_len = np.linalg.norm(b.joints_3d - b.joints_3d[:, parent], axis=-1)
         lengths = np.nanmedian(true_len, axis=0)[[j for j in range(sk.num_joints)
                                                   if j != sk.root]]
         bundles.append(dataclasses.replace(b, limb_lengths_mm=lengths))
