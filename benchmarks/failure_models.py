@@ -12,7 +12,9 @@ lengths, the per-clip median of the true limbs, in the bundle). Its own simulate
 heatmaps are replaced here: every joint in every view gets a clean detection (a sigma =
 2 px Gaussian at the true joint with 0.7 px jitter, amplitude 0.8-1.0, 0.5-0.9 when
 occluded), and then, with probability ``rate x type factor`` (x3 when occluded), the
-failure of the model:
+failure of the model (``sn``: instead, the scene's own simulated heatmaps,
+:mod:`imupose.synthetic.heatmap_sim` with the paper's SimpleBaseline statistics: the
+setting of the issue):
 
 - ``far``: a confident false peak (0.7-1.0) anywhere >= 16 px from the truth, the true
   peak weakened to 0.15-0.45 (a distractor, another person, background);
@@ -50,13 +52,14 @@ from tqdm import tqdm
 
 from imupose.geometry.camera import crop_affine, project_points, root_box, scale_affine
 from imupose.heatmaps import gaussian_heatmaps
+from imupose.imu.reliability import bundle_reliability
 from imupose.pipelines.methods import FUSERS, METHODS
-from imupose.synthetic.heatmap_sim import HeatmapSimConfig
+from imupose.synthetic.heatmap_sim import HeatmapSimConfig, simulate_heatmaps
 from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
 from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
 from imupose.tables import JOINT_TYPE_COLUMNS, joint_group_table, joint_group_values
 
-MODELS = ("far", "near", "swap", "blur", "missing", "occluder")
+MODELS = ("sn", "far", "near", "swap", "blur", "missing", "occluder")
 RIGS = ("h36m:S9", "h36m:S11", "ring:4", "ring:6", "ring:8", "far6")
 CELLS = ("SN + PSM", "SN + ORPSM", "ORN + PSM", "ORN + ORPSM")
 # Failure odds per joint type (wrists fail most, the torso least), times --rate.
@@ -89,10 +92,9 @@ def _far_camera(bundle, factor: float):
 def build_rig(rig: str, clips, frames: int, step: int, seed: int):
     """(dataset, bundles per clip, jitter factor per view ``(V,)``)."""
     spec = "ring:6" if rig == "far6" else rig
-    clean = HeatmapSimConfig(failure_scale=0.0)
-    data = build_synthetic_dataset(SceneConfig(
-        clips=tuple(clips), rig=spec, step=step, max_frames=frames, seed=seed,
-        heatmaps=clean), progress=False)
+    config = SceneConfig(clips=tuple(clips), rig=spec, step=step, max_frames=frames,
+                         seed=seed, heatmaps=HeatmapSimConfig(failure_scale=0.0))
+    data = build_synthetic_dataset(config, progress=False)
     bundles = []
     for clip in data.clips:
         b = data.clip_bundle(clip)
@@ -119,6 +121,16 @@ def _hm_points(b) -> np.ndarray:
     return np.einsum("nvab,nvjb->nvja", A[..., :2], b.joints_2d) + A[:, :, None, :, 2]
 
 
+def _px_per_mm(b) -> np.ndarray:
+    """``(N, V, J)`` heatmap pixels per mm at each joint's depth (as the scene builder)."""
+    z = np.einsum("vab,njb->nvja", b.R, b.joints_3d)[..., 2] + b.t[None, :, None, 2]
+    focal = 0.5 * (b.K[:, 0, 0] + b.K[:, 1, 1])
+    A = b.heatmap_from_image
+    scale = np.hypot(A[..., 0, 0], A[..., 1, 0])  # (N, V)
+    out = scale[..., None] * focal[None, :, None] / np.where(z > 0, z, np.nan)
+    return np.where(np.isfinite(out), out, scale[..., None] * 1e-3)
+
+
 def simulate_failures(b, model: str, rate: float, jitter_view: np.ndarray,
                       rng: np.random.Generator) -> np.ndarray:
     """``(N, V, J, H, W)`` float32 heatmaps of ``b`` under one failure ``model``."""
@@ -127,6 +139,9 @@ def simulate_failures(b, model: str, rate: float, jitter_view: np.ndarray,
     truth = _hm_points(b)  # (N, V, J, 2)
     N, V, J, _ = truth.shape
     vis = b.visibility
+    if model == "sn":
+        return simulate_heatmaps(truth, vis, _px_per_mm(b), skeleton=sk, size=(W, H),
+                                 rng=rng)
     factor = np.array([TYPE_FACTOR.get(sk.joint_type(j), OTHER_FACTOR) for j in range(J)])
     p = np.clip(rate * factor[None, None] * np.where(vis, 1.0, 3.0), 0, 0.9)  # (N, V, J)
     fail = rng.random((N, V, J)) < p
@@ -204,25 +219,31 @@ def simulate_failures(b, model: str, rate: float, jitter_view: np.ndarray,
 # ------------------------------------------------------------------ cells
 
 
-def run_cells(b, psm_options: dict, fuse_options: dict) -> dict[str, np.ndarray]:
-    """``{cell: (N, J, 3)}`` poses of the four cells on one clip bundle."""
-    fused = FUSERS["orn"](b, **fuse_options)
+def run_cells(b, psm_options: dict, fuse_options: dict,
+              reliability: bool = False) -> dict[str, np.ndarray]:
+    """``{cell: (N, J, 3)}`` poses of the four cells on one clip bundle; with
+    ``reliability`` the IMU terms weighted as ``imupose estimate`` does by default."""
+    weights = {}
+    if reliability:
+        weights["limb_weights"] = bundle_reliability(b, "psm")
+    fused = FUSERS["orn"](b, **fuse_options, **weights)
     out = {}
     for name, hm, source in (("SN", b.heatmaps, None), ("ORN", fused, b.heatmaps)):
         out[f"{name} + PSM"] = METHODS["psm"](b, hm, **psm_options)["poses_3d"]
         # fused_from: what estimate(..., fuse=True) passes (the detector maps)
-        out[f"{name} + ORPSM"] = METHODS["orpsm"](b, hm, fused_from=source,
+        out[f"{name} + ORPSM"] = METHODS["orpsm"](b, hm, fused_from=source, **weights,
                                                   **psm_options)["poses_3d"]
     return out
 
 
-def case_errors(bundles, model, rate, jitter, seed, psm_options, fuse_options):
+def case_errors(bundles, model, rate, jitter, seed, psm_options, fuse_options,
+                reliability=False):
     """``{cell: (N, J)}`` joint errors (mm) over the clips of one (rig, model) case."""
     rng = np.random.default_rng(seed)
     errs = {c: [] for c in CELLS}
     for b in bundles:
         hb = dataclasses.replace(b, heatmaps=simulate_failures(b, model, rate, jitter, rng))
-        poses = run_cells(hb, psm_options, fuse_options)
+        poses = run_cells(hb, psm_options, fuse_options, reliability)
         for c in CELLS:
             errs[c].append(np.linalg.norm(poses[c] - b.joints_3d, axis=-1))
     return {c: np.concatenate(v) for c, v in errs.items()}
@@ -266,6 +287,9 @@ def main() -> None:
     parser.add_argument("--num-bins", type=int, default=16)
     parser.add_argument("-O", dest="options", action="append", default=[],
                         help="extra PSM option key=value (float), e.g. -O orientation_weight=20")
+    parser.add_argument("--reliability", action="store_true",
+                        help="weight the IMU terms by sensor reliability (imupose estimate's "
+                             "default)")
     parser.add_argument("--per-joint", action="store_true",
                         help="print the per-joint-type rows of every case")
     args = parser.parse_args()
@@ -289,7 +313,7 @@ def main() -> None:
             built[rig] = build_rig(rig, clips, args.frames, args.step, args.seed)
         _, bundles, jitter = built[rig]
         errors = case_errors(bundles, model, args.rate, jitter, args.seed + MODELS.index(model),
-                             psm_options, {})
+                             psm_options, {}, args.reliability)
         line, info = summary_line(rig, model, errors)
         trade, trade_ok = trade_check(errors, bundles[0].skeleton)
         all_ok &= info["ok"] and trade_ok
@@ -302,6 +326,7 @@ def main() -> None:
     n = sum(b.num_frames for b in built[rigs[0]][1])
     print(f"clips ({args.split}): {', '.join(clips)}; {n} frames per case (step "
           f"{args.step}); base failure rate {args.rate}; PSM options {psm_options}; "
+          f"reliability {args.reliability}; "
           f"{time.perf_counter() - start:.0f} s")
     print("| failure | rig | " + " | ".join(CELLS) + " | ORN + ORPSM best (0.2 mm) "
           "| worst joint type ORPSM / PSM |")

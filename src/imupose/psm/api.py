@@ -51,6 +51,7 @@ from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 from imupose.psm.grid import cube_grid, limb_stencil
 from imupose.psm.potentials import (
     ORIENTATION_MODES,
+    grid_orientation_weight,
     orientation_log_potential,
     unary_log_potentials,
 )
@@ -96,6 +97,11 @@ class PSMConfig:
             limbs the orientation term already carries (the fused term would count the
             IMU twice, :func:`~imupose.psm.potentials.tree_unary_heatmaps`,
             ``docs/orpsm.md``), ``"fused"`` the fused maps as given (the paper's).
+        orientation_grid: ``kappa`` of each limb at each level adds the grid's
+            quantisation to the IMU's angular variance
+            (:func:`~imupose.psm.potentials.grid_orientation_weight`): coarse levels let
+            clear image evidence hold a joint, fine levels enforce the IMU. False: one
+            ``kappa`` at every level (the paper's).
     """
 
     grid_size_mm: float = 2000.0
@@ -117,6 +123,7 @@ class PSMConfig:
     max_grid_cells: int = 1 << 24
     max_stencil_offsets: int = 100_000
     fused_unary: str = "detector"
+    orientation_grid: bool = True
 
     def __post_init__(self) -> None:
         checks = {
@@ -485,9 +492,11 @@ def _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths, dirs, spacings
             d = dirs[:, c]  # (B, 3)
             if torch.isfinite(d).all(-1).any():
                 vec = stencils[c].to(torch.float64) * h0  # (K, 3)
+                kappa = config.orientation_weight
+                if config.orientation_grid:  # the bins' quantisation (potentials)
+                    kappa = grid_orientation_weight(kappa, h0, float(lengths[c]))
                 pots[c] = orientation_log_potential(
-                    vec.unsqueeze(0), d.unsqueeze(1), config.orientation_weight,
-                    config.orientation_mode,
+                    vec.unsqueeze(0), d.unsqueeze(1), kappa, config.orientation_mode,
                 )  # (B, K)
                 if direction_weights is not None:
                     pots[c] = pots[c] * direction_weights[:, c, None]
@@ -500,7 +509,7 @@ def _solve_chunk(hm, rig, A, centre, skeleton, stencils, lengths, dirs, spacings
             config.epsilon_mm, config.refine_length_weight, dirs,
             config.orientation_weight if dirs is not None else 0.0,
             config.orientation_mode, config.unary_eps, config.refine_interpolation,
-            direction_weights=direction_weights,
+            direction_weights=direction_weights, grid_weighting=config.orientation_grid,
         )
     return poses
 

@@ -136,6 +136,35 @@ def length_log_potential_from_norm(
     return -soft_weight * excess.clamp_min(0) / epsilon
 
 
+def grid_orientation_weight(
+    weight: float | torch.Tensor, spacing_mm: float, length_mm: float | torch.Tensor
+) -> float | torch.Tensor:
+    r"""``kappa`` of a limb on a grid of ``spacing_mm`` bins (``docs/orpsm.md``).
+
+    ``kappa cos(theta)`` is a von Mises-Fisher log-likelihood with angular variance
+    ``~ 1 / kappa``. On a grid the hypothesised limb vector is the true one plus the
+    quantisation of both ends, each axis uniform over a bin (variance ``h^2 / 12`` per end);
+    its component across the limb (two axes, two ends) has variance ``h^2 / 3``, an angle
+    variance ``h^2 / (3 l^2)``. The two errors are independent, so the variances add::
+
+        kappa_h = 1 / (1 / kappa + h^2 / (3 l^2))
+
+    At the first level (125 mm bins, a 280 mm upper arm) ``kappa = 40`` becomes 11: the
+    coarse grid lets a clear detection hold its joint instead of moving it a whole bin to
+    match the IMU, and each refinement level (halving ``h``) gives the IMU back its weight
+    (37.7 at 21 mm). ``weight = 0`` stays 0.
+
+    Args:
+        weight: ``kappa`` >= 0.
+        spacing_mm: the grid's bin spacing ``h``.
+        length_mm: the limb's prior length ``l`` (> 0), a float or a tensor.
+    """
+    if isinstance(weight, (int, float)) and weight <= 0:
+        return 0.0
+    quant = spacing_mm ** 2 / (3.0 * length_mm ** 2)
+    return 1.0 / (1.0 / weight + quant)
+
+
 def orientation_log_potential(
     vectors: torch.Tensor, direction: torch.Tensor, weight: float,
     mode: str = "cosine", floor: float = 1e-3,

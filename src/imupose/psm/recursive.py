@@ -24,6 +24,7 @@ import torch
 
 from imupose.psm.grid import bin_offsets
 from imupose.psm.potentials import (
+    grid_orientation_weight,
     length_log_potential_from_norm,
     orientation_log_potential_from_dot,
     unary_log_potentials,
@@ -62,6 +63,7 @@ def refine_poses(
     unary_eps: float = 1e-3,
     interpolation: str = "bicubic",
     direction_weights: torch.Tensor | None = None,
+    grid_weighting: bool = False,
 ) -> torch.Tensor:
     """Refine ``poses`` level by level on local grids.
 
@@ -76,6 +78,8 @@ def refine_poses(
         directions: optional ``(B, J, 3)`` IMU direction of each joint's limb
             (parent -> child), NaN where none or missing.
         direction_weights: optional ``(B, J)`` factor on each joint's orientation term.
+        grid_weighting: each level's ``kappa`` per limb from its spacing and the limb's
+            length (:func:`~imupose.psm.potentials.grid_orientation_weight`).
     Returns:
         ``(B, J, 3)`` float64 refined poses.
     """
@@ -114,11 +118,13 @@ def refine_poses(
         norm = norm_sq.clamp_min(0).sqrt()
         pairwise = length_log_potential_from_norm(norm, limb_lengths, epsilon_mm, length_weight)
         if use_dirs:
+            kappa = (grid_orientation_weight(orientation_weight, h, limb_lengths)
+                     if grid_weighting else orientation_weight)  # (1, L, 1, 1) or float
             ooff = limb_o @ local32.T  # (B, L, M)
             dot = ((D * limb_o).sum(-1)[..., None, None] + ooff[..., None, :]
                    - ooff[..., :, None])  # (B, L, M_a, M_b)
             o_pot = orientation_log_potential_from_dot(
-                dot, norm, limb_missing, orientation_weight, orientation_mode
+                dot, norm, limb_missing, kappa, orientation_mode
             )
             if limb_dw is not None:
                 o_pot = o_pot * limb_dw.to(o_pot.dtype)
