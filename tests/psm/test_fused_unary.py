@@ -55,9 +55,10 @@ def test_shape_mismatch_is_refused():
 
 def test_fused_orpsm_equals_orpsm_when_every_fused_limb_is_in_the_tree(scene):
     """All IMU limbs read: ORPSM on fused maps reads exactly the detector's, so the fused
-    and unfused cells agree to the bit, and the paper's mode (fused unary) differs."""
+    and unfused cells agree to the bit, and the paper's mode (fused unary, the default)
+    differs."""
     b = dataclasses.replace(scene, heatmaps=_noisy(scene.heatmaps))
-    cfg = PSMConfig(num_bins=8, max_levels=2)
+    cfg = PSMConfig(num_bins=8, max_levels=2, fused_unary="detector")
     plain = estimate(b, "orpsm", config=cfg)["poses_3d"]
     fused = estimate(b, "orpsm", fuse=True, config=cfg)["poses_3d"]
     np.testing.assert_array_equal(fused, plain)

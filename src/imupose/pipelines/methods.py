@@ -108,7 +108,7 @@ def _run(bundle, heatmaps, use_orientation, config, limb_lengths, limb_lengths_f
         raise ImuposeError("orpsm needs IMU limb directions: the bundle has no 'limb_dirs' "
                            "(use --method psm)")
     if use_orientation and fused_from is not None and config.fused_unary == "detector":
-        # The orientation term carries the IMU limbs the fusion used: not twice.
+        # The orientation term carries the IMU limbs the fusion used: count them once.
         heatmaps = tree_unary_heatmaps(heatmaps, fused_from, bundle.imu_limb_indices,
                                        bundle.limb_dirs, limb_weights)
     poses, reasons = estimate_psm(bundle, use_orientation, config, limb_lengths,

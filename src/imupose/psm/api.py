@@ -93,10 +93,12 @@ class PSMConfig:
         max_stencil_offsets: limit on the offsets of one limb-length shell.
         fused_unary: what ORPSM's unary reads when it is given ORN-fused heatmaps together
             with the detector maps they were fused from (``fused_from`` of the ``orpsm``
-            method): ``"detector"`` (default) the detector's map on the joints whose
-            limbs the orientation term already carries (the fused term would count the
-            IMU twice, :func:`~imupose.psm.potentials.tree_unary_heatmaps`,
-            ``docs/orpsm.md``), ``"fused"`` the fused maps as given (the paper's).
+            method): ``"fused"`` (default, the paper's) the fused maps as given;
+            ``"detector"`` the detector's map on the joints whose limbs the orientation
+            term already carries (:func:`~imupose.psm.potentials.tree_unary_heatmaps`:
+            the fused term counts the IMU a second time). Measured in ``docs/orpsm.md``:
+            on the simulated detectors the fused maps' second count *helps* (ORN + ORPSM
+            below SN + ORPSM), so it is not the default.
         orientation_grid: ``kappa`` of each limb at each level adds the grid's
             quantisation to the IMU's angular variance
             (:func:`~imupose.psm.potentials.grid_orientation_weight`): coarse levels let
@@ -122,7 +124,7 @@ class PSMConfig:
     batch_size: int = 64
     max_grid_cells: int = 1 << 24
     max_stencil_offsets: int = 100_000
-    fused_unary: str = "detector"
+    fused_unary: str = "fused"
     orientation_grid: bool = True
 
     def __post_init__(self) -> None:
