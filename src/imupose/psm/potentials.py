@@ -209,24 +209,25 @@ def tree_unary_heatmaps(
     limb_dirs: np.ndarray,
     limb_weights: np.ndarray | None = None,
 ) -> np.ndarray:
-    r"""The heatmaps ORPSM's unary should read when ``fused`` are ORN-fused ``detector`` maps.
+    r"""The heatmaps ORPSM's unary reads with ``fused_unary="detector"`` (count the IMU once).
 
     ORN's fused map of joint ``j`` is ``lam H_j + (1 - lam) F_j``, ``F_j`` the neighbour's
     heatmap carried along the IMU direction (a 2D, max-over-depth version of the message
-    ``max_{x_k} U_k(x_k) + O(x_k - x_j)`` that ORPSM's tree computes exactly in 3D over
-    the same limb). Reading the fused map in the unary counts that message twice and,
-    through the neighbour's own fused map, returns ``j``'s evidence to ``j`` (an echo):
-    a wrong neighbour peak then supports ``j`` at the wrong place shifted by the limb, in
-    the log domain by ``log((1 - lam) F) ~ -0.7`` instead of ``log(eps) ~ -6.9``, and the
-    IMU-consistent wrong pair wins (``docs/orpsm.md``). So on every joint fed by limbs of
-    the tree's orientation term the unary reads the detector's map instead::
+    ``max_{x_k} U_k(x_k) + O(x_k - x_j)`` that ORPSM's tree computes in 3D over the same
+    limb). Reading the fused map in the unary counts that message a second time and,
+    through the neighbour's own fused map, returns ``j``'s evidence to ``j``. This
+    function removes the second count: on every joint fed by limbs of the tree's
+    orientation term the unary reads the detector's map::
 
         a_j   = mean over the limbs l touching j with a reading of w_l  (1 if no weights)
         out_j = a_j H_j + (1 - a_j) fused_j
 
     ``a_j = 1`` (all its limbs in the tree at full weight) is exactly the detector map;
-    a limb the tree ignores (weight 0) keeps the fused evidence, which nothing else carries.
-    Joints no limb with a reading touches were not fused and stay as given.
+    a limb the tree ignores (weight 0) keeps the fused evidence, which nothing else
+    carries. Joints no limb with a reading touches were not fused and stay as given.
+    Measured (``docs/orpsm.md``): on the simulated detectors the second count *helps*
+    (ORN + ORPSM below SN + ORPSM), so the paper's fused unary stays the default and this
+    is the option that isolates the effect.
 
     Args:
         fused, detector: ``(N, V, J, H, W)`` heatmaps, same shape.
