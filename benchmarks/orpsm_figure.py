@@ -141,7 +141,7 @@ def main() -> None:
     lines += ["", "ORPSM on this frame, error shoulder / elbow (mm):",
               f"  SN + ORPSM               {errs['SN'][0]:5.0f} / {errs['SN'][1]:4.0f}",
               f"  ORN + ORPSM (fused unary){errs['fused'][0]:5.0f} / {errs['fused'][1]:4.0f}",
-              f"  ORN + ORPSM (fixed)      {errs['detector'][0]:5.0f} / "
+              f"  ORN + ORPSM (det. unary){errs['detector'][0]:5.0f} / "
               f"{errs['detector'][1]:4.0f}"]
     ax.text(0, 0.95, "\n".join(lines), family="monospace", fontsize=7.5, va="top")
     fig.suptitle("Left shoulder: + truth, x where the wrong elbow and the IMU arm put it",

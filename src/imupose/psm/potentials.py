@@ -149,10 +149,10 @@ def grid_orientation_weight(
 
         kappa_h = 1 / (1 / kappa + h^2 / (3 l^2))
 
-    At the first level (125 mm bins, a 280 mm upper arm) ``kappa = 40`` becomes 11: the
+    At the first level (125 mm bins, a 252 mm upper arm) ``kappa = 40`` becomes 9.3: the
     coarse grid lets a clear detection hold its joint instead of moving it a whole bin to
     match the IMU, and each refinement level (halving ``h``) gives the IMU back its weight
-    (37.7 at 21 mm). ``weight = 0`` stays 0.
+    (36.7 at 21 mm). ``weight = 0`` stays 0.
 
     Args:
         weight: ``kappa`` >= 0.
