@@ -78,3 +78,20 @@ def test_config_refuses_an_unknown_mode():
 
     with pytest.raises(ImuposeError, match="fused_unary"):
         PSMConfig(fused_unary="both")
+
+
+def test_grid_orientation_weight_adds_the_quantisation_variance():
+    import torch
+
+    from imupose.psm.potentials import grid_orientation_weight
+
+    assert grid_orientation_weight(0.0, 125.0, 250.0) == 0.0
+    # h -> 0: the IMU's own kappa; the variances add: 1/k_h - 1/k = h^2 / (3 l^2)
+    assert grid_orientation_weight(40.0, 1e-6, 250.0) == pytest.approx(40.0)
+    k = grid_orientation_weight(40.0, 125.0, 250.0)
+    assert 1 / k - 1 / 40.0 == pytest.approx(125.0 ** 2 / (3 * 250.0 ** 2))
+    ks = [grid_orientation_weight(40.0, h, 250.0) for h in (200.0, 100.0, 50.0, 25.0)]
+    assert ks == sorted(ks)  # finer grids trust the IMU more
+    lengths = torch.tensor([250.0, 500.0])
+    kt = grid_orientation_weight(40.0, 125.0, lengths)
+    assert kt[0].item() == pytest.approx(k) and kt[1] > kt[0]  # long limbs: less quantised
