@@ -254,10 +254,8 @@ def summary_line(rig, model, errors) -> tuple[str, dict]:
     means = {c: float(np.nanmean(errors[c])) for c in CELLS}
     best = min(means.values())
     ok_order = means["ORN + ORPSM"] <= best + 0.2
-    sk_rows = {}
     return (f"| {model} | {rig} | " + " | ".join(f"{means[c]:.1f}" for c in CELLS)
-            + f" | {'yes' if ok_order else 'NO'} |"), {"means": means, "ok": ok_order,
-                                                        **sk_rows}
+            + f" | {'yes' if ok_order else 'NO'} |"), {"means": means, "ok": ok_order}
 
 
 def trade_check(errors, skeleton) -> tuple[str, bool]:
