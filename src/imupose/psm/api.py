@@ -57,6 +57,7 @@ from imupose.imu.directions import LimbDirections
 from imupose.psm.grid import cube_grid, limb_stencil
 from imupose.psm.potentials import (
     ORIENTATION_MODES,
+    grid_orientation_weight,
     orientation_log_potential,
     unary_log_potentials,
 )
@@ -67,6 +68,7 @@ from imupose.skeleton import Skeleton
 # Frames whose heatmaps peak above this are normalised to peak 1 (module doc): far above
 # any detector's peak, far below float32's overflow of a sum over views.
 NORMALISE_ABOVE = float(2 ** 20)
+FUSED_UNARIES = ("detector", "fused")
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,19 @@ class PSMConfig:
         max_grid_cells: limit on the grid cells held at once (see the module doc); the
             default (2^24) is 64x the paper's setting at batch 64.
         max_stencil_offsets: limit on the offsets of one limb-length shell.
+        fused_unary: what ORPSM's unary reads when it is given ORN-fused heatmaps together
+            with the detector maps they were fused from (``fused_from`` of the ``orpsm``
+            method): ``"fused"`` (default, the paper's) the fused maps as given;
+            ``"detector"`` the detector's map on the joints whose limbs the orientation
+            term already carries (:func:`~imupose.psm.potentials.tree_unary_heatmaps`:
+            the fused term counts the IMU a second time). Measured in ``docs/orpsm.md``:
+            on the simulated detectors the fused maps' second count *helps* (ORN + ORPSM
+            below SN + ORPSM), so it is not the default.
+        orientation_grid: ``kappa`` of each limb at each level adds the grid's
+            quantisation to the IMU's angular variance
+            (:func:`~imupose.psm.potentials.grid_orientation_weight`): coarse levels let
+            clear image evidence hold a joint, fine levels enforce the IMU. False: one
+            ``kappa`` at every level (the paper's).
     """
 
     grid_size_mm: float = 2000.0
@@ -115,6 +130,8 @@ class PSMConfig:
     batch_size: int = 64
     max_grid_cells: int = 1 << 24
     max_stencil_offsets: int = 100_000
+    fused_unary: str = "fused"
+    orientation_grid: bool = True
 
     def __post_init__(self) -> None:
         checks = {
@@ -134,6 +151,9 @@ class PSMConfig:
             if getattr(self, key) not in ("bilinear", "bicubic"):
                 raise ImuposeError(f"PSMConfig: {key} must be 'bilinear' or 'bicubic', "
                                    f"got {getattr(self, key)!r}")
+        if self.fused_unary not in FUSED_UNARIES:
+            raise ImuposeError(f"PSMConfig: fused_unary must be one of {FUSED_UNARIES}, "
+                               f"got {self.fused_unary!r}")
         if self.orientation_mode not in ORIENTATION_MODES:
             raise ImuposeError(
                 f"PSMConfig: orientation_mode must be one of {ORIENTATION_MODES}, "
@@ -466,9 +486,11 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
             d = dirs[:, c]  # (B, 3)
             if torch.isfinite(d).all(-1).any():
                 vec = stencils[c].to(torch.float64) * h0  # (K, 3)
+                kappa = config.orientation_weight
+                if config.orientation_grid:  # the bins' quantisation (potentials)
+                    kappa = grid_orientation_weight(kappa, h0, float(lengths[c]))
                 pots[c] = orientation_log_potential(
-                    vec.unsqueeze(0), d.unsqueeze(1), config.orientation_weight,
-                    config.orientation_mode,
+                    vec.unsqueeze(0), d.unsqueeze(1), kappa, config.orientation_mode,
                 )  # (B, K)
                 if direction_weights is not None:
                     pots[c] = pots[c] * direction_weights[:, c, None]
@@ -481,6 +503,6 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
             config.epsilon_mm, config.refine_length_weight, dirs,
             config.orientation_weight if dirs is not None else 0.0,
             config.orientation_mode, config.unary_eps, config.refine_interpolation,
-            direction_weights=direction_weights,
+            direction_weights=direction_weights, grid_weighting=config.orientation_grid,
         )
     return poses

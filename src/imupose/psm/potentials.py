@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
+from imupose.errors import ShapeError
 from imupose.geometry.camera import project_points
 
 ORIENTATION_MODES = ("cosine", "paper")
@@ -134,6 +136,35 @@ def length_log_potential_from_norm(
     return -soft_weight * excess.clamp_min(0) / epsilon
 
 
+def grid_orientation_weight(
+    weight: float | torch.Tensor, spacing_mm: float, length_mm: float | torch.Tensor
+) -> float | torch.Tensor:
+    r"""``kappa`` of a limb on a grid of ``spacing_mm`` bins (``docs/orpsm.md``).
+
+    ``kappa cos(theta)`` is a von Mises-Fisher log-likelihood with angular variance
+    ``~ 1 / kappa``. On a grid the hypothesised limb vector is the true one plus the
+    quantisation of both ends, each axis uniform over a bin (variance ``h^2 / 12`` per end);
+    its component across the limb (two axes, two ends) has variance ``h^2 / 3``, an angle
+    variance ``h^2 / (3 l^2)``. The two errors are independent, so the variances add::
+
+        kappa_h = 1 / (1 / kappa + h^2 / (3 l^2))
+
+    At the first level (125 mm bins, a 252 mm upper arm) ``kappa = 40`` becomes 9.3: the
+    coarse grid lets a clear detection hold its joint instead of moving it a whole bin to
+    match the IMU, and each refinement level (halving ``h``) gives the IMU back its weight
+    (36.7 at 21 mm). ``weight = 0`` stays 0.
+
+    Args:
+        weight: ``kappa`` >= 0.
+        spacing_mm: the grid's bin spacing ``h``.
+        length_mm: the limb's prior length ``l`` (> 0), a float or a tensor.
+    """
+    if isinstance(weight, (int, float)) and weight <= 0:
+        return 0.0
+    quant = spacing_mm ** 2 / (3.0 * length_mm ** 2)
+    return 1.0 / (1.0 / weight + quant)
+
+
 def orientation_log_potential(
     vectors: torch.Tensor, direction: torch.Tensor, weight: float,
     mode: str = "cosine", floor: float = 1e-3,
@@ -169,3 +200,57 @@ def orientation_log_potential_from_dot(
     cos = (dot / norm.clamp_min(1e-12)).clamp(-1.0, 1.0)
     pot = weight * cos if mode == "cosine" else weight * torch.log(cos.clamp_min(floor))
     return torch.where(missing | (norm == 0), torch.zeros_like(pot), pot)
+
+
+def tree_unary_heatmaps(
+    fused: np.ndarray,
+    detector: np.ndarray,
+    imu_limbs: np.ndarray,
+    limb_dirs: np.ndarray,
+    limb_weights: np.ndarray | None = None,
+) -> np.ndarray:
+    r"""The heatmaps ORPSM's unary reads with ``fused_unary="detector"`` (count the IMU once).
+
+    ORN's fused map of joint ``j`` is ``lam H_j + (1 - lam) F_j``, ``F_j`` the neighbour's
+    heatmap carried along the IMU direction (a 2D, max-over-depth version of the message
+    ``max_{x_k} U_k(x_k) + O(x_k - x_j)`` that ORPSM's tree computes in 3D over the same
+    limb). Reading the fused map in the unary counts that message a second time and,
+    through the neighbour's own fused map, returns ``j``'s evidence to ``j``. This
+    function removes the second count: on every joint fed by limbs of the tree's
+    orientation term the unary reads the detector's map::
+
+        a_j   = mean over the limbs l touching j with a reading of w_l  (1 if no weights)
+        out_j = a_j H_j + (1 - a_j) fused_j
+
+    ``a_j = 1`` (all its limbs in the tree at full weight) is exactly the detector map;
+    a limb the tree ignores (weight 0) keeps the fused evidence, which nothing else
+    carries. Joints no limb with a reading touches were not fused and stay as given.
+    Measured (``docs/orpsm.md``): on the simulated detectors the second count *helps*
+    (ORN + ORPSM below SN + ORPSM), so the paper's fused unary stays the default and this
+    is the option that isolates the effect.
+
+    Args:
+        fused, detector: ``(N, V, J, H, W)`` heatmaps, same shape.
+        imu_limbs: ``(L, 2)`` ``(parent, child)`` joint indices.
+        limb_dirs: ``(N, L, 3)`` IMU directions (NaN = no reading: that limb fused nothing).
+        limb_weights: optional ``(N, L)`` in ``[0, 1]``, the weights of the orientation term.
+    Returns:
+        ``(N, V, J, H, W)`` float32.
+    """
+    fused = np.asarray(fused)
+    detector = np.asarray(detector)
+    if fused.shape != detector.shape or fused.ndim != 5:
+        raise ShapeError(f"fused and detector heatmaps: expected the same (N, V, J, H, W) "
+                         f"shape, got {fused.shape} and {detector.shape}")
+    N, J = fused.shape[0], fused.shape[2]
+    limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
+    reading = np.isfinite(np.asarray(limb_dirs, dtype=np.float64)).all(-1)  # (N, L)
+    w = np.ones(reading.shape) if limb_weights is None else np.asarray(limb_weights, float)
+    wsum, count = np.zeros((N, J)), np.zeros((N, J))
+    for li, (p, c) in enumerate(limbs):
+        for j in (p, c):  # both ends of a limb were fused along it
+            wsum[:, j] += np.where(reading[:, li], w[:, li], 0.0)
+            count[:, j] += reading[:, li]
+    a = np.where(count > 0, wsum / np.maximum(count, 1), 0.0)[:, None, :, None, None]
+    out = a * detector.astype(np.float32) + (1.0 - a) * fused.astype(np.float32)
+    return out.astype(np.float32)
