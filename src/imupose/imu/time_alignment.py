@@ -1,0 +1,441 @@
+r"""The IMU clock against the video clock: offset and linear drift, estimated from the data.
+
+Clock model (seconds): a video instant ``t`` is the IMU clock's reading::
+
+    tau(t) = offset + (1 + drift) t          drift dimensionless (drift_ppm = 1e6 drift)
+
+Evidence: the angular *swing speed* of each IMU limb. Vision (a pass without IMUs) gives
+the limb direction ``d(t)`` per video frame, which fixes only the swing of the bone, not
+its twist about the limb; so the IMU side uses the same observable. With ``R(tau)`` the
+sensor's orientation and ``a`` the limb axis in sensor coordinates, the limb direction in
+the sensor's global frame is ``R(tau) a``, and both sides measure the same angle over a
+centred baseline of ``2k`` video frames::
+
+    s_vision(t_i) = angle(d(t_{i-k}), d(t_{i+k}))
+    s_imu(t_i)    = angle(R(tau(t_{i-k})) a, R(tau(t_{i+k})) a)       (slerp, :mod:`resample`)
+
+``a`` needs no global frame: the body-frame rotation ``w`` between the two readings has
+twist ``(w . a)^2 = |w|^2 - swing^2`` (small angles), linear in ``A = a a^T``; its least
+squares over the frames gives ``a`` as the top eigenvector (:func:`limb_axis_from_swing`).
+
+Steps (:func:`align_imu_clock`):
+
+1. coarse: per sensor, the normalised cross-correlation (NaN-masked, FFT) of the vision
+   swing with the IMU's total rotation angle on a grid of the video period, over every
+   shift that overlaps the video by ``min_overlap``; the mean over sensors peaks at the
+   coarse offset (a sensor that is stuck has no variance and drops out);
+2. the limb axes ``a`` at that offset, and the cross-correlation again with the IMU swing;
+   its peak, refined by a parabola through the three best shifts, per sensor;
+3. sensors whose own peak is weak (``min_corr``) or more than ``outlier_frames`` from the
+   median of the others are dropped (a flipped or badly mounted sensor); the rest fit
+   ``(offset, drift)`` jointly by Nelder-Mead on the sum of their correlations with the
+   continuously resampled IMU swing (drift parametrised about the clip's middle, where it
+   is uncorrelated with the offset).
+
+Everything is arrays in, arrays out; NaN directions or readings are masked. A result
+the evidence cannot support (no sensor correlates) is NaN with the reason in ``notes``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from imupose.errors import ImuposeError, check_shape
+from imupose.imu.quaternion import quat_conjugate, quat_multiply, quat_rotate, quat_wxyz_to_rotvec
+from imupose.imu.resample import resample_quats
+
+
+@dataclass(frozen=True)
+class AlignmentConfig:
+    """Settings of :func:`align_imu_clock`.
+
+    Attributes:
+        baseline_frames: ``k``: speeds over ``2k`` video frames (noise vs. detail).
+        max_offset_s: search offsets within ``+-max_offset_s`` of the clocks' starts
+            coinciding (None: every offset with enough overlap).
+        min_overlap: the fraction of video frames that must overlap the recording.
+        min_corr: a sensor whose correlation peak is lower is not used.
+        outlier_frames: a sensor whose peak is further than this (video frames) from the
+            median of the sensors' peaks is not used.
+        fit_drift: estimate the drift (else it is 0).
+        max_drift_ppm: the drift is bounded by this.
+    """
+
+    baseline_frames: int = 2
+    max_offset_s: float | None = None
+    min_overlap: float = 0.5
+    min_corr: float = 0.3
+    outlier_frames: float = 2.0
+    fit_drift: bool = True
+    max_drift_ppm: float = 2000.0
+
+    def __post_init__(self) -> None:
+        if self.baseline_frames < 1:
+            raise ImuposeError("AlignmentConfig.baseline_frames must be >= 1")
+        if not 0 < self.min_overlap <= 1:
+            raise ImuposeError("AlignmentConfig.min_overlap must be in (0, 1]")
+        if self.max_offset_s is not None and not self.max_offset_s >= 0:
+            raise ImuposeError("AlignmentConfig.max_offset_s must be >= 0")
+        if not self.max_drift_ppm >= 0 or not self.outlier_frames > 0:
+            raise ImuposeError("AlignmentConfig: max_drift_ppm >= 0 and outlier_frames > 0")
+
+
+@dataclass
+class ClockAlignment:
+    """The IMU clock against the video clock (module doc).
+
+    Attributes:
+        offset_s: IMU clock reading at video time 0 (NaN: not supported by the data).
+        drift: ``tau = offset + (1 + drift) t``; ``drift_ppm`` = 1e6 drift.
+        sensor_offset_s: ``(S,)`` each sensor's own coarse+parabola offset (NaN: no peak).
+        sensor_corr: ``(S,)`` each sensor's correlation at the joint solution.
+        used: ``(S,)`` bool, the sensor took part in the joint fit.
+        limb_axis_in_sensor: ``(S, 3)`` the swing axes used (NaN where unknown).
+        correlation: mean correlation of the used sensors at the solution.
+        notes: what was dropped and why.
+    """
+
+    offset_s: float
+    drift: float
+    sensor_offset_s: np.ndarray
+    sensor_corr: np.ndarray
+    used: np.ndarray
+    limb_axis_in_sensor: np.ndarray
+    correlation: float
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def drift_ppm(self) -> float:
+        return 1e6 * self.drift
+
+    def imu_time(self, video_times_s: np.ndarray) -> np.ndarray:
+        """IMU clock readings ``tau(t)`` of video instants ``(...)`` seconds."""
+        return self.offset_s + (1.0 + self.drift) * np.asarray(video_times_s, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- signals
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), np.sum(u * v, axis=-1))
+
+
+def _centred_pairs(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x[i-k], x[i+k]`` for every ``i``; the first and last ``k`` rows NaN-padded."""
+    pad = np.full((k,) + x.shape[1:], np.nan)
+    return np.concatenate((pad, x[:-2 * k], pad)), np.concatenate((pad, x[2 * k:], pad))
+
+
+def swing_from_dirs(dirs: np.ndarray, k: int) -> np.ndarray:
+    """``(F, L)`` angle (radians) between ``d[i-k]`` and ``d[i+k]`` of ``(F, L, 3)`` dirs."""
+    dirs = np.asarray(dirs, dtype=np.float64)
+    check_shape("dirs", dirs, ("F", "L", 3))
+    if len(dirs) <= 2 * k:
+        return np.full(dirs.shape[:2], np.nan)
+    a, b = _centred_pairs(dirs, k)
+    return _angle(a, b)
+
+
+def body_rotations(quats: np.ndarray, k: int) -> np.ndarray:
+    """``(F, L, 3)`` body-frame rotation vectors ``q[i-k]^* q[i+k]`` (NaN-padded ends)."""
+    quats = np.asarray(quats, dtype=np.float64)
+    check_shape("quats", quats, ("F", "L", 4))
+    if len(quats) <= 2 * k:
+        return np.full(quats.shape[:2] + (3,), np.nan)
+    a, b = _centred_pairs(quats, k)
+    return quat_wxyz_to_rotvec(quat_multiply(quat_conjugate(a), b))
+
+
+def swing_from_quats(quats: np.ndarray, axes: np.ndarray, k: int) -> np.ndarray:
+    """``(F, L)`` angle between ``R[i-k] a`` and ``R[i+k] a``; ``axes`` ``(L, 3)``."""
+    quats = np.asarray(quats, dtype=np.float64)
+    u = quat_rotate(quats, np.broadcast_to(axes, quats.shape[:-1] + (3,)))
+    if len(quats) <= 2 * k:
+        return np.full(quats.shape[:2], np.nan)
+    a, b = _centred_pairs(u, k)
+    return _angle(a, b)
+
+
+def total_angle_from_quats(quats: np.ndarray, k: int) -> np.ndarray:
+    """``(F, L)`` rotation angle of ``q[i-k]^* q[i+k]`` (swing and twist together)."""
+    return np.linalg.norm(body_rotations(quats, k), axis=-1)
+
+
+def limb_axis_from_swing(rotvecs: np.ndarray, swing: np.ndarray) -> np.ndarray:
+    """Sensor-frame limb axes from body rotations and the vision swing angles.
+
+    Least squares of ``w^T A w = |w|^2 - swing^2`` over symmetric ``A`` (6 unknowns), with
+    one Cauchy re-weighting, then ``a`` = the top eigenvector of ``A`` (sign arbitrary:
+    the swing does not see it).
+
+    Args:
+        rotvecs: ``(F, L, 3)`` body-frame rotation vectors (:func:`body_rotations`).
+        swing: ``(F, L)`` vision swing angles over the same instants (radians).
+    Returns:
+        ``(L, 3)`` unit axes, NaN for a sensor with fewer than 12 usable frames.
+    """
+    rotvecs = np.asarray(rotvecs, dtype=np.float64)
+    F, L = rotvecs.shape[:2]
+    check_shape("swing", swing, (F, L))
+    out = np.full((L, 3), np.nan)
+    for s in range(L):
+        w, sw = rotvecs[:, s], swing[:, s]
+        ok = np.isfinite(w).all(-1) & np.isfinite(sw)
+        if ok.sum() < 12:
+            continue
+        w, sw = w[ok], sw[ok]
+        x, y, z = w.T
+        M = np.stack((x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z), -1)
+        rhs = np.sum(w * w, -1) - sw**2
+        weight = np.ones(len(rhs))
+        for _ in range(2):
+            sq = np.sqrt(weight)
+            p = np.linalg.lstsq(M * sq[:, None], rhs * sq, rcond=None)[0]
+            r = M @ p - rhs
+            scale = 2.0 * np.median(np.abs(r)) + 1e-12
+            weight = 1.0 / (1.0 + (r / scale) ** 2)
+        A = np.array([[p[0], p[3], p[4]], [p[3], p[1], p[5]], [p[4], p[5], p[2]]])
+        vals, vecs = np.linalg.eigh(A)
+        out[s] = vecs[:, -1]
+    return out
+
+
+# --------------------------------------------------------------------------- correlation
+
+
+def masked_ncc_by_lag(x: np.ndarray, y: np.ndarray, min_count: int) -> tuple[np.ndarray,
+                                                                             np.ndarray]:
+    """Normalised cross-correlation of ``x (N,)`` with ``y (M,)`` for every lag.
+
+    ``ncc[l]`` correlates ``x[i]`` with ``y[i + l]`` over the indices where both are
+    finite (NaN = missing), for lags ``l = -(N-1) .. M-1``; NaN where fewer than
+    ``min_count`` pairs overlap or either side is constant there.
+
+    Returns:
+        ``lags`` ``(N + M - 1,)`` int and ``ncc`` ``(N + M - 1,)``.
+    """
+    from scipy.signal import fftconvolve
+
+    mx, my = np.isfinite(x), np.isfinite(y)
+    x0, y0 = np.where(mx, x, 0.0), np.where(my, y, 0.0)
+    mxf, myf = mx.astype(np.float64), my.astype(np.float64)
+
+    def corr(a, b):  # c[l] = sum_i a[i] b[i + l], index l + N - 1
+        return fftconvolve(b, a[::-1], mode="full")
+
+    n = corr(mxf, myf)
+    sx, sy = corr(x0, myf), corr(mxf, y0)
+    sxx, syy = corr(x0 * x0, myf), corr(mxf, y0 * y0)
+    sxy = corr(x0, y0)
+    ok = n >= max(min_count, 3) - 0.5
+    nn = np.where(ok, np.round(n), 1.0)
+    vx = sxx - sx * sx / nn
+    vy = syy - sy * sy / nn
+    cov = sxy - sx * sy / nn
+    tiny = 1e-9 * np.maximum(np.abs(sxx) + np.abs(syy), 1e-300)
+    good = ok & (vx > tiny) & (vy > tiny)
+    ncc = np.where(good, cov / np.sqrt(np.where(good, vx * vy, 1.0)), np.nan)
+    lags = np.arange(len(n)) - (len(x) - 1)
+    return lags, ncc
+
+
+def _parabola_peak(c: np.ndarray, i: int) -> float:
+    """Sub-sample position of the peak at ``i`` of ``c`` (parabola through 3 samples)."""
+    if i <= 0 or i >= len(c) - 1 or not np.isfinite(c[i - 1:i + 2]).all():
+        return float(i)
+    a, b, d = c[i - 1], c[i], c[i + 1]
+    den = a - 2 * b + d
+    return float(i) if den >= 0 else float(i + 0.5 * (a - d) / den)
+
+
+def _ncc(x: np.ndarray, y: np.ndarray) -> float:
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3:
+        return np.nan
+    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+    den = np.sqrt(np.sum(x * x) * np.sum(y * y))
+    return float(np.sum(x * y) / den) if den > 0 else np.nan
+
+
+# --------------------------------------------------------------------------- alignment
+
+
+def _check(video_times_s, vision_dirs, imu_times_s, imu_quats):
+    t = np.asarray(video_times_s, dtype=np.float64)
+    check_shape("video_times_s", t, ("F",))
+    d = np.asarray(vision_dirs, dtype=np.float64)
+    check_shape("vision_dirs", d, (len(t), "L", 3))
+    ti = np.asarray(imu_times_s, dtype=np.float64)
+    check_shape("imu_times_s", ti, ("T",))
+    q = np.asarray(imu_quats, dtype=np.float64)
+    check_shape("imu_quats", q, (len(ti), d.shape[1], 4))
+    if len(t) < 8 or np.any(np.diff(t) <= 0) or not np.isfinite(t).all():
+        raise ImuposeError("align_imu_clock: expected at least 8 strictly increasing video "
+                           "instants")
+    if len(ti) < 2 or np.any(np.diff(ti) <= 0) or not np.isfinite(ti).all():
+        raise ImuposeError("align_imu_clock: expected at least 2 strictly increasing IMU "
+                           "time stamps")
+    return t, d, ti, q
+
+
+def _grid_curves(t, ti, q, vis, axes, k, config):
+    """Per-sensor NCC over offsets on the video-period grid: ``offsets (K,), ncc (K, L)``."""
+    dt = float(np.median(np.diff(t)))
+    F, L = vis.shape
+    grid = np.arange(ti[0], ti[-1] + dt / 2, dt)  # IMU clock, one sample per video period
+    qg = resample_quats(ti, q, grid)
+    imu = (total_angle_from_quats(qg, k) if axes is None
+           else swing_from_quats(qg, np.nan_to_num(axes), k))
+    # A video frame i (time t[0] + i dt) meets grid sample i + lag: offset = grid[0] +
+    # lag dt - t[0] (drift ignored at this stage: it moves the clip's end by < 0.1 frame).
+    min_count = int(np.ceil(config.min_overlap * np.isfinite(vis).any(1).sum()))
+    curves, lags = [], None
+    for s in range(L):
+        if axes is not None and not np.isfinite(axes[s]).all():
+            lags_s, c = masked_ncc_by_lag(vis[:, s], np.full(len(grid), np.nan), min_count)
+        else:
+            lags_s, c = masked_ncc_by_lag(vis[:, s], imu[:, s], min_count)
+        lags = lags_s
+        curves.append(c)
+    offsets = grid[0] + lags * dt - t[0]
+    ncc = np.stack(curves, -1)
+    if not (np.nanstd(imu, axis=0) > 1e-9).any():
+        raise _NoMotion()
+    if config.max_offset_s is not None:
+        ncc = np.where((np.abs(offsets) <= config.max_offset_s)[:, None], ncc, np.nan)
+    return offsets, ncc, dt
+
+
+class _NoMotion(Exception):
+    """No sensor's signal varies: the data cannot support any clock."""
+
+
+def _peak_offsets(offsets, ncc, dt):
+    """Joint peak of the mean curve and each sensor's own peak (parabola refined)."""
+    L = ncc.shape[1]
+    count = np.isfinite(ncc).sum(1)
+    mean = np.where(count > 0, np.nansum(ncc, 1) / np.maximum(count, 1), np.nan)
+    if not np.isfinite(mean).any():
+        return np.nan, np.full(L, np.nan), np.full(L, np.nan)
+    j = int(np.nanargmax(mean))
+    joint = offsets[0] + _parabola_peak(mean, j) * dt
+    own, peak = np.full(L, np.nan), np.full(L, np.nan)
+    for s in range(L):
+        c = ncc[:, s]
+        if np.isfinite(c).any():
+            i = int(np.nanargmax(c))
+            own[s], peak[s] = offsets[0] + _parabola_peak(c, i) * dt, c[i]
+    return joint, own, peak
+
+
+def align_imu_clock(
+    video_times_s: np.ndarray,
+    vision_dirs: np.ndarray,
+    imu_times_s: np.ndarray,
+    imu_quats: np.ndarray,
+    config: AlignmentConfig | None = None,
+) -> ClockAlignment:
+    """Estimate the IMU clock's offset and drift against the video (module doc).
+
+    Args:
+        video_times_s: ``(F,)`` seconds of the video frames (video clock), increasing.
+        vision_dirs: ``(F, L, 3)`` limb directions of a vision-only pass (NaN = missing).
+        imu_times_s: ``(T,)`` IMU time stamps (IMU clock), strictly increasing.
+        imu_quats: ``(T, L, 4)`` sensor orientations of the ``L`` sensors on those limbs.
+    Returns:
+        the :class:`ClockAlignment`; ``offset_s`` NaN when no sensor correlates.
+    Raises:
+        ImuposeError: the recording cannot overlap the video by ``min_overlap``.
+    """
+    config = config or AlignmentConfig()
+    t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
+    k = config.baseline_frames
+    F, L = d.shape[:2]
+    vis = swing_from_dirs(d, k)
+    notes: list[str] = []
+    video_span, imu_span = t[-1] - t[0], ti[-1] - ti[0]
+    if imu_span < config.min_overlap * video_span:
+        raise ImuposeError(
+            f"the IMU recording ({imu_span:.2f} s) cannot overlap {config.min_overlap:.0%} of "
+            f"the video ({video_span:.2f} s): not the same take?")
+
+    # 1. coarse, total rotation angle (no axis needed)
+    try:
+        offsets, ncc, dt = _grid_curves(t, ti, q, vis, None, k, config)
+    except _NoMotion:
+        notes.append("no sensor's orientation changes (all stuck or missing): clock unknown")
+        nan = np.full(L, np.nan)
+        return ClockAlignment(np.nan, np.nan, nan, nan, np.zeros(L, bool),
+                              np.full((L, 3), np.nan), np.nan, notes)
+    coarse, _, _ = _peak_offsets(offsets, ncc, dt)
+    if not np.isfinite(coarse):
+        raise ImuposeError(
+            "the IMU recording does not overlap the video in time at any offset searched "
+            f"(IMU {ti[0]:.2f}..{ti[-1]:.2f} s, video {t[0]:.2f}..{t[-1]:.2f} s, at least "
+            f"{config.min_overlap:.0%} of the frames must overlap)")
+
+    # 2. swing axes at the coarse offset, then the swing correlation per sensor
+    q_at = resample_quats(ti, q, coarse + t)
+    axes = limb_axis_from_swing(body_rotations(q_at, k), vis)
+    try:
+        offsets, ncc, dt = _grid_curves(t, ti, q, vis, axes, k, config)
+        joint, own, peak = _peak_offsets(offsets, ncc, dt)
+    except _NoMotion:  # no axis could be fitted: nothing correlates
+        joint, own, peak = np.nan, np.full(L, np.nan), np.full(L, np.nan)
+    if not np.isfinite(joint):
+        joint = coarse
+    used = np.isfinite(own) & (peak >= config.min_corr)
+    for s in np.flatnonzero(~used):
+        notes.append(f"sensor {s}: correlation peak {peak[s]:.2f} < {config.min_corr} "
+                     "(stuck, missing or not moving): not used for the clock")
+    if used.any():
+        centre = np.median(own[used])
+        far = used & (np.abs(own - centre) > config.outlier_frames * dt)
+        for s in np.flatnonzero(far):
+            notes.append(f"sensor {s}: its offset {own[s]:+.3f} s disagrees with the others' "
+                         f"{centre:+.3f} s: not used for the clock")
+        used &= ~far
+    if not used.any():
+        notes.append("no sensor's angular speed correlates with the video: clock unknown")
+        return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan), used, axes, np.nan,
+                              notes)
+    start = float(np.median(own[used]))
+
+    # 3. joint continuous fit of (offset, drift) on the used sensors
+    t_mid = 0.5 * (t[0] + t[-1])
+    half = max(0.5 * video_span, dt)
+    idx = np.flatnonzero(used)
+
+    def unpack(x):  # x[0]: tau(t_mid) - t_mid in frames; x[1]: drift moving the ends by frames
+        drift = x[1] * dt / half if config.fit_drift else 0.0
+        drift = float(np.clip(drift, -1e-6 * config.max_drift_ppm, 1e-6 * config.max_drift_ppm))
+        return x[0] * dt, drift
+
+    def per_sensor(x):
+        c, drift = unpack(x)
+        tau = c + t_mid + (1 + drift) * (t - t_mid)
+        qs = resample_quats(ti, q[:, idx], tau)
+        imu = swing_from_quats(qs, axes[idx], k)
+        return np.array([_ncc(vis[:, s], imu[:, j]) for j, s in enumerate(idx)])
+
+    def cost(x):
+        c = per_sensor(x)
+        return -np.nanmean(c) if np.isfinite(c).any() else 1.0
+
+    from scipy.optimize import minimize
+
+    x0 = np.array([start / dt, 0.0])  # tau(t_mid) - t_mid in frames, zero drift
+    best = minimize(cost, x0, method="Nelder-Mead",
+                    options={"xatol": 1e-3, "fatol": 1e-9, "maxiter": 400,
+                             "initial_simplex": x0 + np.array([[0, 0], [0.5, 0], [0, 0.5]])})
+    c, drift = unpack(best.x)
+    offset = c + t_mid - (1 + drift) * t_mid
+    corr_all = np.full(L, np.nan)
+    corr_all[idx] = per_sensor(best.x)
+    return ClockAlignment(
+        offset_s=float(offset), drift=float(drift), sensor_offset_s=own,
+        sensor_corr=corr_all, used=used, limb_axis_in_sensor=axes,
+        correlation=float(np.nanmean(corr_all[idx])), notes=notes,
+    )

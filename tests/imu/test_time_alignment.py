@@ -1,0 +1,145 @@
+"""Clock alignment of an IMU recording to the video: known offsets and drifts recovered."""
+
+import numpy as np
+import pytest
+
+from imupose.errors import ImuposeError
+from imupose.imu.quaternion import (
+    axis_angle_to_quat_wxyz,
+    quat_angle_between,
+    quat_conjugate,
+    quat_multiply,
+    quat_rotate,
+    rotvec_to_quat_wxyz,
+)
+from imupose.imu.time_alignment import (
+    AlignmentConfig,
+    align_imu_clock,
+    body_rotations,
+    limb_axis_from_swing,
+    masked_ncc_by_lag,
+    swing_from_dirs,
+)
+
+L = 5
+FPS = 50.0
+DIR_IN_BONE = np.array([0.0, 0.0, -1.0])
+
+
+def _bones(times, seed=3):
+    """``(T, L, 4)`` smooth random bone orientations (sums of sinusoids of rotvecs)."""
+    rng = np.random.default_rng(seed)
+    rv = np.zeros((len(times), L, 3))
+    for _ in range(4):
+        amp = rng.normal(0, 0.6, (L, 3))
+        freq = rng.uniform(0.2, 1.5, L)
+        phase = rng.uniform(0, 2 * np.pi, (L, 3))
+        rv += amp * np.sin(2 * np.pi * freq[:, None] * times[:, None, None] + phase)
+    return rotvec_to_quat_wxyz(rv)
+
+
+def _session(offset, drift, rate=100.0, frames=500, noise_deg=1.0, seed=0):
+    """Video limb directions and IMU readings on a clock ``tau = offset + (1+drift) t``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / FPS
+    ti = np.arange(int((frames / FPS + abs(offset) + 2) * rate)) / rate - 1.0
+    mount = rotvec_to_quat_wxyz(rng.normal(0, 1.5, (L, 3)))
+    heading = axis_angle_to_quat_wxyz(np.broadcast_to([0, 0, 1.0], (L, 3)),
+                                      rng.uniform(-3, 3, L))
+    bones = _bones((ti - offset) / (1 + drift))
+    q = quat_multiply(quat_conjugate(heading), quat_multiply(bones, mount))
+    s = np.radians(noise_deg) / np.sqrt(3)
+    q = quat_multiply(rotvec_to_quat_wxyz(rng.normal(0, s, q.shape[:-1] + (3,))), q)
+    dirs = quat_rotate(_bones(t), DIR_IN_BONE) + rng.normal(0, 0.01, (frames, L, 3))
+    return t, dirs, ti, q, mount
+
+
+@pytest.mark.parametrize("offset,drift_ppm", [(0.0, 0.0), (1.2345, 80.0), (-0.4567, -150.0)])
+def test_recovers_offset_to_a_quarter_frame(offset, drift_ppm):
+    t, d, ti, q, _ = _session(offset, drift_ppm * 1e-6)
+    r = align_imu_clock(t, d, ti, q)
+    assert abs(r.offset_s - offset) < 0.25 / FPS
+    # over 10 s a drift of 1e-4 moves the end by 1 ms: well below a frame, loosely bounded
+    assert abs(r.drift_ppm - drift_ppm) < 500
+    assert r.used.all() and r.correlation > 0.8
+
+
+def test_drift_recovered_on_a_long_clip():
+    t, d, ti, q, _ = _session(0.3, 500e-6, frames=3000)
+    r = align_imu_clock(t, d, ti, q)
+    assert abs(r.drift_ppm - 500) < 60
+    assert abs(r.offset_s - 0.3) < 0.1 / FPS
+    # the clock maps the last frame to within a fraction of an IMU sample
+    assert abs(r.imu_time(t[-1]) - (0.3 + (1 + 500e-6) * t[-1])) < 0.003
+
+
+def test_robust_to_stuck_flipped_dropped_and_missing_vision():
+    rng = np.random.default_rng(7)
+    t, d, ti, q, _ = _session(0.8, 0.0, seed=1)
+    T = len(ti)
+    q = q.copy()
+    q[T // 4:, 0] = q[T // 4, 0]  # stuck
+    q[T // 3:, 1] = quat_multiply(q[T // 3:, 1], np.array([0.0, 1.0, 0.0, 0.0]))  # flipped
+    q[rng.random(q.shape[:2]) < 0.2] = np.nan  # 20 % dropped
+    d = d.copy()
+    d[rng.random(d.shape[:2]) < 0.1] = np.nan
+    r = align_imu_clock(t, d, ti, q)
+    assert abs(r.offset_s - 0.8) < 0.25 / FPS
+    assert r.used[2:].all()
+
+
+def test_no_overlap_is_one_clear_error():
+    t, d, ti, q, _ = _session(0.0, 0.0)
+    with pytest.raises(ImuposeError, match="overlap"):
+        align_imu_clock(t, d, ti[:50], q[:50])
+    with pytest.raises(ImuposeError, match="overlap"):  # an hour later, searched +-5 s
+        align_imu_clock(t, d, ti + 3600.0, q, AlignmentConfig(max_offset_s=5.0))
+
+
+def test_nothing_correlates_gives_nan_not_a_guess():
+    t, d, ti, q, _ = _session(0.0, 0.0)
+    q = np.broadcast_to(q[:1], q.shape).copy()  # every sensor stuck from the start
+    r = align_imu_clock(t, d, ti, q)
+    assert np.isnan(r.offset_s) and not r.used.any() and r.notes
+
+
+def test_limb_axis_from_swing_recovers_the_mounted_axis():
+    t, d, ti, q, mount = _session(0.0, 0.0, noise_deg=0.0)
+    d = quat_rotate(_bones(t), DIR_IN_BONE)
+    from imupose.imu.resample import resample_quats
+
+    qa = resample_quats(ti, q, t)
+    axes = limb_axis_from_swing(body_rotations(qa, 2), swing_from_dirs(d, 2))
+    truth = quat_rotate(quat_conjugate(mount), DIR_IN_BONE)  # limb axis in sensor frame
+    cos = np.abs(np.sum(axes * truth, -1))
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 2.0
+
+
+def test_masked_ncc_matches_a_direct_computation():
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=40), rng.normal(size=70)
+    x[[3, 9]] = np.nan
+    y[[5, 50]] = np.nan
+    lags, ncc = masked_ncc_by_lag(x, y, min_count=10)
+    for lag in (-5, 0, 7, 29, 40):
+        i = np.arange(len(x))
+        j = i + lag
+        ok = (j >= 0) & (j < len(y))
+        a, b = x[i[ok]], y[j[ok]]
+        m = np.isfinite(a) & np.isfinite(b)
+        want = np.corrcoef(a[m], b[m])[0, 1]
+        assert ncc[lags == lag][0] == pytest.approx(want, abs=1e-9)
+    # a shifted copy peaks at its shift
+    z = rng.normal(size=200)
+    lags, ncc = masked_ncc_by_lag(z[30:130], z, min_count=50)
+    assert lags[np.nanargmax(ncc)] == 30
+
+
+def test_resampled_readings_match_the_vision_clock_after_alignment():
+    t, d, ti, q, mount = _session(0.55, 0.0, noise_deg=0.0)
+    r = align_imu_clock(t, d, ti, q)
+    from imupose.imu.resample import resample_quats
+
+    q_video = resample_quats(ti, q, r.imu_time(t))
+    q_truth = resample_quats(ti, q, 0.55 + t)
+    assert np.degrees(np.nanmax(quat_angle_between(q_video, q_truth))) < 1.0
