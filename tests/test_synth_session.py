@@ -1,0 +1,74 @@
+"""``imupose synth --session``: a session folder whose truth matches its IMU recording."""
+
+import numpy as np
+
+from imupose.cli import main
+from imupose.formats.calibration.readers import read_calibration
+from imupose.imu.quaternion import quat_rotate
+from imupose.imu.resample import resample_quats
+from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.session import SessionConfig, build_session, plain_csv_text
+
+
+def _truth_angles(session):
+    """Angle (deg) between the truth's limb directions and G R(tau(t)) a of the readings."""
+    tr, rec = session.truth, session.recording
+    tau = tr["imu_offset_s"] + (1 + tr["imu_drift"]) * tr["video_times_s"]
+    q = resample_quats(rec.times_s, rec.quat_wxyz, tau)
+    u = quat_rotate(q, tr["limb_axis_in_sensor"][None])
+    d = np.einsum("lij,flj->fli", tr["world_from_global"], u)
+    idx = TOTALCAPTURE16.imu_limb_indices
+    v = tr["joints_3d"][:, idx[:, 1]] - tr["joints_3d"][:, idx[:, 0]]
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(d * v, -1), -1, 1)))
+
+
+def test_truth_clock_and_calibration_explain_the_readings():
+    from imupose.imu.simulate import ImuNoiseConfig
+
+    s = build_session(SessionConfig(clip="006_03", frames=60, render=False, imu_rate_hz=73,
+                                    imu_offset_s=3.2, imu_drift_ppm=400,
+                                    noise=ImuNoiseConfig()), progress=False)
+    assert s.recording.rate_hz == 73 and s.recording.times_s[0] < 3.2
+    # perfect sensors: only slerp between samples separates them from the truth
+    assert np.nanmax(_truth_angles(s)) < 1.0
+    # a wrong clock does not explain them
+    s.truth["imu_offset_s"] = np.float64(3.2 + 0.1)
+    assert np.nanmedian(_truth_angles(s)) > 3.0
+
+
+def test_failures_and_dropout():
+    s = build_session(SessionConfig(clip="006_03", frames=40, render=False, dropout=0.2,
+                                    stuck_sensor=1, flip_sensor=4), progress=False)
+    assert list(s.truth["failure_mode"][[1, 4]]) == ["stuck", "flipped"]
+    miss = 1 - s.recording.valid().mean()
+    assert 0.15 < miss < 0.25
+    ang = np.nanmedian(_truth_angles(s), axis=0)
+    assert ang[4] > 20 and np.all(np.delete(ang, [1, 4]) < 5)
+
+
+def test_plain_csv_omits_missing_readings():
+    s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.3),
+                      progress=False)
+    text = plain_csv_text(s.recording)
+    rows = text.strip().splitlines()
+    assert rows[0] == "time,sensor,w,x,y,z"
+    assert len(rows) - 1 == int(s.recording.valid().sum())
+
+
+def test_synth_session_command_writes_a_session(tmp_path):
+    out = tmp_path / "s"
+    assert main(["synth", "--session", str(out), "--clips", "006_03", "--frames", "8",
+                 "--ring-image-size", "64", "48", "--ring-focal", "80", "--imu-offset", "0.5",
+                 "--imu-flip", "L_UpArm"]) == 0
+    cams = read_calibration(out / "calibration.json")
+    assert sorted(p.name for p in (out / "videos").iterdir()) == \
+        sorted(f"{c.name}.mp4" for c in cams)
+    truth = np.load(out / "truth.npz", allow_pickle=False)
+    assert truth["joints_3d"].shape == (8, 16, 3) and float(truth["imu_offset_s"]) == 0.5
+    assert (out / "imu" / "recording.csv").read_text().startswith("time,sensor,w,x,y,z\n")
+    assert "L_UpArm: [lshoulder, lelbow]" in (out / "sensor_map.yaml").read_text()
+    from imupose.video.io import probe_video
+
+    info = probe_video(out / "videos" / f"{cams[0].name}.mp4")
+    assert info.num_frames == 8 and info.size == (64, 48)
