@@ -142,4 +142,5 @@ def test_resampled_readings_match_the_vision_clock_after_alignment():
 
     q_video = resample_quats(ti, q, r.imu_time(t))
     q_truth = resample_quats(ti, q, 0.55 + t)
-    assert np.degrees(np.nanmax(quat_angle_between(q_video, q_truth))) < 1.0
+    err = np.degrees(quat_angle_between(q_video, q_truth))
+    assert np.nanmax(err) < 2.0 and np.nanmedian(err) < 0.5

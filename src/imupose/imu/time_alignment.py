@@ -47,12 +47,16 @@ from imupose.imu.quaternion import quat_conjugate, quat_multiply, quat_rotate, q
 from imupose.imu.resample import resample_quats
 
 
+DRIFT_PRIOR = 1e-3  # cost of a drift that moves the clip's ends by one frame
+
+
 @dataclass(frozen=True)
 class AlignmentConfig:
     """Settings of :func:`align_imu_clock`.
 
     Attributes:
-        baseline_frames: ``k``: speeds over ``2k`` video frames (noise vs. detail).
+        baseline_s: ``k`` = this many seconds of video frames (at least 1): speeds over
+            ``2k`` frames (longer: less noise from vision, less detail).
         max_offset_s: search offsets within ``+-max_offset_s`` of the clocks' starts
             coinciding (None: every offset with enough overlap).
         min_overlap: the fraction of video frames that must overlap the recording.
@@ -63,7 +67,7 @@ class AlignmentConfig:
         max_drift_ppm: the drift is bounded by this.
     """
 
-    baseline_frames: int = 2
+    baseline_s: float = 0.08
     max_offset_s: float | None = None
     min_overlap: float = 0.5
     min_corr: float = 0.3
@@ -72,8 +76,8 @@ class AlignmentConfig:
     max_drift_ppm: float = 2000.0
 
     def __post_init__(self) -> None:
-        if self.baseline_frames < 1:
-            raise ImuposeError("AlignmentConfig.baseline_frames must be >= 1")
+        if not self.baseline_s > 0:
+            raise ImuposeError("AlignmentConfig.baseline_s must be > 0")
         if not 0 < self.min_overlap <= 1:
             raise ImuposeError("AlignmentConfig.min_overlap must be in (0, 1]")
         if self.max_offset_s is not None and not self.max_offset_s >= 0:
@@ -351,7 +355,8 @@ def align_imu_clock(
     """
     config = config or AlignmentConfig()
     t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
-    k = config.baseline_frames
+    dt = float(np.median(np.diff(t)))
+    k = max(1, int(round(config.baseline_s / dt)))
     F, L = d.shape[:2]
     vis = swing_from_dirs(d, k)
     notes: list[str] = []
@@ -363,13 +368,13 @@ def align_imu_clock(
 
     # 1. coarse, total rotation angle (no axis needed)
     try:
-        offsets, ncc, dt = _grid_curves(t, ti, q, vis, None, k, config)
+        offsets, ncc_total, dt = _grid_curves(t, ti, q, vis, None, k, config)
     except _NoMotion:
         notes.append("no sensor's orientation changes (all stuck or missing): clock unknown")
         nan = np.full(L, np.nan)
         return ClockAlignment(np.nan, np.nan, nan, nan, np.zeros(L, bool),
                               np.full((L, 3), np.nan), np.nan, notes)
-    coarse, _, _ = _peak_offsets(offsets, ncc, dt)
+    coarse, _, peak_total = _peak_offsets(offsets, ncc_total, dt)
     if not np.isfinite(coarse):
         raise ImuposeError(
             "the IMU recording does not overlap the video in time at any offset searched "
@@ -380,10 +385,16 @@ def align_imu_clock(
     q_at = resample_quats(ti, q, coarse + t)
     axes = limb_axis_from_swing(body_rotations(q_at, k), vis)
     try:
-        offsets, ncc, dt = _grid_curves(t, ti, q, vis, axes, k, config)
-        joint, own, peak = _peak_offsets(offsets, ncc, dt)
-    except _NoMotion:  # no axis could be fitted: nothing correlates
-        joint, own, peak = np.nan, np.full(L, np.nan), np.full(L, np.nan)
+        offsets, ncc_swing, dt = _grid_curves(t, ti, q, vis, axes, k, config)
+        _, _, peak_swing = _peak_offsets(offsets, ncc_swing, dt)
+    except _NoMotion:  # no axis could be fitted
+        ncc_swing, peak_swing = np.full_like(ncc_total, np.nan), np.full(L, np.nan)
+    # A limb that turns about one axis only (a hinge) leaves its swing axis undetermined;
+    # then the total rotation angle (twist included) is the better signal of the two.
+    total = ~(np.nan_to_num(peak_swing, nan=-2) >= np.nan_to_num(peak_total, nan=-2))
+    axes[total] = np.nan
+    ncc = np.where(total[None], ncc_total, ncc_swing)
+    joint, own, peak = _peak_offsets(offsets, ncc, dt)
     if not np.isfinite(joint):
         joint = coarse
     used = np.isfinite(own) & (peak >= config.min_corr)
@@ -417,19 +428,23 @@ def align_imu_clock(
         c, drift = unpack(x)
         tau = c + t_mid + (1 + drift) * (t - t_mid)
         qs = resample_quats(ti, q[:, idx], tau)
-        imu = swing_from_quats(qs, axes[idx], k)
+        swing = swing_from_quats(qs, np.nan_to_num(axes[idx]), k)
+        imu = np.where(np.isfinite(axes[idx]).all(-1), swing, total_angle_from_quats(qs, k))
         return np.array([_ncc(vis[:, s], imu[:, j]) for j, s in enumerate(idx)])
 
     def cost(x):
         c = per_sensor(x)
-        return -np.nanmean(c) if np.isfinite(c).any() else 1.0
+        # A weak prior on the drift: over a short clip it moves the ends by a fraction
+        # of a frame and the correlation alone hardly sees it.
+        prior = DRIFT_PRIOR * x[1] ** 2
+        return (-np.nanmean(c) if np.isfinite(c).any() else 1.0) + prior
 
     from scipy.optimize import minimize
 
     x0 = np.array([start / dt, 0.0])  # tau(t_mid) - t_mid in frames, zero drift
     best = minimize(cost, x0, method="Nelder-Mead",
                     options={"xatol": 1e-3, "fatol": 1e-9, "maxiter": 400,
-                             "initial_simplex": x0 + np.array([[0, 0], [0.5, 0], [0, 0.5]])})
+                             "initial_simplex": x0 + np.array([[0, 0], [0.3, 0], [0, 0.05]])})
     c, drift = unpack(best.x)
     offset = c + t_mid - (1 + drift) * t_mid
     corr_all = np.full(L, np.nan)

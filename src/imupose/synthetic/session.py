@@ -22,7 +22,7 @@ r"""A synthetic capture *session*: what a real recording with cameras and an IMU
     DIR/calibration.json        the rig (imupose-rig JSON, read by read_calibration)
     DIR/imu/<file>              the recording (plain CSV ``time,sensor,w,x,y,z`` unless a
                                 writer of imupose.formats.imu is asked for)
-    DIR/sensor_map.yaml         sensor -> [parent_joint, child_joint]
+    DIR/sensor_map.yaml         skeleton + sensors: {sensor: [parent_joint, child_joint]}
     DIR/truth.npz               joints_3d (F, J, 3) mm, video_times_s (F,), fps,
                                 imu_offset_s, imu_drift, world_from_global (L, 3, 3),
                                 limb_axis_in_sensor (L, 3), sensor_to_bone (L, 4),
@@ -294,9 +294,11 @@ def _write_recording(folder: Path, recording: ImuRecording, imu_format: str) -> 
     return [Path(p) for p in write_imu(folder, recording, imu_format)]
 
 
-def sensor_map_yaml(sensor_map: dict[str, tuple[str, str]]) -> str:
-    """``sensor: [parent_joint, child_joint]`` per line (YAML)."""
-    return "".join(f"{name}: [{p}, {c}]\n" for name, (p, c) in sensor_map.items())
+def sensor_map_yaml(sensor_map: dict[str, tuple[str, str]],
+                    skeleton: str = "totalcapture16") -> str:
+    """The sensor-map YAML: ``skeleton:`` and ``sensors: {name: [parent, child]}``."""
+    return f"skeleton: {skeleton}\nsensors:\n" + "".join(
+        f"  {name}: [{p}, {c}]\n" for name, (p, c) in sensor_map.items())
 
 
 def _write_video(path: Path, frames: np.ndarray, fps: float) -> None:
