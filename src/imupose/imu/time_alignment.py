@@ -46,7 +46,6 @@ from imupose.errors import ImuposeError, check_shape
 from imupose.imu.quaternion import quat_conjugate, quat_multiply, quat_rotate, quat_wxyz_to_rotvec
 from imupose.imu.resample import resample_quats
 
-
 DRIFT_PRIOR = 1e-3  # cost of a drift that moves the clip's ends by one frame
 
 
