@@ -1,13 +1,15 @@
 """``imupose synth --session``: a session folder whose truth matches its IMU recording."""
 
 import numpy as np
+import pytest
 
 from imupose.cli import main
 from imupose.formats.calibration.readers import read_calibration
+from imupose.formats.imu import read_imu
 from imupose.imu.quaternion import quat_rotate
 from imupose.imu.resample import resample_quats
 from imupose.skeleton import TOTALCAPTURE16
-from imupose.synthetic.session import SessionConfig, build_session, plain_csv_text
+from imupose.synthetic.session import SessionConfig, build_session
 
 
 def _truth_angles(session):
@@ -47,13 +49,20 @@ def test_failures_and_dropout():
     assert ang[4] > 20 and np.all(np.delete(ang, [1, 4]) < 5)
 
 
-def test_plain_csv_omits_missing_readings():
-    s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.3),
-                      progress=False)
-    text = plain_csv_text(s.recording)
-    rows = text.strip().splitlines()
-    assert rows[0] == "time,sensor,w,x,y,z"
-    assert len(rows) - 1 == int(s.recording.valid().sum())
+@pytest.mark.parametrize("fmt", ["csv", "mvnx", "sto", "dot-csv", "mt-txt"])
+def test_recording_round_trips_through_every_writer(tmp_path, fmt):
+    from imupose.synthetic.session import _write_recording
+
+    s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.1,
+                                    imu_offset_s=1.0), progress=False)
+    paths = _write_recording(tmp_path / "imu", s.recording, fmt)
+    back = read_imu(paths[0] if len(paths) == 1 else paths)
+    assert back.sensors == s.recording.sensors
+    np.testing.assert_allclose(back.times_s, s.recording.times_s, atol=1e-4)
+    ok = s.recording.valid()
+    assert (back.valid() == ok).all()
+    dots = np.abs(np.sum(back.quat_wxyz[ok] * s.recording.quat_wxyz[ok], -1))
+    assert dots.min() > 1 - 1e-6
 
 
 def test_synth_session_command_writes_a_session(tmp_path):
@@ -66,8 +75,11 @@ def test_synth_session_command_writes_a_session(tmp_path):
         sorted(f"{c.name}.mp4" for c in cams)
     truth = np.load(out / "truth.npz", allow_pickle=False)
     assert truth["joints_3d"].shape == (8, 16, 3) and float(truth["imu_offset_s"]) == 0.5
-    assert (out / "imu" / "recording.csv").read_text().startswith("time,sensor,w,x,y,z\n")
-    assert "L_UpArm: [lshoulder, lelbow]" in (out / "sensor_map.yaml").read_text()
+    rec = read_imu(out / "imu" / "recording.csv")
+    assert rec.sensors[4] == "L_UpArm" and rec.times_s[0] >= 0
+    from imupose.formats.imu import load_sensor_map
+
+    assert load_sensor_map(out / "sensor_map.yaml").sensors["L_UpArm"] == ("lshoulder", "lelbow")
     from imupose.video.io import probe_video
 
     info = probe_video(out / "videos" / f"{cams[0].name}.mp4")

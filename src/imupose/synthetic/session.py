@@ -10,18 +10,19 @@ r"""A synthetic capture *session*: what a real recording with cameras and an IMU
   :mod:`imupose.imu.time_alignment`); sample ``k`` is taken at ``tau_k = tau_0 + k / rate``,
   i.e. at video time ``(tau_k - offset) / (1 + drift)``, where the bone orientations are
   slerped between mocap frames. The recording starts ``lead_s`` before the first video
-  frame and ends ``lead_s`` after the last one where the clip has the motion. Sensors get
+  frame (but not before the IMU clock's 0: it samples on its grid ``n / rate``, n >= 0) and
+  ends ``lead_s`` after the last one where the clip has the motion. Sensors get
   random sensor-to-bone mountings and global headings and the noise model of
   :mod:`imupose.imu.simulate`; optionally one sensor flips (``q ⊗ Rx(180°)``) and one
-  sticks from a given fraction of the recording on, and readings drop at ``dropout``;
+  sticks from a given fraction of the video on, and readings drop at ``dropout``;
 - the truth: joints per video frame, the clock, the calibration.
 
 :func:`write_session` writes it the way a session folder looks::
 
     DIR/videos/<camera>.mp4     rendered views, full frames
     DIR/calibration.json        the rig (imupose-rig JSON, read by read_calibration)
-    DIR/imu/<file>              the recording (plain CSV ``time,sensor,w,x,y,z`` unless a
-                                writer of imupose.formats.imu is asked for)
+    DIR/imu/<file(s)>           the recording in any format of imupose.formats.imu
+                                (default the plain CSV ``time,sensor,w,x,y,z``)
     DIR/sensor_map.yaml         skeleton + sensors: {sensor: [parent_joint, child_joint]}
     DIR/truth.npz               joints_3d (F, J, 3) mm, video_times_s (F,), fps,
                                 imu_offset_s, imu_drift, world_from_global (L, 3, 3),
@@ -83,7 +84,7 @@ class SessionConfig:
         noise: the IMU noise model (its ``failure_prob`` is ignored: see below).
         dropout: probability that a reading is missing (None: ``noise.dropout_prob``).
         flip_sensor / stuck_sensor: index of a sensor that flips / sticks from
-            ``failure_at`` (fraction of the recording) on; None = healthy.
+            ``failure_at`` (fraction of the video's duration) on; None = healthy.
         render: render the videos (False: only the IMU recording and the truth).
         render_config: renderer options (the body shape is drawn per session).
         seed: the one random seed.
@@ -186,8 +187,13 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     t_hi = min(video_t[-1] + config.lead_s, (n_mocap - 1 - first) / mocap_fps)
     tau_lo = config.imu_offset_s + (1 + drift) * t_lo
     tau_hi = config.imu_offset_s + (1 + drift) * t_hi
-    tau = tau_lo + np.arange(int(np.floor((tau_hi - tau_lo) * config.imu_rate_hz)) + 1) \
-        / config.imu_rate_hz
+    # The IMU clock starts at 0 (power on) and samples on its grid n / rate.
+    n0 = max(int(np.ceil(tau_lo * config.imu_rate_hz)), 0)
+    n1 = int(np.floor(tau_hi * config.imu_rate_hz))
+    if n1 - n0 < 8:
+        raise ImuposeError(f"the IMU recording would end before the video ({tau_hi:.2f} s on "
+                           "its clock): give a larger --imu-offset")
+    tau = np.arange(n0, n1 + 1) / config.imu_rate_hz
     t_true = (tau - config.imu_offset_s) / (1 + drift)  # video time of each sample
     rows = np.clip(first + t_true * mocap_fps, 0, n_mocap - 1)  # fractional mocap rows
 
@@ -204,7 +210,7 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     q = imu.quats.copy()
     L = q.shape[1]
     modes = np.full(L, "", dtype="<U8")
-    start = int(config.failure_at * len(tau))
+    start = int(np.searchsorted(t_true, config.failure_at * video_t[-1]))
     for idx, mode in ((config.stuck_sensor, "stuck"), (config.flip_sensor, "flipped")):
         if idx is None:
             continue
@@ -261,36 +267,24 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
 
 # --------------------------------------------------------------------------- writing
 
-PLAIN_CSV_HEADER = "time,sensor,w,x,y,z"
-
-
-def plain_csv_text(recording: ImuRecording) -> str:
-    """The plain CSV form: one row per (instant, sensor) reading; missing readings have
-    no row. Times with microsecond-exact repr, quaternions to 9 decimals."""
-    lines = [PLAIN_CSV_HEADER]
-    valid = recording.valid()
-    for i, t in enumerate(recording.times_s):
-        for s, name in enumerate(recording.sensors):
-            if valid[i, s]:
-                w, x, y, z = recording.quat_wxyz[i, s]
-                lines.append(f"{float(t)!r},{name},{w:.9f},{x:.9f},{y:.9f},{z:.9f}")
-    return "\n".join(lines) + "\n"
+RECORDING_FILES = {"csv": "recording.csv", "mvnx": "recording.mvnx",
+                   "sto": "recording_orientations.sto", "totalcapture": "s1_acting1_Xsens.sensors"}
 
 
 def _write_recording(folder: Path, recording: ImuRecording, imu_format: str) -> list[Path]:
-    """Write the recording in ``imu_format``; the plain CSV is this module's own."""
-    from imupose.io_safety import ensure_output_dir, write_text
+    """Write the recording in ``imu_format`` (:func:`imupose.formats.imu.write_imu`): one
+    file in ``folder``, or one file per sensor there (``dot-csv``, ``mt-txt``)."""
+    from imupose.formats.imu import IMU_FORMATS, write_imu
+    from imupose.io_safety import ensure_output_dir
 
+    if imu_format not in IMU_FORMATS:
+        raise ImuposeError(f"--imu-format: expected one of {', '.join(IMU_FORMATS)}, got "
+                           f"{imu_format!r}")
     ensure_output_dir(folder)
-    if imu_format == "csv":
-        path = folder / "recording.csv"
-        write_text(path, plain_csv_text(recording))
+    if imu_format in RECORDING_FILES:
+        path = folder / RECORDING_FILES[imu_format]
+        write_imu(path, recording, imu_format)
         return [path]
-    try:  # the writers of imupose.formats.imu, where they exist
-        from imupose.formats.imu import write_imu  # type: ignore[attr-defined]
-    except ImportError:
-        raise ImuposeError(f"--imu-format {imu_format}: no writer for it in this version; "
-                           "use csv") from None
     return [Path(p) for p in write_imu(folder, recording, imu_format)]
 
 

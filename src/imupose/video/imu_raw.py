@@ -1,0 +1,404 @@
+r"""Raw IMU recordings in the video pipeline: clock, calibration and reliability from video.
+
+``imupose video CALIB VIDEOS... --imu-raw FILE...`` runs, on top of :mod:`.pipeline`:
+
+1. a vision-only pass (PSM) of the videos: the poses that every later step compares with;
+2. the IMU clock against the video clock (:func:`imupose.imu.time_alignment.
+   align_imu_clock`: offset and drift from the limbs' swing speeds), or the offset given
+   (``--imu-offset``, drift 0);
+3. the readings slerped onto each synchronised video instant
+   (:func:`imupose.imu.resample.resample_quats`; gaps of more than a few samples = NaN);
+4. the calibration from video (:func:`imupose.imu.calibration_from_video.
+   calibrate_with_heading_drift`: one IMU-global-to-world heading per sensor and each
+   sensor's limb axis, with the heading tracked over the clip), or one read from
+   ``--imu-calibration FILE`` when that file exists (written there otherwise), whose
+   heading is then tracked on this clip;
+5. the calibrated world limb directions and their reliability against the vision pass
+   (:mod:`imupose.imu.reliability`);
+6. ORPSM (and ORN fusion with ``--fuse``) with those directions and weights.
+
+The IMU calibration file (JSON)::
+
+    {"format": "imupose-imu-calibration", "version": 1,
+     "sensors": [{"name": str, "limb": [parent, child], "world_from_global": 3x3,
+                  "limb_axis_in_sensor": [x, y, z]}, ...]}
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from imupose.errors import ImuposeError, InputFileError
+from imupose.formats.imu.recording import ImuRecording
+from imupose.imu.calibration_from_video import (
+    VideoCalibration,
+    VideoCalibrationConfig,
+    calibrate_with_heading_drift,
+    limb_dirs_from_poses,
+    track_heading,
+    vector_angle_deg,
+)
+from imupose.imu.resample import default_max_gap_s, resample_quats
+from imupose.imu.time_alignment import AlignmentConfig, ClockAlignment, align_imu_clock
+
+CALIBRATION_FORMAT = "imupose-imu-calibration"
+# Total Capture-like suits: one global frame per sensor, gravity-referenced (heading only).
+DEFAULT_CALIBRATION = VideoCalibrationConfig(shared_global=False, global_dof="heading")
+
+
+@dataclass(frozen=True)
+class ImuRawConfig:
+    """Settings of :func:`imu_from_raw`.
+
+    Attributes:
+        offset_s: the IMU clock reading at video time 0, when known (skips estimation).
+        drift_ppm: the drift used with a given ``offset_s``.
+        alignment: clock estimation settings.
+        calibration: calibration-from-video settings.
+        heading_window: frames of the heading tracking's window.
+        max_missing: a gap of more missing samples than this becomes NaN.
+    """
+
+    offset_s: float | None = None
+    drift_ppm: float = 0.0
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    calibration: VideoCalibrationConfig = DEFAULT_CALIBRATION
+    heading_window: int = 61
+    max_missing: int = 3
+
+
+@dataclass
+class ImuRawResult:
+    """The IMU stages' output for ``N`` instants and the ``L`` IMU limbs.
+
+    Attributes:
+        sensors: ``L`` sensor names (None: the limb has no sensor).
+        clock: the clock (estimated, or the given offset with ``used`` all True).
+        clock_estimated: False when the offset was given.
+        calibration: the calibration of the limbs that have a sensor (``L'`` rows).
+        calibration_source: ``"video"`` or the file it was read from.
+        world_from_global: ``(N, L, 3, 3)`` tracked heading per instant (NaN: no sensor).
+        sensor_quats: ``(N, L, 4)`` readings at the instants (NaN: none).
+        limb_dirs: ``(N, L, 3)`` calibrated world limb directions (NaN: none).
+        residual_deg: ``(L,)`` median angle between ``limb_dirs`` and the vision pass.
+        notes: what was dropped and why.
+    """
+
+    sensors: tuple[str | None, ...]
+    clock: ClockAlignment
+    clock_estimated: bool
+    calibration: VideoCalibration
+    calibration_source: str
+    world_from_global: np.ndarray
+    sensor_quats: np.ndarray
+    limb_dirs: np.ndarray
+    residual_deg: np.ndarray
+    notes: list[str] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- calibration file
+
+
+def save_imu_calibration(path: str | os.PathLike, sensors, limbs, calibration: VideoCalibration
+                         ) -> None:
+    """Write the calibration of the named sensors (module doc), atomically."""
+    from imupose.io_safety import write_text
+
+    entries = [{"name": s, "limb": list(limb), "world_from_global": G.tolist(),
+                "limb_axis_in_sensor": a.tolist()}
+               for s, limb, G, a in zip(sensors, limbs, calibration.world_from_global,
+                                        calibration.limb_axis_in_sensor, strict=True)]
+    doc = {"format": CALIBRATION_FORMAT, "version": 1, "sensors": entries}
+    write_text(path, json.dumps(doc, indent=1) + "\n")
+
+
+def load_imu_calibration(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Read a calibration file: sensor name -> (world_from_global (3, 3), axis (3,)).
+
+    Raises:
+        InputFileError: naming the file and the field on anything malformed.
+    """
+    from imupose.formats.calibration._checks import as_array, get, load_json
+
+    doc = load_json(path)
+    if not isinstance(doc, dict) or doc.get("format") != CALIBRATION_FORMAT:
+        raise InputFileError(path, "format", repr(CALIBRATION_FORMAT),
+                             repr(doc.get("format") if isinstance(doc, dict) else doc))
+    if doc.get("version") != 1:
+        raise InputFileError(path, "version", "1", repr(doc.get("version")))
+    entries = get(doc, "sensors", path, "sensors")
+    if not isinstance(entries, list) or not entries:
+        raise InputFileError(path, "sensors", "a non-empty list", entries)
+    out = {}
+    for i, e in enumerate(entries):
+        where = f"sensors[{i}]"
+        if not isinstance(e, dict) or not isinstance(e.get("name"), str):
+            raise InputFileError(path, f"{where}.name", "a sensor name", e)
+        G = as_array(get(e, "world_from_global", path, f"{where}.world_from_global"), (3, 3),
+                     path, f"{where}.world_from_global")
+        a = as_array(get(e, "limb_axis_in_sensor", path, f"{where}.limb_axis_in_sensor"),
+                     (3,), path, f"{where}.limb_axis_in_sensor")
+        if not np.allclose(G.T @ G, np.eye(3), atol=1e-6) or np.linalg.det(G) < 0:
+            raise InputFileError(path, f"{where}.world_from_global", "a rotation matrix",
+                                 "not orthonormal")
+        if not np.linalg.norm(a) > 0:
+            raise InputFileError(path, f"{where}.limb_axis_in_sensor", "a non-zero vector", a)
+        out[e["name"]] = (G, a / np.linalg.norm(a))
+    return out
+
+
+# --------------------------------------------------------------------------- the stages
+
+
+def imu_from_raw(
+    recording: ImuRecording,
+    columns: np.ndarray,
+    vision_poses: np.ndarray,
+    frame_times_s: np.ndarray,
+    imu_limbs: np.ndarray,
+    config: ImuRawConfig | None = None,
+    calibration: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> ImuRawResult:
+    """Steps 2-5 of the module doc.
+
+    Args:
+        recording: the raw recording (IMU clock).
+        columns: ``(L,)`` the recording's sensor column of each IMU limb, -1 where none.
+        vision_poses: ``(N, J, 3)`` vision-only poses (mm, NaN = missing).
+        frame_times_s: ``(N,)`` video-clock seconds of the instants.
+        imu_limbs: ``(L, 2)`` joint indices (parent, child) of the IMU limbs.
+        calibration: a loaded calibration file (:func:`load_imu_calibration`), else None.
+    """
+    config = config or ImuRawConfig()
+    columns = np.asarray(columns, dtype=np.int64)
+    L = len(columns)
+    has = np.flatnonzero(columns >= 0)
+    if len(has) == 0:
+        raise ImuposeError("no IMU limb has a sensor of the recording")
+    names = tuple(recording.sensors[c] if c >= 0 else None for c in columns)
+    notes: list[str] = []
+    times = np.asarray(frame_times_s, dtype=np.float64)
+    vision = limb_dirs_from_poses(vision_poses, imu_limbs)  # (N, L, 3)
+    q_raw = recording.quat_wxyz[:, columns[has]]  # (T, L', 4)
+
+    if config.offset_s is None:
+        clock = align_imu_clock(times, vision[:, has], recording.times_s, q_raw,
+                                config.alignment)
+        if not np.isfinite(clock.offset_s):
+            raise ImuposeError("the IMU clock could not be aligned to the video: "
+                               + "; ".join(clock.notes) + " (give --imu-offset SECONDS)")
+        notes += [n.replace("sensor ", "IMU sensor ") for n in clock.notes]
+    else:
+        n = len(has)
+        clock = ClockAlignment(float(config.offset_s), 1e-6 * config.drift_ppm,
+                               np.full(n, float(config.offset_s)), np.full(n, np.nan),
+                               np.ones(n, bool), np.full((n, 3), np.nan), np.nan)
+    tau = clock.imu_time(times)
+    span = (recording.times_s[0], recording.times_s[-1])
+    outside = (tau < span[0]) | (tau > span[1])
+    if outside.all():
+        raise ImuposeError(f"{recording.source or 'the IMU recording'}: it does not overlap the "
+                           f"video in time (IMU {span[0]:.2f}..{span[1]:.2f} s, video instants "
+                           f"at IMU {tau[0]:.2f}..{tau[-1]:.2f} s)")
+    if outside.any():
+        notes.append(f"{int(outside.sum())} video instants lie outside the IMU recording: "
+                     "no IMU reading there")
+    gap = default_max_gap_s(recording.times_s, config.max_missing)
+    q = resample_quats(recording.times_s, q_raw, tau, max_gap_s=gap)  # (N, L', 4)
+
+    if calibration is None:
+        cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
+                                                config.calibration)
+        # The heading at the clip's middle: the tracking's window is centred there
+        # (its ends extrapolate), and that is the rotation a later session starts from.
+        cal.world_from_global = G_t[len(times) // 2].copy()
+        source = "video"
+    else:
+        missing = [names[i] for i in has if names[i] not in calibration]
+        if missing:
+            raise ImuposeError(f"the IMU calibration has no sensor(s) {missing}; it has "
+                               f"{sorted(calibration)}")
+        G = np.stack([calibration[names[i]][0] for i in has])
+        a = np.stack([calibration[names[i]][1] for i in has])
+        cal = VideoCalibration(world_from_global=G, limb_axis_in_sensor=a,
+                               residual_deg=np.zeros((len(times), len(has))),
+                               weight=np.ones((len(times), len(has))), cost=np.nan)
+        G_t = track_heading(cal, q, vision[:, has], config.heading_window, config.calibration)
+        source = "file"
+    dirs = np.full((len(times), L, 3), np.nan)
+    dirs[:, has] = cal.limb_dirs(q, G_t)
+    world = np.full((len(times), L, 3, 3), np.nan)
+    world[:, has] = G_t
+    quats = np.full((len(times), L, 4), np.nan)
+    quats[:, has] = q
+    with np.errstate(all="ignore"):
+        ang = vector_angle_deg(dirs, vision)
+    residual = np.array([np.nanmedian(ang[:, i]) if np.isfinite(ang[:, i]).any() else np.nan
+                         for i in range(L)])
+    return ImuRawResult(names, clock, config.offset_s is None, cal, source, world, quats,
+                        dirs, residual, notes)
+
+
+# --------------------------------------------------------------------------- the command
+
+
+@dataclass
+class ImuRawRun:
+    """:func:`run_video_imu_raw`'s output: the ORPSM result, the vision pass, the IMU
+    stages, the reliability ``(N, L)`` (None when off) and the truth comparison."""
+
+    result: object  # VideoResult with ORPSM
+    vision: object  # VideoResult of the vision-only pass (PSM)
+    imu: ImuRawResult
+    weights: np.ndarray | None
+    imu_times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) video clock
+    truth: dict[str, float] = field(default_factory=dict)
+
+
+def _sensor_columns(recording: ImuRecording, imu_map, skeleton):
+    from imupose.formats.imu import limb_sensors, load_sensor_map
+
+    sensor_map = load_sensor_map(imu_map)
+    limbs = limb_sensors(recording, sensor_map, skeleton, allow_missing=True)
+    return limbs.index, limbs.unused
+
+
+def mpjpe_mm(poses: np.ndarray, truth: np.ndarray) -> float:
+    """Mean per-joint position error (mm) over the joints both have."""
+    e = np.linalg.norm(np.asarray(poses) - np.asarray(truth), axis=-1)
+    return float(np.nanmean(e))
+
+
+def run_video_imu_raw(
+    calibration,
+    videos: list,
+    config,
+    raw_files: list,
+    imu_format: str | None = None,
+    imu_map: str | None = None,
+    raw_config: ImuRawConfig | None = None,
+    calibration_file: str | None = None,
+    truth_file: str | None = None,
+) -> ImuRawRun:
+    """The whole ``--imu-raw`` path (module doc) for a :class:`~.pipeline.VideoConfig`."""
+    from imupose.formats.imu import read_imu
+    from imupose.imu.reliability import reliability_from_poses
+    from imupose.pipelines.estimate import estimate
+    from imupose.video.pipeline import run_video
+    from imupose.video.stats import reprojection_errors
+
+    raw_config = raw_config or ImuRawConfig()
+    recording = read_imu(raw_files if len(raw_files) > 1 else raw_files[0], imu_format)
+    loaded = None
+    if calibration_file is not None and os.path.exists(calibration_file):
+        loaded = load_imu_calibration(calibration_file)
+    vision_cfg = replace(config, method="psm", method_options={}, fuse=False, overlay=False,
+                         save_bundle=False)
+    vision = run_video(calibration, videos, vision_cfg)
+    skeleton = vision.bundle.skeleton
+    columns, unused = _sensor_columns(recording, imu_map or "totalcapture", skeleton)
+    ref = config.reference
+    fps = vision.infos[ref].fps
+    times = vision.frames[:, ref] / fps
+    imu = imu_from_raw(recording, columns, vision.poses_3d, times, skeleton.imu_limb_indices,
+                       raw_config, loaded)
+    if unused:
+        imu.notes.append(f"sensors on no IMU limb (ignored): {', '.join(unused)}")
+    if calibration_file is not None and loaded is None:
+        has = [i for i, n in enumerate(imu.sensors) if n is not None]
+        save_imu_calibration(calibration_file, [imu.sensors[i] for i in has],
+                             [skeleton.imu_limbs[i] for i in has], imu.calibration)
+    bundle = replace(vision.bundle, imu_limbs=np.array(skeleton.imu_limbs),
+                     limb_dirs=imu.limb_dirs)
+    weights = None
+    if config.reliability:
+        weights = reliability_from_poses(imu.limb_dirs, vision.poses_3d,
+                                         skeleton.imu_limb_indices)
+    method = config.method if config.method == "orpsm" else "orpsm"
+    options = dict(config.method_options)
+    if weights is not None:
+        options["limb_weights"] = weights
+    est = estimate(bundle, method, fuse=config.fuse, fuse_options=config.fuse_options,
+                   progress=config.progress, reliability=config.reliability, **options)
+    reproj = reprojection_errors(est["poses_3d"], est["joints_2d"], est["confidence_2d"],
+                                 bundle.K, bundle.dist, bundle.R, bundle.t, config.min_confidence)
+    result = replace(vision, bundle=bundle, poses_3d=est["poses_3d"], joints_2d=est["joints_2d"],
+                     confidence_2d=est["confidence_2d"], reprojection_px=reproj,
+                     method=method + ("+fuse" if config.fuse else "")
+                     + ("+reliability" if weights is not None else ""),
+                     config=config, drop_reason=est["drop_reason"],
+                     fused_heatmaps=est.get("fused_heatmaps"),
+                     notes=list(vision.notes) + imu.notes)
+    run = ImuRawRun(result=result, vision=vision, imu=imu, weights=weights, imu_times=times)
+    if truth_file is not None:
+        run.truth = compare_truth(run, truth_file)
+    return run
+
+
+def compare_truth(run: ImuRawRun, truth_file: str) -> dict[str, float]:
+    """MPJPE of the vision pass and the result, and the clock and calibration errors,
+    against a session's ``truth.npz`` (:mod:`imupose.synthetic.session`)."""
+    from imupose.imu.calibration_from_video import rotation_angle_deg
+
+    with np.load(truth_file, allow_pickle=False) as z:
+        truth = {k: z[k] for k in z.files}
+    ref = run.result.config.reference
+    frames = run.result.frames[:, ref]
+    joints = truth["joints_3d"]
+    if frames.max() >= len(joints):
+        raise InputFileError(truth_file, "joints_3d", f"at least {frames.max() + 1} frames",
+                             len(joints))
+    out = {"mpjpe_vision_mm": mpjpe_mm(run.vision.poses_3d, joints[frames]),
+           "mpjpe_mm": mpjpe_mm(run.result.poses_3d, joints[frames])}
+    clock = run.imu.clock
+    out["offset_error_ms"] = 1e3 * (clock.offset_s - float(truth["imu_offset_s"]))
+    out["drift_error_ppm"] = clock.drift_ppm - 1e6 * float(truth["imu_drift"])
+    names = [str(s) for s in truth["sensors"]]
+    has = [i for i, n in enumerate(run.imu.sensors) if n is not None and n in names]
+    idx = [names.index(run.imu.sensors[i]) for i in has]
+    cal = run.imu.calibration
+    k = [list(np.flatnonzero([n is not None for n in run.imu.sensors])).index(i) for i in has]
+    # The tracked heading of every instant against the truth's, median over instants.
+    tracked = run.imu.world_from_global[:, has]  # (N, L', 3, 3)
+    out["global_deg"] = np.nanmedian(rotation_angle_deg(
+        tracked, truth["world_from_global"][idx][None]), axis=0)
+    true_tau = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * run.imu_times
+    out["clock_max_error_ms"] = float(1e3 * np.max(np.abs(
+        clock.imu_time(run.imu_times) - true_tau)))
+    out["limb_axis_deg"] = vector_angle_deg(cal.limb_axis_in_sensor[k],
+                                            truth["limb_axis_in_sensor"][idx])
+    out["truth_sensors"] = [run.imu.sensors[i] for i in has]
+    return out
+
+
+def imu_summary_text(run: ImuRawRun) -> str:
+    """The IMU part of the summary: clock, calibration residuals, reliability per sensor."""
+    imu = run.imu
+    c = imu.clock
+    how = "estimated" if imu.clock_estimated else "given"
+    lines = [f"IMU clock ({how}): offset {c.offset_s:+.4f} s, drift {c.drift_ppm:+.1f} ppm"
+             + (f", correlation {c.correlation:.3f}" if imu.clock_estimated else ""),
+             f"IMU calibration: from {imu.calibration_source}",
+             f"{'sensor':<12} {'limb':<20} {'clock':>6} {'resid deg':>9} {'reliab':>7}"]
+    has = [i for i, n in enumerate(imu.sensors) if n is not None]
+    for j, i in enumerate(has):
+        limb = "-".join(run.result.skeleton.imu_limbs[i])
+        used = "used" if c.used[j] else "-"
+        w = np.nanmean(run.weights[:, i]) if run.weights is not None else np.nan
+        lines.append(f"{imu.sensors[i]:<12} {limb:<20} {used:>6} {imu.residual_deg[i]:9.2f} "
+                     f"{w:7.2f}")
+    if run.truth:
+        t = run.truth
+        lines.append(f"truth: clock offset error {t['offset_error_ms']:+.2f} ms (at most "
+                     f"{t['clock_max_error_ms']:.2f} ms over the clip), drift error "
+                     f"{t['drift_error_ppm']:+.1f} ppm; global heading error median "
+                     f"{np.median(t['global_deg']):.2f} deg, limb axis error median "
+                     f"{np.median(t['limb_axis_deg']):.2f} deg")
+        lines.append(f"truth: MPJPE vision-only (PSM) {t['mpjpe_vision_mm']:.1f} mm -> "
+                     f"{run.result.method} {t['mpjpe_mm']:.1f} mm "
+                     f"({t['mpjpe_mm'] - t['mpjpe_vision_mm']:+.1f} mm)")
+    return "\n".join(lines)
