@@ -46,6 +46,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True, help="output directory")
     parser.add_argument("--imu", help="IMU limb directions per frame (.npz/.json, see "
                         "docs/video.md); enables --method orpsm")
+    parser.add_argument("--imu-raw", nargs="+", metavar="FILE", help="raw IMU recording(s) "
+                        "(mvnx, Movella DOT csv, MT Manager txt, OpenSense sto, Total Capture "
+                        ".sensors, plain csv; a folder of per-sensor files): aligned in time, "
+                        "calibrated from a vision-only pass, then ORPSM (docs/video.md)")
+    parser.add_argument("--imu-format", help="--imu-raw: force the format (default: detected)")
+    parser.add_argument("--imu-map", help="--imu-raw: sensor map YAML, or a shipped one "
+                        "(mvn, totalcapture; default totalcapture)")
+    parser.add_argument("--imu-offset", type=float, metavar="SECONDS",
+                        help="--imu-raw: the IMU clock reading at the first video frame, "
+                        "instead of estimating it")
+    parser.add_argument("--imu-calibration", metavar="FILE",
+                        help="--imu-raw: IMU calibration JSON, read if it exists, else "
+                        "written after calibrating from this video")
+    parser.add_argument("--truth", metavar="TRUTH.npz",
+                        help="--imu-raw: a synthetic session's truth: print the errors")
     parser.add_argument("--backend", choices=("mediapipe", "mediapipe-heatmaps", "imupose"),
                         default="mediapipe", help="2D detector (default: mediapipe, the "
                         "optional extra; mediapipe-heatmaps: BlazePose's real heatmaps)")
@@ -87,9 +102,17 @@ def run(args: argparse.Namespace) -> int:
     from imupose.options import check_device
     from imupose.video.pipeline import VideoConfig, run_video, summary_text, write_outputs
 
-    if args.method == "orpsm" and not args.imu:
+    if args.imu_raw:
+        if args.imu:
+            raise ImuposeError("give either --imu (limb directions) or --imu-raw, not both")
+        args.method = "orpsm"
+    elif any(v is not None for v in (args.imu_format, args.imu_map, args.imu_offset,
+                                      args.imu_calibration, args.truth)):
+        raise ImuposeError("--imu-format, --imu-map, --imu-offset, --imu-calibration and "
+                           "--truth go with --imu-raw FILE...")
+    if args.method == "orpsm" and not (args.imu or args.imu_raw):
         raise ImuposeError("--method orpsm needs IMU limb directions: pass --imu FILE")
-    if args.fuse and not args.imu:
+    if args.fuse and not (args.imu or args.imu_raw):
         raise ImuposeError("--fuse needs IMU limb directions: pass --imu FILE")
     if args.imu:
         from imupose.video.imu_file import load_imu_arrays
@@ -116,6 +139,10 @@ def run(args: argparse.Namespace) -> int:
 
     # The outputs never replace an input (calibration, videos, IMU file, checkpoint);
     # checked now, before hours of decoding, and again at each write.
+    if args.imu_raw:
+        from imupose.video.imu_raw import run_command
+
+        return run_command(args, config)
     with command_inputs(args.calibration, *args.videos, args.imu, args.checkpoint):
         check_output_dir(args.output, OUTPUT_NAMES)
         result = run_video(args.calibration, args.videos, config, imu_file=args.imu)

@@ -283,8 +283,10 @@ def run_video_imu_raw(
     raw_config: ImuRawConfig | None = None,
     calibration_file: str | None = None,
     truth_file: str | None = None,
+    backend_factory=None,
 ) -> ImuRawRun:
-    """The whole ``--imu-raw`` path (module doc) for a :class:`~.pipeline.VideoConfig`."""
+    """The whole ``--imu-raw`` path (module doc) for a :class:`~.pipeline.VideoConfig`;
+    ``backend_factory`` as in :func:`~.pipeline.run_video`."""
     from imupose.formats.imu import read_imu
     from imupose.imu.reliability import reliability_from_poses
     from imupose.pipelines.estimate import estimate
@@ -296,9 +298,21 @@ def run_video_imu_raw(
     loaded = None
     if calibration_file is not None and os.path.exists(calibration_file):
         loaded = load_imu_calibration(calibration_file)
-    vision_cfg = replace(config, method="psm", method_options={}, fuse=False, overlay=False,
-                         save_bundle=False)
-    vision = run_video(calibration, videos, vision_cfg)
+    import dataclasses
+    import inspect
+
+    from imupose.pipelines.methods import METHODS
+    from imupose.psm.api import PSMConfig
+
+    # The vision pass is PSM with the PSM options the user gave for ORPSM (bins, grid...),
+    # without the orientation ones.
+    psm_names = (set(inspect.signature(METHODS["psm"]).parameters)
+                 | {f.name for f in dataclasses.fields(PSMConfig)}) - {
+                     "use_orientation", "orientation_weight", "orientation_mode"}
+    vision_options = {k: v for k, v in config.method_options.items() if k in psm_names}
+    vision_cfg = replace(config, method="psm", method_options=vision_options, fuse=False,
+                         overlay=False, save_bundle=False)
+    vision = run_video(calibration, videos, vision_cfg, backend_factory=backend_factory)
     skeleton = vision.bundle.skeleton
     columns, unused = _sensor_columns(recording, imu_map or "totalcapture", skeleton)
     ref = config.reference
@@ -402,3 +416,55 @@ def imu_summary_text(run: ImuRawRun) -> str:
                      f"{run.result.method} {t['mpjpe_mm']:.1f} mm "
                      f"({t['mpjpe_mm'] - t['mpjpe_vision_mm']:+.1f} mm)")
     return "\n".join(lines)
+
+
+IMU_OUTPUT_NAMES = ("imu.npz", "imu_summary.txt")
+
+
+def run_command(args, config) -> int:
+    """``imupose video ... --imu-raw``: run, write the outputs, print the summaries."""
+    import sys
+
+    from imupose.io_safety import check_output_dir, command_inputs
+    from imupose.video.pipeline import OUTPUT_NAMES, summary_text, write_outputs
+
+    inputs = (args.calibration, *args.videos, *args.imu_raw, args.checkpoint, args.truth,
+              args.imu_map)
+    with command_inputs(*inputs):
+        check_output_dir(args.output, OUTPUT_NAMES + IMU_OUTPUT_NAMES)
+        raw = ImuRawConfig(offset_s=args.imu_offset)
+        run = run_video_imu_raw(args.calibration, args.videos, config, args.imu_raw,
+                                args.imu_format, args.imu_map, raw, args.imu_calibration,
+                                args.truth)
+        paths = write_outputs(run.result, args.output)
+        paths.update(write_imu_outputs(run, args.output))
+    print(summary_text(run.result), file=sys.stdout)
+    print(imu_summary_text(run), file=sys.stdout)
+    if args.imu_calibration and run.imu.calibration_source == "video":
+        print(f"wrote the IMU calibration {args.imu_calibration}", file=sys.stdout)
+    print("wrote " + ", ".join(str(p) for p in paths.values()), file=sys.stdout)
+    return 0
+
+
+def write_imu_outputs(run: ImuRawRun, out_dir) -> dict[str, str]:
+    """``OUT/imu.npz`` (clock, readings at the instants, limb directions, weights) and
+    ``OUT/imu_summary.txt``, atomically."""
+    from pathlib import Path
+
+    from imupose.formats.bundle import write_npz
+    from imupose.io_safety import write_text
+
+    out = Path(out_dir)
+    imu = run.imu
+    arrays = {
+        "offset_s": np.float64(imu.clock.offset_s), "drift": np.float64(imu.clock.drift),
+        "clock_estimated": np.bool_(imu.clock_estimated), "frame_times_s": run.imu_times,
+        "sensors": np.array(["" if n is None else n for n in imu.sensors]),
+        "sensor_quats": imu.sensor_quats, "limb_dirs": imu.limb_dirs,
+        "world_from_global": imu.world_from_global, "residual_deg": imu.residual_deg,
+    }
+    if run.weights is not None:
+        arrays["limb_weights"] = run.weights
+    write_npz(out / "imu.npz", arrays)
+    write_text(out / "imu_summary.txt", imu_summary_text(run) + "\n")
+    return {"imu": str(out / "imu.npz"), "imu_summary": str(out / "imu_summary.txt")}

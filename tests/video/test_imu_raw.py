@@ -1,0 +1,98 @@
+"""The --imu-raw stages on a synthetic session: clock, calibration, directions, files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from imupose.errors import ImuposeError, InputFileError
+from imupose.imu.calibration_from_video import rotation_angle_deg, vector_angle_deg
+from imupose.skeleton import TOTALCAPTURE16
+from imupose.synthetic.session import SessionConfig, build_session
+from imupose.video.imu_raw import (
+    ImuRawConfig,
+    imu_from_raw,
+    load_imu_calibration,
+    save_imu_calibration,
+)
+
+LIMBS = TOTALCAPTURE16.imu_limb_indices
+
+
+@pytest.fixture(scope="module")
+def session():
+    return build_session(SessionConfig(clip="002_07", frames=240, render=False,
+                                       imu_offset_s=1.7, imu_drift_ppm=50, seed=2),
+                         progress=False)
+
+
+def _poses(session, noise_mm=10.0):
+    rng = np.random.default_rng(0)
+    return session.truth["joints_3d"] + rng.normal(0, noise_mm, session.truth["joints_3d"].shape)
+
+
+def test_clock_calibration_and_directions_recovered(session):
+    tr = session.truth
+    r = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                     LIMBS)
+    assert abs(r.clock.offset_s - 1.7) < 0.25 / 60  # a quarter frame
+    g = np.nanmedian(rotation_angle_deg(r.world_from_global, tr["world_from_global"][None]), 0)
+    a = vector_angle_deg(r.calibration.limb_axis_in_sensor, tr["limb_axis_in_sensor"])
+    assert np.median(g) < 4 and np.median(a) < 3
+    # the calibrated directions follow the true limbs
+    idx = LIMBS
+    v = tr["joints_3d"][:, idx[:, 1]] - tr["joints_3d"][:, idx[:, 0]]
+    err = vector_angle_deg(r.limb_dirs, v)
+    assert np.nanmedian(err) < 6
+    assert r.calibration_source == "video" and r.clock_estimated
+
+
+def test_given_offset_and_missing_limb(session):
+    tr = session.truth
+    cols = np.arange(8)
+    cols[3] = -1  # no sensor on that limb
+    r = imu_from_raw(session.recording, cols, _poses(session), tr["video_times_s"], LIMBS,
+                     ImuRawConfig(offset_s=1.7, drift_ppm=50))
+    assert not r.clock_estimated and r.clock.offset_s == 1.7
+    assert np.isnan(r.limb_dirs[:, 3]).all() and np.isfinite(r.limb_dirs[:, 0]).any()
+    assert r.sensors[3] is None
+
+
+def test_no_overlap_is_one_clear_error(session):
+    tr = session.truth
+    with pytest.raises(ImuposeError, match="overlap"):
+        imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                     LIMBS, ImuRawConfig(offset_s=500.0))
+
+
+def test_calibration_file_round_trip_and_reuse(session, tmp_path):
+    tr = session.truth
+    r = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                     LIMBS, ImuRawConfig(offset_s=1.7, drift_ppm=50))
+    path = tmp_path / "imu_calibration.json"
+    save_imu_calibration(path, r.sensors, TOTALCAPTURE16.imu_limbs, r.calibration)
+    loaded = load_imu_calibration(path)
+    assert set(loaded) == set(session.recording.sensors)
+    again = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                         LIMBS, ImuRawConfig(offset_s=1.7, drift_ppm=50), calibration=loaded)
+    assert again.calibration_source == "file"
+    assert np.nanmedian(vector_angle_deg(again.limb_dirs, r.limb_dirs)) < 1.0
+
+
+@pytest.mark.parametrize("change,field", [
+    (lambda d: d.update(format="x"), "format"),
+    (lambda d: d["sensors"][0].update(world_from_global=[[1, 0], [0, 1]]), "world_from_global"),
+    (lambda d: d["sensors"][0].update(world_from_global=[[2, 0, 0], [0, 1, 0], [0, 0, 1]]),
+     "world_from_global"),
+    (lambda d: d["sensors"][0].update(limb_axis_in_sensor=[0, 0, 0]), "limb_axis_in_sensor"),
+    (lambda d: d.update(sensors=[]), "sensors"),
+])
+def test_bad_calibration_file_names_the_field(tmp_path, change, field):
+    doc = {"format": "imupose-imu-calibration", "version": 1, "sensors": [
+        {"name": "a", "limb": ["lhip", "lknee"], "world_from_global": np.eye(3).tolist(),
+         "limb_axis_in_sensor": [0, 0, 1]}]}
+    change(doc)
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputFileError, match=field):
+        load_imu_calibration(path)

@@ -1,0 +1,55 @@
+"""``--imu-raw`` end to end on tiny videos with a fake 2D backend (true 2D joints)."""
+
+from __future__ import annotations
+
+import numpy as np
+from _video_scene import TrackBackend, projected, write_video
+
+from imupose.formats.bundle import write_npz
+from imupose.synthetic.session import (
+    SessionConfig,
+    _write_recording,
+    build_session,
+    sensor_map_yaml,
+)
+from imupose.video import VideoConfig
+from imupose.video.imu_raw import ImuRawConfig, run_video_imu_raw, write_imu_outputs
+
+
+def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
+    s = build_session(SessionConfig(clip="002_07", frames=24, render=False, rig="ring:3",
+                                    imu_offset_s=1.25, seed=4), progress=False)
+    cams = s.cameras
+    joints = s.truth["joints_3d"]
+    tracks = projected(cams, joints)
+    videos = [write_video(tmp_path / f"{c.name}.avi", len(joints), c.image_size, seed=v)
+              for v, c in enumerate(cams)]
+    made = []
+
+    def factory():
+        b = TrackBackend(tracks[len(made) % len(tracks)])
+        made.append(b)
+        return b
+
+    rec = _write_recording(tmp_path / "imu", s.recording, "csv")
+    (tmp_path / "map.yaml").write_text(sensor_map_yaml(s.sensor_map))
+    write_npz(tmp_path / "truth.npz", s.truth)
+    cfg = VideoConfig(method="orpsm", method_options={"num_bins": 8, "min_bin_mm": 10.0},
+                      offsets=(0, 0, 0), overlay=False, progress=False)
+    calib = tmp_path / "suit.json"
+    raw = ImuRawConfig(offset_s=1.25)  # 24 frames are too few to time the clock
+    run = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
+                            raw, str(calib), str(tmp_path / "truth.npz"),
+                            backend_factory=factory)
+    assert calib.exists() and run.imu.calibration_source == "video"
+    assert run.result.bundle.limb_dirs.shape == (len(joints), 8, 3)
+    assert run.result.method == "orpsm+reliability" and run.weights.shape == (len(joints), 8)
+    assert np.isfinite(run.truth["mpjpe_mm"]) and run.truth["mpjpe_mm"] < 80
+    assert abs(run.truth["offset_error_ms"]) < 1e-6
+    paths = write_imu_outputs(run, tmp_path)
+    with np.load(paths["imu"], allow_pickle=False) as z:
+        assert z["limb_dirs"].shape == (len(joints), 8, 3) and float(z["offset_s"]) == 1.25
+    made.clear()
+    again = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
+                              raw, str(calib), backend_factory=factory)
+    assert again.imu.calibration_source == "file"
