@@ -59,8 +59,8 @@ def test_recovers_offset_to_a_quarter_frame(offset, drift_ppm):
     t, d, ti, q, _ = _session(offset, drift_ppm * 1e-6)
     r = align_imu_clock(t, d, ti, q)
     assert abs(r.offset_s - offset) < 0.25 / FPS
-    # over 10 s a drift of 1e-4 moves the end by 1 ms: well below a frame, loosely bounded
-    assert abs(r.drift_ppm - drift_ppm) < 500
+    # over 10 s a drift of 1e-4 moves the end by 1 ms: not estimated (0), and said so
+    assert r.drift == 0.0 and any("drift not estimated" in n for n in r.notes)
     assert r.used.all() and r.correlation > 0.8
 
 

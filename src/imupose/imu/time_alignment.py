@@ -63,6 +63,9 @@ class AlignmentConfig:
         outlier_frames: a sensor whose peak is further than this (video frames) from the
             median of the sensors' peaks is not used.
         fit_drift: estimate the drift (else it is 0).
+        drift_min_span_s: the drift is estimated only on videos at least this long: a
+            clock drift of 100 ppm moves a 30 s clip's ends by 1.5 ms, which the
+            correlation cannot tell from noise (it would only trade against the offset).
         max_drift_ppm: the drift is bounded by this.
     """
 
@@ -72,6 +75,7 @@ class AlignmentConfig:
     min_corr: float = 0.3
     outlier_frames: float = 2.0
     fit_drift: bool = True
+    drift_min_span_s: float = 30.0
     max_drift_ppm: float = 2000.0
 
     def __post_init__(self) -> None:
@@ -414,12 +418,16 @@ def align_imu_clock(
     start = float(np.median(own[used]))
 
     # 3. joint continuous fit of (offset, drift) on the used sensors
+    fit_drift = config.fit_drift and video_span >= config.drift_min_span_s
+    if config.fit_drift and not fit_drift:
+        notes.append(f"drift not estimated (taken as 0): the video spans {video_span:.1f} s < "
+                     f"{config.drift_min_span_s:g} s")
     t_mid = 0.5 * (t[0] + t[-1])
     half = max(0.5 * video_span, dt)
     idx = np.flatnonzero(used)
 
     def unpack(x):  # x[0]: tau(t_mid) - t_mid in frames; x[1]: drift moving the ends by frames
-        drift = x[1] * dt / half if config.fit_drift else 0.0
+        drift = x[1] * dt / half if fit_drift else 0.0
         drift = float(np.clip(drift, -1e-6 * config.max_drift_ppm, 1e-6 * config.max_drift_ppm))
         return x[0] * dt, drift
 
