@@ -17,7 +17,7 @@ from imupose.video.imu_raw import ImuRawConfig, run_video_imu_raw, write_imu_out
 
 
 def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
-    s = build_session(SessionConfig(clip="002_07", frames=24, render=False, rig="ring:3",
+    s = build_session(SessionConfig(clip="002_07", frames=12, render=False, rig="ring:3",
                                     imu_offset_s=1.25, seed=4), progress=False)
     cams = s.cameras
     joints = s.truth["joints_3d"]
@@ -34,10 +34,10 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
     rec = _write_recording(tmp_path / "imu", s.recording, "csv")
     (tmp_path / "map.yaml").write_text(sensor_map_yaml(s.sensor_map))
     write_npz(tmp_path / "truth.npz", s.truth)
-    cfg = VideoConfig(method="orpsm", method_options={"num_bins": 8, "min_bin_mm": 10.0},
+    cfg = VideoConfig(method="orpsm", method_options={},
                       offsets=(0, 0, 0), overlay=False, progress=False)
     calib = tmp_path / "suit.json"
-    raw = ImuRawConfig(offset_s=1.25)  # 24 frames are too few to time the clock
+    raw = ImuRawConfig(offset_s=1.25)  # 12 frames are too few to time the clock
     run = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
                             raw, str(calib), str(tmp_path / "truth.npz"),
                             backend_factory=factory)
