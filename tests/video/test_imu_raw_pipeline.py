@@ -53,3 +53,13 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
     again = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
                               raw, str(calib), backend_factory=factory)
     assert again.imu.calibration_source == "file"
+
+
+def test_imu_raw_flags_need_imu_raw(tmp_path, capsys):
+    from imupose.cli import main
+
+    args = ["video", "calib.json", "a.mp4", "b.mp4", "-o", str(tmp_path / "out")]
+    assert main(args + ["--imu-offset", "1.0"]) == 2
+    assert "go with --imu-raw" in capsys.readouterr().err
+    assert main(args + ["--imu-raw", "x.csv", "--imu", "d.npz"]) == 2
+    assert "not both" in capsys.readouterr().err
