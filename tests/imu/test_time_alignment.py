@@ -144,3 +144,23 @@ def test_resampled_readings_match_the_vision_clock_after_alignment():
     q_truth = resample_quats(ti, q, 0.55 + t)
     err = np.degrees(quat_angle_between(q_video, q_truth))
     assert np.nanmax(err) < 2.0 and np.nanmedian(err) < 0.5
+
+
+def test_refinement_against_a_calibration_reaches_a_small_fraction_of_a_frame():
+    from dataclasses import replace
+
+    from imupose.imu.quaternion import quat_wxyz_to_matrix
+    from imupose.imu.time_alignment import refine_offset_with_calibration
+
+    t, d, ti, q, mount = _session(0.9, 0.0, seed=3)
+    # the same draws as _session(seed=3): mountings first, then headings
+    rng = np.random.default_rng(3)
+    rng.normal(0, 1.5, (L, 3))
+    heading = axis_angle_to_quat_wxyz(np.broadcast_to([0, 0, 1.0], (L, 3)),
+                                      rng.uniform(-3, 3, L))
+    G = quat_wxyz_to_matrix(heading)
+    a = quat_rotate(quat_conjugate(mount), DIR_IN_BONE)
+    r = align_imu_clock(t, d, ti, q)
+    off = replace(r, offset_s=0.9 + 1.0 / FPS)  # one frame off
+    refined = refine_offset_with_calibration(off, t, d, ti, q, G, a)
+    assert abs(refined.offset_s - 0.9) < 0.05 / FPS

@@ -38,7 +38,7 @@ the evidence cannot support (no sensor correlates) is NaN with the reason in ``n
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -439,12 +439,19 @@ def align_imu_clock(
         imu = np.where(np.isfinite(axes[idx]).all(-1), swing, total_angle_from_quats(qs, k))
         return np.array([_ncc(vis[:, s], imu[:, j]) for j, s in enumerate(idx)])
 
+    # Sensors weigh by the sharpness of their own peak (c^2 / (1 - c^2), a signal-to-noise
+    # ratio): a limb that hardly moves correlates weakly and would pull the joint optimum.
+    snr = np.clip(peak[idx], 0.0, 0.999) ** 2
+    snr = snr / (1.0 - snr)
+    snr = snr / snr.sum()
+
     def cost(x):
         c = per_sensor(x)
         # A weak prior on the drift: over a short clip it moves the ends by a fraction
         # of a frame and the correlation alone hardly sees it.
         prior = DRIFT_PRIOR * x[1] ** 2
-        return (-np.nanmean(c) if np.isfinite(c).any() else 1.0) + prior
+        ok = np.isfinite(c)
+        return (-np.sum(snr[ok] * c[ok]) / snr[ok].sum() if ok.any() else 1.0) + prior
 
     from scipy.optimize import minimize
 
@@ -461,3 +468,61 @@ def align_imu_clock(
         sensor_corr=corr_all, used=used, limb_axis_in_sensor=axes,
         correlation=float(np.nanmean(corr_all[idx])), notes=notes,
     )
+
+
+# --------------------------------------------------------------------------- refinement
+
+
+def refine_offset_with_calibration(
+    clock: ClockAlignment,
+    video_times_s: np.ndarray,
+    vision_dirs: np.ndarray,
+    imu_times_s: np.ndarray,
+    imu_quats: np.ndarray,
+    world_from_global: np.ndarray,
+    limb_axis_in_sensor: np.ndarray,
+    search_frames: float = 2.0,
+    robust_scale_deg: float = 10.0,
+    max_gap_s: float | None = None,
+) -> ClockAlignment:
+    """The offset that best explains the vision directions with a calibration.
+
+    With the calibration ``(G(t), a)`` fitted at ``clock`` (:mod:`.calibration_from_video`),
+    the directions ``G(t) R(tau(t) + delta) a`` are compared with the vision ones over every
+    frame and sensor: ``delta`` minimises the Cauchy cost of the angles (Brent, within
+    ``+-search_frames`` video frames; the drift is kept). Speeds (the first stages) see
+    only the magnitude of the motion; the directions see all of it, so this step is the
+    sub-frame one; alternate it with the calibration to converge.
+
+    Args:
+        world_from_global: ``(F, L, 3, 3)`` or ``(L, 3, 3)``. limb_axis_in_sensor: ``(L, 3)``.
+        other arguments as in :func:`align_imu_clock`.
+    Returns:
+        a copy of ``clock`` with the refined ``offset_s`` (unchanged when it is NaN).
+    """
+    from scipy.optimize import minimize_scalar
+
+    if not np.isfinite(clock.offset_s):
+        return clock
+    t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
+    dt = float(np.median(np.diff(t)))
+    G = np.asarray(world_from_global, dtype=np.float64)
+    a = np.asarray(limb_axis_in_sensor, dtype=np.float64)
+    c = np.radians(robust_scale_deg)
+    tau0 = clock.imu_time(t)
+
+    def cost(delta):
+        qs = resample_quats(ti, q, tau0 + delta, max_gap_s)
+        u = quat_rotate(qs, np.broadcast_to(a, qs.shape[:-1] + (3,)))  # (F, L, 3) global
+        pred = (G @ u[..., None])[..., 0]
+        r = _angle(pred, d)
+        ok = np.isfinite(r)
+        if not ok.any():
+            return np.inf
+        return float(np.mean(np.log1p((r[ok] / c) ** 2)))
+
+    span = search_frames * dt
+    best = minimize_scalar(cost, bounds=(-span, span), method="bounded",
+                           options={"xatol": 1e-3 * dt})
+    out = replace(clock, offset_s=float(clock.offset_s + best.x), notes=list(clock.notes))
+    return out

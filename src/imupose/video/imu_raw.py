@@ -43,7 +43,12 @@ from imupose.imu.calibration_from_video import (
     vector_angle_deg,
 )
 from imupose.imu.resample import default_max_gap_s, resample_quats
-from imupose.imu.time_alignment import AlignmentConfig, ClockAlignment, align_imu_clock
+from imupose.imu.time_alignment import (
+    AlignmentConfig,
+    ClockAlignment,
+    align_imu_clock,
+    refine_offset_with_calibration,
+)
 
 CALIBRATION_FORMAT = "imupose-imu-calibration"
 # Total Capture-like suits: one global frame per sensor, gravity-referenced (heading only).
@@ -61,6 +66,9 @@ class ImuRawConfig:
         calibration: calibration-from-video settings.
         heading_window: frames of the heading tracking's window.
         max_missing: a gap of more missing samples than this becomes NaN.
+        refine_rounds: rounds of offset refinement against the calibration (alternating
+            with the calibration; :func:`~imupose.imu.time_alignment.
+            refine_offset_with_calibration`) after the speed-based estimate.
     """
 
     offset_s: float | None = None
@@ -69,6 +77,7 @@ class ImuRawConfig:
     calibration: VideoCalibrationConfig = DEFAULT_CALIBRATION
     heading_window: int = 61
     max_missing: int = 3
+    refine_rounds: int = 2
 
 
 @dataclass
@@ -213,6 +222,13 @@ def imu_from_raw(
     if calibration is None:
         cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
                                                 config.calibration)
+        for _ in range(config.refine_rounds if config.offset_s is None else 0):
+            clock = refine_offset_with_calibration(
+                clock, times, vision[:, has], recording.times_s, q_raw, G_t,
+                cal.limb_axis_in_sensor, max_gap_s=gap)
+            q = resample_quats(recording.times_s, q_raw, clock.imu_time(times), max_gap_s=gap)
+            cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
+                                                    config.calibration)
         # The heading at the clip's middle: the tracking's window is centred there
         # (its ends extrapolate), and that is the rotation a later session starts from.
         cal.world_from_global = G_t[len(times) // 2].copy()
