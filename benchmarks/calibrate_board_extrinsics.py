@@ -32,16 +32,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from imupose.calibrate.board import detect_board, parse_board  # noqa: E402
-from imupose.calibrate.extrinsics_board import extrinsics_from_board  # noqa: E402
-from imupose.calibrate.synthetic_board import (  # noqa: E402
+from imupose.calibrate import (  # noqa: E402  # noqa: E402
     board_centre_offset,
+    detect_board,
+    extrinsics_from_board,
+    parse_board,
     random_board_poses,
     render_session,
     true_corners,
 )
-from imupose.geometry.camera import Camera, cameras_to_arrays  # noqa: E402
-from imupose.synthetic.camera_rigs import look_at  # noqa: E402
+from imupose.geometry import Camera, cameras_to_arrays  # noqa: E402
+from imupose.synthetic import look_at  # noqa: E402
 
 FLIP_X = np.diag([1.0, -1.0, -1.0])
 

@@ -38,15 +38,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from imupose.calibrate.board import detect_board, parse_board  # noqa: E402
-from imupose.calibrate.intrinsics import (  # noqa: E402
+from imupose.calibrate import (  # noqa: E402  # noqa: E402
     calibrate_intrinsics,
+    detect_board,
+    parse_board,
     rms_with_fixed_distortion,
     rms_with_fixed_intrinsics,
 )
-from imupose.formats.calibration.readers import read_calibration  # noqa: E402
-from imupose.geometry.camera import distort  # noqa: E402
-from imupose.viz.calibration import intrinsics_figure  # noqa: E402
+from imupose.formats.calibration import read_calibration  # noqa: E402
+from imupose.geometry import distort  # noqa: E402
+from imupose.viz import intrinsics_figure  # noqa: E402
 
 DEFAULT_DATA = ROOT / "data" / "real" / "pose2sim-demo"
 QUICK_PHOTOS = 4

@@ -38,19 +38,27 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from imupose.calibrate.compare import compare_rigs  # noqa: E402
-from imupose.calibrate.person import extrinsics_from_person  # noqa: E402
-from imupose.calibrate.person_frame import limb_lengths  # noqa: E402
-from imupose.calibrate.person_sync import offsets_from_essential  # noqa: E402
-from imupose.detect.mediapipe_backend import LANDMARK_NAMES, landmarks_to_skeleton  # noqa: E402
+from imupose.calibrate import (  # noqa: E402
+    compare_rigs,
+    extrinsics_from_person,
+    limb_lengths,
+    offsets_from_essential,
+)
+from imupose.detect import LANDMARK_NAMES, landmarks_to_skeleton  # noqa: E402
 from imupose.formats.calibration import read_calibration  # noqa: E402
-from imupose.geometry.camera import cameras_to_arrays, project_points  # noqa: E402
-from imupose.geometry.rig import Rig  # noqa: E402
-from imupose.geometry.triangulate import reprojection_error  # noqa: E402
+from imupose.geometry import (  # noqa: E402
+    Rig,
+    cameras_to_arrays,
+    project_points,
+    reprojection_error,
+)
 from imupose.skeleton import TOTALCAPTURE16, Skeleton  # noqa: E402
-from imupose.video.flips import apply_swaps, find_swaps  # noqa: E402
-from imupose.video.stats import format_table  # noqa: E402
-from imupose.video.sync import aligned_frames  # noqa: E402
+from imupose.video import (  # noqa: E402
+    aligned_frames,
+    apply_swaps,
+    find_swaps,
+    format_table,
+)
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "pose2sim-demo"
 KNOWN_OFFSETS = (0, -1, 4, -1)  # cam02..04 against cam01 (data README)
@@ -79,8 +87,8 @@ def mediapipe_landmarks(videos: list[Path], cache: str) -> list[tuple[np.ndarray
             return [(z[f"landmarks_{v}"], z[f"visibility_{v}"]) for v in range(len(videos))]
     from tqdm import tqdm
 
-    from imupose.detect.mediapipe_backend import MediaPipeBackend
-    from imupose.video.io import probe_video, read_frames
+    from imupose.detect import MediaPipeBackend
+    from imupose.video import probe_video, read_frames
 
     out, t0, n = [], time.perf_counter(), 0
     for path in videos:
@@ -210,9 +218,8 @@ def run_real(args) -> None:
 
 def synthetic_person(rig_spec: str, frames: int, seed: int):
     """``(cameras, (T, J, 3) world mm)``: a shipped CMU clip placed in the rig."""
-    from imupose.formats.bvh import load_motion
-    from imupose.synthetic.motion import PlacementConfig, place_motion
-    from imupose.synthetic.rigs import capture_center, make_rig
+    from imupose.formats import load_motion
+    from imupose.synthetic import PlacementConfig, capture_center, make_rig, place_motion
 
     cams = make_rig(rig_spec)
     clip = Path(__file__).resolve().parents[1] / "src" / "imupose" / "assets" / "mocap" / \

@@ -30,13 +30,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from imupose.formats.calibration.anipose_toml import tomllib, write_calib_toml  # noqa: E402
-from imupose.formats.calibration.readers import read_calibration, read_cameras  # noqa: E402
-from imupose.geometry.camera import Camera  # noqa: E402
-from imupose.synthetic.camera_rigs import look_at  # noqa: E402
+from imupose.formats.calibration import (  # noqa: E402
+    read_calibration,
+    read_cameras,
+    write_calib_toml,
+)
+from imupose.geometry import Camera  # noqa: E402
+from imupose.synthetic import look_at  # noqa: E402
 
 ASSETS = ROOT / "src" / "imupose" / "assets" / "calibration"
 

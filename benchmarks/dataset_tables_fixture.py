@@ -36,11 +36,13 @@ from imupose.dataset_tables import (  # noqa: E402
     joint_type_table,
     totalcapture_table3,
 )
-from imupose.datasets.protocols import TOTALCAPTURE  # noqa: E402
-from imupose.formats.bundle import load_bundle  # noqa: E402
-from imupose.formats.estimate_file import load_estimate  # noqa: E402
+from imupose.datasets import TOTALCAPTURE  # noqa: E402
+from imupose.formats import (  # noqa: E402
+    load_bundle,
+    load_estimate,
+)
 from imupose.metrics import joint_errors, pa_joint_errors  # noqa: E402
-from imupose.pipelines.methods import FUSERS  # noqa: E402
+from imupose.pipelines import FUSERS  # noqa: E402
 from imupose.skeleton import H36M17  # noqa: E402
 
 

@@ -16,12 +16,11 @@ import time
 import numpy as np
 import torch
 
+from imupose import estimate
 from imupose.heatmaps import REFINEMENTS, decode_heatmaps, gaussian_heatmaps
 from imupose.metrics import mpjpe, pa_mpjpe
-from imupose.pipelines.estimate import estimate
 from imupose.skeleton import TOTALCAPTURE16
-from imupose.synthetic.camera_rigs import h36m_cameras
-from imupose.synthetic.toy import clean_bundle, toy_poses
+from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
 
 
 def main() -> None:

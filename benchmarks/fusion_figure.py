@@ -18,12 +18,11 @@ import numpy as np
 import torch
 
 from imupose.fusion import FusionConfig, OrientationFusion, imu_limb_lengths
-from imupose.geometry.camera import apply_affine
+from imupose.geometry import apply_affine
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import TOTALCAPTURE16 as SK
-from imupose.synthetic.camera_rigs import h36m_cameras
-from imupose.synthetic.toy import clean_bundle, toy_poses
-from imupose.viz.fusion_figure import per_view_responses, plot_fusion_example
+from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
+from imupose.viz import per_view_responses, plot_fusion_example
 
 
 def main() -> None:

@@ -38,8 +38,7 @@ import torch.nn.functional as F
 
 from imupose.fusion import FusionConfig, OrientationFusion
 from imupose.skeleton import TOTALCAPTURE16 as SK
-from imupose.synthetic.camera_rigs import h36m_cameras
-from imupose.synthetic.toy import clean_bundle, toy_poses
+from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
 
 # The measured setting; --quick shrinks it (passed on to the per-method processes).
 SIZE, DEPTHS, BACKBONE = 64, 100, ("resnet50", 256)
@@ -133,7 +132,7 @@ def run_one(method: str, reps: int, out_path: str) -> dict:
         def call():
             return dense_official(hm[0], *dargs, depths)[None]
     else:  # the SimpleBaseline ResNet-50 forward pass on the same 4 views
-        from imupose.models.pose_net import PoseNet
+        from imupose.models import PoseNet
 
         net = PoseNet(SK.num_joints, BACKBONE[0]).eval()
         images = torch.rand(4, 3, BACKBONE[1], BACKBONE[1])

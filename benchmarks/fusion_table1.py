@@ -19,10 +19,9 @@ from dataclasses import replace
 
 import torch
 
+from imupose import estimate
 from imupose.evaluation import MaskPolicy, evaluate
-from imupose.pipelines.estimate import estimate
-from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
-from imupose.synthetic.splits import TEST_CLIPS
+from imupose.synthetic import TEST_CLIPS, SceneConfig, build_synthetic_dataset
 
 
 def main() -> None:

@@ -366,17 +366,14 @@ def _check_bundle(b) -> None:
 
 def build_formats(work: Path) -> list[Format]:
     """The valid seed of every format (written into ``work``) and its reader."""
-    from imupose.datasets.totalcapture.xsens import read_imu_calibration, read_xsens_sensors
-    from imupose.formats.bundle import load_bundle, save_bundle
-    from imupose.formats.calibration import read_calibration
-    from imupose.formats.calibration.rig_json import save_rig
-    from imupose.formats.calibration.totalcapture import write_totalcapture_cal
-    from imupose.psm.api import load_limb_lengths, save_limb_lengths
+    from imupose.datasets.totalcapture import read_imu_calibration, read_xsens_sensors
+    from imupose.formats import load_bundle, save_bundle
+    from imupose.formats.calibration import read_calibration, save_rig, write_totalcapture_cal
+    from imupose.psm import load_limb_lengths, save_limb_lengths
     from imupose.skeleton import TOTALCAPTURE16
-    from imupose.synthetic.camera_rigs import h36m_cameras, ring_rig
-    from imupose.synthetic.toy import clean_bundle, toy_poses
-    from imupose.training.config import load_config
-    from imupose.video.imu_file import read_imu_file
+    from imupose.synthetic import clean_bundle, h36m_cameras, ring_rig, toy_poses
+    from imupose.training import load_config
+    from imupose.video import read_imu_file
 
     work.mkdir(parents=True, exist_ok=True)
     assets = resources.files("imupose") / "assets"
@@ -442,7 +439,7 @@ def build_formats(work: Path) -> list[Format]:
                           _npz_bytes({"limb_dirs": dirs, "frame_ids": frames}),
                           lambda p: read_imu_file(p, TOTALCAPTURE16, frames), "npz",
                           attack=lambda m: _npz_attack(m, {"limb_dirs": dirs})))
-    from imupose.datasets.totalcapture.names import XSENS_SENSORS
+    from imupose.datasets.totalcapture import XSENS_SENSORS
 
     rng = np.random.default_rng(0)
     q = rng.normal(size=(3, len(XSENS_SENSORS), 4))
@@ -463,15 +460,14 @@ def build_formats(work: Path) -> list[Format]:
         "limb-lengths-json", "limb_lengths.json",
         seed_of("limbs.json", lambda p: save_limb_lengths(p, TOTALCAPTURE16, lengths)),
         lambda p: load_limb_lengths(p, TOTALCAPTURE16), "json"))
-    from imupose.datasets.totalcapture.names import VICON_JOINTS
-    from imupose.datasets.totalcapture.vicon import read_vicon_positions
+    from imupose.datasets.totalcapture import VICON_JOINTS, read_vicon_positions
 
     vicon = rng.normal(scale=20.0, size=(3, len(VICON_JOINTS), 3))  # inches
     rows = ["\t".join(VICON_JOINTS)] + ["\t".join(" ".join(f"{v:.6f}" for v in p) for p in f)
                                          for f in vicon]
     formats.append(Format("vicon-positions", "gt_skel_gbl_pos.txt",
                           ("\n".join(rows) + "\n").encode(), read_vicon_positions, "text"))
-    from imupose.datasets.h36m import read_h36m_frames
+    from imupose.datasets import read_h36m_frames
     from imupose.skeleton import H36M17
 
     entries = []
@@ -491,7 +487,7 @@ def build_formats(work: Path) -> list[Format]:
     formats.append(Format("h36m-annot-pkl", "h36m_validation.pkl", pickle.dumps(entries),
                           lambda p: read_h36m_frames(p, None), "pickle",
                           attack=lambda m: _pickle_attack(m, lambda x: [x])))
-    from imupose.formats.bvh import load_motion
+    from imupose.formats import load_motion
 
     bvh = (assets / "mocap" / "002_03.bvh").read_text().splitlines()
     top = next(i for i, ln in enumerate(bvh) if ln.startswith("Frame Time"))

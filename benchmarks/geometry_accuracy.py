@@ -20,9 +20,14 @@ import cv2
 import numpy as np
 import torch
 
-from imupose.geometry.camera import cameras_to_arrays, pixel_to_normalized, project_points
-from imupose.geometry.triangulate import triangulate, triangulate_ransac
-from imupose.synthetic.camera_rigs import h36m_cameras, ring_rig
+from imupose.geometry import (
+    cameras_to_arrays,
+    pixel_to_normalized,
+    project_points,
+    triangulate,
+    triangulate_ransac,
+)
+from imupose.synthetic import h36m_cameras, ring_rig
 
 SUBJECTS = [f"S{i}" for i in range(1, 12)]
 H36M_DIST = np.array([-0.207, 0.248, -0.0014, -0.001, -0.003])

@@ -45,15 +45,17 @@ import numpy as np
 from imupose.detect import make_backend
 from imupose.formats.calibration import read_calibration
 from imupose.skeleton import TOTALCAPTURE16
-from imupose.video.io import match_videos, probe_video, read_frames
-from imupose.video.pipeline import (
+from imupose.video import (
     VideoConfig,
     ViewDetections,
     detect_video,
     estimate_from_detections,
+    estimate_offsets,
+    format_table,
+    match_videos,
+    probe_video,
+    read_frames,
 )
-from imupose.video.stats import format_table
-from imupose.video.sync import estimate_offsets
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "pose2sim-demo"
 QUICK_FRAMES = 10  # the offset search needs 10 frames in common
@@ -84,7 +86,8 @@ def affine_check(video: str, num: int = 30) -> None:
     """Heatmap peaks (7x7 soft-argmax) vs landmark outputs, crop px, 33 landmarks."""
     import cv2
 
-    from imupose.detect.blazepose import BlazePose, apply_affine, invert_affine, roi_affine
+    from imupose.detect import BlazePose, roi_affine
+    from imupose.geometry import apply_affine, invert_affine
 
     bp = BlazePose()
     diffs, roi = [], None
@@ -165,8 +168,8 @@ def limb_table(results: dict) -> str:
 def refit(result, method: str):
     """``result`` (a fused VideoResult) re-estimated with ``method`` on its fused heatmaps
     (no second fusion pass): a VideoResult with the new poses and reprojection errors."""
-    from imupose.pipelines.estimate import estimate
-    from imupose.video.stats import reprojection_errors
+    from imupose import estimate
+    from imupose.video import reprojection_errors
 
     b = replace(result.bundle, heatmaps=result.fused_heatmaps)
     est = estimate(b, method)
@@ -194,10 +197,9 @@ def simulated_imu_file(result, path: str, noise_deg: float, seed: int = 0) -> No
 
 
 def synthetic_fusion(num_frames: int) -> None:
-    from imupose.detect.blazepose import compose
-    from imupose.pipelines.estimate import estimate
-    from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
-    from imupose.synthetic.splits import TEST_CLIPS
+    from imupose import estimate
+    from imupose.detect import compose
+    from imupose.synthetic import TEST_CLIPS, SceneConfig, build_synthetic_dataset
 
     t0 = time.perf_counter()
     ds = build_synthetic_dataset(SceneConfig(  # mocap_dir None: imupose.synthetic.mocap's rule
@@ -415,7 +417,7 @@ def run(args) -> int:
     print(format_table(rows, list(rows[0])))
 
     # The figure: network vs fused heatmap on a real frame
-    from imupose.video.fusion_frame import write_fusion_frame
+    from imupose.video import write_fusion_frame
 
     os.makedirs(args.figures, exist_ok=True)
     fig = write_fusion_frame(fused["mediapipe-heatmaps", "psm"],

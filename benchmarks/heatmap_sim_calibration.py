@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from imupose.formats.bvh import load_motion
-from imupose.geometry.camera import (
+from imupose.formats import load_motion
+from imupose.geometry import (
     apply_affine,
     cameras_to_arrays,
     crop_affine,
@@ -31,16 +31,18 @@ from imupose.geometry.camera import (
 )
 from imupose.heatmaps import decode_heatmaps
 from imupose.skeleton import TOTALCAPTURE16 as SK
-from imupose.synthetic.heatmap_sim import (
+from imupose.synthetic import (
     HeatmapSimConfig,
+    PlacementConfig,
+    capture_center,
+    clip_files,
+    joint_visibility,
+    make_rig,
     occluded_fraction,
+    place_motion,
     rates_from_targets,
     simulate_heatmaps,
 )
-from imupose.synthetic.mocap import clip_files
-from imupose.synthetic.motion import PlacementConfig, place_motion
-from imupose.synthetic.render import joint_visibility
-from imupose.synthetic.rigs import capture_center, make_rig
 
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "imupose" / "assets" / "mocap"
 TYPES = ("hip", "knee", "ankle", "shoulder", "elbow", "wrist")

@@ -29,10 +29,9 @@ DEEP = "[" * 100_000 + "]" * 100_000
 
 def write_fixtures(work: Path) -> None:
     """Bundle, configs, deep JSON/YAML and crafted pickles (all generated, nothing read)."""
-    from imupose.formats.bundle import save_bundle
+    from imupose.formats import save_bundle
     from imupose.skeleton import TOTALCAPTURE16
-    from imupose.synthetic.camera_rigs import h36m_cameras
-    from imupose.synthetic.toy import clean_bundle, toy_poses
+    from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
 
     poses = toy_poses(TOTALCAPTURE16, 4, seed=11)
     save_bundle(work / "b.npz", clean_bundle(TOTALCAPTURE16, poses, h36m_cameras("S9"),

@@ -29,12 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose.formats.bundle import save_bundle
-from imupose.geometry.camera import Camera, apply_affine
+from imupose.formats import save_bundle
+from imupose.geometry import Camera, apply_affine
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.skeleton import TOTALCAPTURE16
-from imupose.synthetic.camera_rigs import h36m_cameras
-from imupose.synthetic.toy import clean_bundle, toy_poses
+from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
 
 FRAMES = 6
 

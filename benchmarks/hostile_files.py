@@ -32,10 +32,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 FIXTURES = """
-from imupose.formats.bundle import save_bundle
-from imupose.synthetic.toy import clean_bundle, toy_poses
-from imupose.formats.calibration.rig_json import save_rig
-from imupose.synthetic.camera_rigs import h36m_cameras
+from imupose.formats import save_bundle
+from imupose.synthetic import clean_bundle, toy_poses
+from imupose.formats.calibration import save_rig
+from imupose.synthetic import h36m_cameras
 from imupose.skeleton import TOTALCAPTURE16
 cams = h36m_cameras("S9")
 poses = toy_poses(TOTALCAPTURE16, 8, seed=11)
@@ -86,8 +86,8 @@ sys.exit(main(["estimate", "b.npz", "-o", "kill.npz", "--no-progress"]))
 KILLED_EXPORT = """
 import os, pathlib, signal, sys
 import numpy as np
-import imupose.formats.poses as ex
-from imupose.formats.estimate_file import load_estimate
+import imupose.formats as ex
+from imupose.formats import load_estimate
 def die(*a, **k):
     os.kill(os.getpid(), signal.SIGTERM)
 real_write_text, real_savez = pathlib.Path.write_text, np.savez

@@ -41,31 +41,33 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from imupose.imu.calibration import limb_dirs_from_sensor_quats
-from imupose.imu.calibration_from_video import (
+import imupose.synthetic as synthetic
+from imupose.imu import (
+    REALISTIC_NOISE,
+    ImuNoiseConfig,
+    ReliabilityConfig,
     VideoCalibrationConfig,
     anatomical_from_axes,
+    axis_angle_to_quat_wxyz,
     calibrate_from_video,
     calibrate_with_heading_drift,
     estimate_hinge_axes,
     hinge_dirs_from_poses,
     limb_dirs_from_poses,
-    rotation_angle_deg,
-    vector_angle_deg,
-)
-from imupose.imu.quaternion import (
-    axis_angle_to_quat_wxyz,
+    limb_dirs_from_sensor_quats,
     quat_conjugate,
     quat_multiply,
     quat_rotate,
     quat_wxyz_to_matrix,
+    random_rotations,
+    reliability_from_poses,
+    rotation_angle_deg,
+    simulate_imus,
+    vector_angle_deg,
 )
-from imupose.imu.reliability import ReliabilityConfig, reliability_from_poses
-from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, random_rotations, simulate_imus
-from imupose.pipelines.psm import estimate_psm
+from imupose.pipelines import estimate_psm
 from imupose.psm import PSMConfig, estimate_limb_lengths, triangulate_heatmaps
-from imupose.synthetic import scene as synthetic
-from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
+from imupose.synthetic import TEST_CLIPS, TRAIN_CLIPS
 from imupose.temporal import smooth_poses
 
 # Folder of the CMU clips; None: $IMUPOSE_MOCAP_DIR, else data/mocap/cmu (--mocap-dir sets it).
@@ -192,7 +194,7 @@ def _calibration_figure(rows, suits, path):
 
 
 def _quat(R):
-    from imupose.imu.quaternion import matrix_to_quat_wxyz
+    from imupose.imu import matrix_to_quat_wxyz
 
     return matrix_to_quat_wxyz(R)
 

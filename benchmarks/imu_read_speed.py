@@ -27,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose.formats.imu import ImuRecording
-from imupose.formats.imu.mvnx import MVN_SEGMENTS_23, MVN_SENSORS_17, read_mvnx, write_mvnx
+from imupose.formats.imu import MVN_SEGMENTS_23, MVN_SENSORS_17, ImuRecording, read_mvnx, write_mvnx
 
 RATE = 60.0
 

@@ -31,16 +31,19 @@ import numpy as np
 from imupose.detect import make_backend
 from imupose.formats.calibration import read_calibration
 from imupose.skeleton import TOTALCAPTURE16
-from imupose.video.io import check_videos, match_videos, probe_video, read_frames
-from imupose.video.overlay import overlay_frame
-from imupose.video.pipeline import (
+from imupose.video import (
     VideoConfig,
     ViewDetections,
+    check_videos,
     detect_video,
     estimate_from_detections,
+    estimate_offsets,
+    format_table,
+    match_videos,
+    overlay_frame,
+    probe_video,
+    read_frames,
 )
-from imupose.video.stats import format_table
-from imupose.video.sync import estimate_offsets
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "pose2sim-demo"
 QUICK_FRAMES = 12

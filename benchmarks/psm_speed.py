@@ -41,12 +41,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from imupose.formats.bundle import load_bundle, save_bundle
-from imupose.geometry.camera import apply_affine, project_points
-from imupose.imu.directions import LimbDirections
-from imupose.psm import PSMConfig, estimate_limb_lengths, psm_poses, triangulate_heatmaps
-from imupose.psm.api import fill_roots
-from imupose.synthetic.splits import TEST_CLIPS
+from imupose.formats import load_bundle, save_bundle
+from imupose.geometry import apply_affine, project_points
+from imupose.imu import LimbDirections
+from imupose.psm import (
+    PSMConfig,
+    estimate_limb_lengths,
+    fill_roots,
+    psm_poses,
+    triangulate_heatmaps,
+)
+from imupose.synthetic import TEST_CLIPS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TARGET_SPEEDUP = 50.0

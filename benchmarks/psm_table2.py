@@ -21,11 +21,10 @@ import numpy as np
 import torch
 from psm_scene import build_scene, heatmap_source
 
-from imupose.pipelines.estimate import estimate
-from imupose.pipelines.methods import FUSERS
-from imupose.pipelines.psm import estimate_psm
+from imupose import estimate
+from imupose.pipelines import FUSERS, estimate_psm
 from imupose.psm import PSMConfig, estimate_limb_lengths, triangulate_heatmaps
-from imupose.synthetic.splits import TEST_CLIPS
+from imupose.synthetic import TEST_CLIPS
 from imupose.tables import joint_group_table
 
 

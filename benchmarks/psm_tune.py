@@ -16,9 +16,9 @@ import numpy as np
 import torch
 from psm_scene import build_scene, heatmap_source
 
-from imupose.pipelines.psm import estimate_psm
+from imupose.pipelines import estimate_psm
 from imupose.psm import PSMConfig
-from imupose.synthetic.splits import TRAIN_CLIPS
+from imupose.synthetic import TRAIN_CLIPS
 
 
 def main() -> None:

@@ -29,18 +29,17 @@ import numpy as np
 import torch
 
 from imupose.metrics import joint_errors
-from imupose.pipelines.demo import (
+from imupose.pipelines import (
     LIMB_LENGTHS_FILE,
     DemoConfig,
     asset_path,
+    estimate_psm,
     fusion_options,
     network_heatmaps,
     shipped_model_path,
 )
-from imupose.pipelines.psm import estimate_psm
-from imupose.psm.api import PSMConfig, load_limb_lengths
-from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
-from imupose.synthetic.splits import TRAIN_CLIPS
+from imupose.psm import PSMConfig, load_limb_lengths
+from imupose.synthetic import TRAIN_CLIPS, SceneConfig, build_synthetic_dataset
 from imupose.tables import joint_group_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -54,8 +53,8 @@ def training_bundle(per_clip: int, seed: int, mocap_dir: str | None, clips=TRAIN
         ``(bundle, {"SN": (N, V, J, h, w), "ORN": (N, V, J, h, w)})``; the bundle carries
         the SN heatmaps and the training limb-length prior, as in the demo.
     """
-    from imupose.models.checkpoint import load_model
-    from imupose.pipelines.methods import orn_fuser
+    from imupose.models import load_model
+    from imupose.pipelines import orn_fuser
 
     model = load_model(shipped_model_path(), device="cpu")
     step = max(1, 84 // per_clip)  # the demo's spacing of frames within a clip

@@ -18,12 +18,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from imupose.formats.bvh import load_motion  # noqa: E402
-from imupose.geometry.camera import cameras_to_arrays, crop_affine, root_box  # noqa: E402
+from imupose.formats import load_motion  # noqa: E402
+from imupose.geometry import cameras_to_arrays, crop_affine, root_box  # noqa: E402
 from imupose.skeleton import TOTALCAPTURE16 as SK  # noqa: E402
-from imupose.synthetic.motion import PlacementConfig, place_motion  # noqa: E402
-from imupose.synthetic.render import RenderConfig, render_views  # noqa: E402
-from imupose.synthetic.rigs import capture_center, make_rig  # noqa: E402
+from imupose.synthetic import (  # noqa: E402  # noqa: E402  # noqa: E402
+    PlacementConfig,
+    RenderConfig,
+    capture_center,
+    make_rig,
+    place_motion,
+    render_views,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CLIP = REPO / "src" / "imupose" / "assets" / "mocap" / "005_03.bvh"

@@ -16,12 +16,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from imupose.formats.bvh import load_motion
-from imupose.geometry.camera import cameras_to_arrays, crop_affine, root_box
+from imupose.formats import load_motion
+from imupose.geometry import cameras_to_arrays, crop_affine, root_box
 from imupose.skeleton import TOTALCAPTURE16 as SK
-from imupose.synthetic.motion import PlacementConfig, place_motion
-from imupose.synthetic.render import RenderConfig, joint_visibility, render_views
-from imupose.synthetic.rigs import capture_center, make_rig
+from imupose.synthetic import (
+    PlacementConfig,
+    RenderConfig,
+    capture_center,
+    joint_visibility,
+    make_rig,
+    place_motion,
+    render_views,
+)
 
 CLIP = Path(__file__).resolve().parents[1] / "src" / "imupose" / "assets" / "mocap" / "005_03.bvh"
 

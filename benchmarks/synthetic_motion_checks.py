@@ -15,14 +15,25 @@ import argparse
 
 import numpy as np
 
-from imupose.formats.bvh import load_motion
-from imupose.geometry.camera import cameras_to_arrays, project_points
-from imupose.imu import ImuNoiseConfig, matrix_to_quat_wxyz, quat_angle_between, simulate_imus
-from imupose.imu.calibration import sensor_quats_from_bones
+from imupose.formats import load_motion
+from imupose.geometry import cameras_to_arrays, project_points
+from imupose.imu import (
+    ImuNoiseConfig,
+    matrix_to_quat_wxyz,
+    quat_angle_between,
+    sensor_quats_from_bones,
+    simulate_imus,
+)
 from imupose.skeleton import TOTALCAPTURE16 as S
-from imupose.synthetic.mocap import clip_files, clip_name, resolve_mocap_dir
-from imupose.synthetic.motion import PlacementConfig, place_motion
-from imupose.synthetic.rigs import capture_center, make_rig
+from imupose.synthetic import (
+    PlacementConfig,
+    capture_center,
+    clip_files,
+    clip_name,
+    make_rig,
+    place_motion,
+    resolve_mocap_dir,
+)
 
 
 def _limb_std(joints: np.ndarray, limbs) -> np.ndarray:

@@ -15,11 +15,15 @@ import argparse
 import time
 from dataclasses import replace
 
+from imupose import estimate
 from imupose.evaluation import MaskPolicy, evaluate
-from imupose.pipelines.estimate import estimate
-from imupose.synthetic.heatmap_sim import SN_PCKH_HALF, SN_PCKH_SIXTH
-from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
-from imupose.synthetic.splits import TEST_CLIPS
+from imupose.synthetic import (
+    SN_PCKH_HALF,
+    SN_PCKH_SIXTH,
+    TEST_CLIPS,
+    SceneConfig,
+    build_synthetic_dataset,
+)
 
 
 def main() -> None:

@@ -16,17 +16,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from imupose.models.checkpoint import build_model
-from imupose.models.orn import Geometry, pose_loss
+from imupose.models import Geometry, build_model, pose_loss
 from imupose.skeleton import get_skeleton
-from imupose.training.config import load_config
+from imupose.training import load_config
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def fake_batch(cfg, B: int, V: int, J: int, L: int):
-    from imupose.geometry.camera import cameras_to_arrays, crop_affine, root_box, scale_affine
-    from imupose.synthetic.camera_rigs import h36m_cameras
+    from imupose.geometry import cameras_to_arrays, crop_affine, root_box, scale_affine
+    from imupose.synthetic import h36m_cameras
 
     arr = cameras_to_arrays(h36m_cameras("S9"))
     root = np.array([0.0, 0.0, 950.0])
@@ -68,7 +67,7 @@ def time_model(cfg, fusion: bool, steps: int = 5) -> float:
 
 
 def time_data(cfg, n: int = 40) -> float:
-    from imupose.training.data import build_datasets
+    from imupose.training import build_datasets
 
     data = build_datasets(cfg)
     ds = data.train

@@ -14,6 +14,21 @@ from imupose.detect.base import (
     make_backend,
     points_box,
 )
+from imupose.detect.blazepose import BlazePose, compose, roi_affine
+from imupose.detect.mediapipe_backend import LANDMARK_NAMES, MediaPipeBackend, landmarks_to_skeleton
 
-__all__ = ["BACKENDS", "Backend", "BackendUnavailable", "Detection", "box_affine",
-           "make_backend", "points_box"]
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "BackendUnavailable",
+    "BlazePose",
+    "Detection",
+    "LANDMARK_NAMES",
+    "MediaPipeBackend",
+    "box_affine",
+    "compose",
+    "landmarks_to_skeleton",
+    "make_backend",
+    "points_box",
+    "roi_affine",
+]

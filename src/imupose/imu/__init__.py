@@ -9,6 +9,17 @@ from imupose.imu.calibration import (
     limb_dirs_from_sensor_quats,
     sensor_quats_from_bones,
 )
+from imupose.imu.calibration_from_video import (
+    VideoCalibrationConfig,
+    anatomical_from_axes,
+    calibrate_from_video,
+    calibrate_with_heading_drift,
+    estimate_hinge_axes,
+    hinge_dirs_from_poses,
+    limb_dirs_from_poses,
+    rotation_angle_deg,
+    vector_angle_deg,
+)
 from imupose.imu.directions import LimbDirections
 from imupose.imu.quaternion import (
     axis_angle_to_quat_wxyz,
@@ -23,12 +34,45 @@ from imupose.imu.quaternion import (
     quat_wxyz_to_rotvec,
     rotvec_to_quat_wxyz,
 )
-from imupose.imu.simulate import REALISTIC_NOISE, ImuNoiseConfig, ImuReadings, simulate_imus
+from imupose.imu.reliability import ReliabilityConfig, reliability_from_poses
+from imupose.imu.simulate import (
+    REALISTIC_NOISE,
+    ImuNoiseConfig,
+    ImuReadings,
+    random_rotations,
+    simulate_imus,
+)
 
 __all__ = [
-    "ImuCalibration", "LimbDirections", "limb_dirs_from_sensor_quats", "sensor_quats_from_bones",
-    "axis_angle_to_quat_wxyz", "matrix_to_quat_wxyz", "quat_angle_between", "quat_conjugate",
-    "quat_multiply", "quat_normalize", "quat_rotate", "quat_slerp", "quat_wxyz_to_matrix",
-    "quat_wxyz_to_rotvec", "rotvec_to_quat_wxyz",
-    "REALISTIC_NOISE", "ImuNoiseConfig", "ImuReadings", "simulate_imus",
+    "ImuCalibration",
+    "ImuNoiseConfig",
+    "ImuReadings",
+    "LimbDirections",
+    "REALISTIC_NOISE",
+    "ReliabilityConfig",
+    "VideoCalibrationConfig",
+    "anatomical_from_axes",
+    "axis_angle_to_quat_wxyz",
+    "calibrate_from_video",
+    "calibrate_with_heading_drift",
+    "estimate_hinge_axes",
+    "hinge_dirs_from_poses",
+    "limb_dirs_from_poses",
+    "limb_dirs_from_sensor_quats",
+    "matrix_to_quat_wxyz",
+    "quat_angle_between",
+    "quat_conjugate",
+    "quat_multiply",
+    "quat_normalize",
+    "quat_rotate",
+    "quat_slerp",
+    "quat_wxyz_to_matrix",
+    "quat_wxyz_to_rotvec",
+    "random_rotations",
+    "reliability_from_poses",
+    "rotation_angle_deg",
+    "rotvec_to_quat_wxyz",
+    "sensor_quats_from_bones",
+    "simulate_imus",
+    "vector_angle_deg",
 ]

@@ -8,6 +8,7 @@
 from imupose.psm.api import (
     PSMConfig,
     estimate_limb_lengths,
+    fill_roots,
     load_limb_lengths,
     psm_poses,
     save_limb_lengths,
@@ -15,6 +16,11 @@ from imupose.psm.api import (
 )
 
 __all__ = [
-    "PSMConfig", "estimate_limb_lengths", "load_limb_lengths", "psm_poses",
-    "save_limb_lengths", "triangulate_heatmaps",
+    "PSMConfig",
+    "estimate_limb_lengths",
+    "fill_roots",
+    "load_limb_lengths",
+    "psm_poses",
+    "save_limb_lengths",
+    "triangulate_heatmaps",
 ]
