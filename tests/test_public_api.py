@@ -6,6 +6,7 @@ import ast
 import functools
 import importlib
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -236,3 +237,14 @@ def test_every_face_exports_what_it_lists(face):
                 submodule.with_suffix(".py").is_file() or submodule.is_dir()):
             # a face's name must not hide a submodule (``import a.b as m`` would get it)
             assert value is importlib.import_module(f"{face}.{name}"), (face, name)
+
+
+def test_design_doc_lists_the_faces_as_they_are():
+    text = (SRC.parent / "docs" / "design.md").read_text(encoding="utf-8")
+    section = text.split("### Public API", 1)[1].split("\n#", 1)[0]
+    listed: dict[str, set[str]] = {}
+    for item in section.split("\n- ")[1:]:
+        face, _, names = item.partition(":")
+        listed[face.strip("` ")] = set(re.findall(r"`([^`]+)`", names))
+    actual = {face: set(_public(face)) for face in _faces() if _public(face)}
+    assert listed == actual
