@@ -1,22 +1,41 @@
 """The synthetic world: mocap clips placed in camera rigs, rendered, with simulated
-heatmaps and IMUs (:func:`build_synthetic_dataset` puts it together)."""
+heatmaps and IMUs (:func:`build_synthetic_dataset` puts it together).
 
-from imupose.synthetic.camera_rigs import h36m_cameras, look_at, ring_rig
-from imupose.synthetic.heatmap_sim import (
-    SN_PCKH_HALF,
-    SN_PCKH_SIXTH,
-    HeatmapSimConfig,
-    occluded_fraction,
-    rates_from_targets,
-    simulate_heatmaps,
-)
-from imupose.synthetic.mocap import clip_files, clip_name, resolve_mocap_dir
-from imupose.synthetic.motion import PlacementConfig, place_motion
-from imupose.synthetic.render import RenderConfig, joint_visibility, render_views
-from imupose.synthetic.rigs import capture_center, make_rig
-from imupose.synthetic.scene import SceneConfig, SyntheticDataset, build_synthetic_dataset
-from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
-from imupose.synthetic.toy import clean_bundle, toy_poses
+Every name loads on first use: importing one module does not import the others.
+"""
+
+import importlib as _importlib
+
+# name -> its module, imported on first use (PEP 562): importing one module of the
+# package does not import them all.
+_LAZY: dict[str, str] = {
+    "SN_PCKH_HALF": "imupose.synthetic.heatmap_sim",
+    "SN_PCKH_SIXTH": "imupose.synthetic.heatmap_sim",
+    "TEST_CLIPS": "imupose.synthetic.splits",
+    "TRAIN_CLIPS": "imupose.synthetic.splits",
+    "HeatmapSimConfig": "imupose.synthetic.heatmap_sim",
+    "PlacementConfig": "imupose.synthetic.motion",
+    "RenderConfig": "imupose.synthetic.render",
+    "SceneConfig": "imupose.synthetic.scene",
+    "SyntheticDataset": "imupose.synthetic.scene",
+    "build_synthetic_dataset": "imupose.synthetic.scene",
+    "capture_center": "imupose.synthetic.rigs",
+    "clean_bundle": "imupose.synthetic.toy",
+    "clip_files": "imupose.synthetic.mocap",
+    "clip_name": "imupose.synthetic.mocap",
+    "h36m_cameras": "imupose.synthetic.camera_rigs",
+    "joint_visibility": "imupose.synthetic.render",
+    "look_at": "imupose.synthetic.camera_rigs",
+    "make_rig": "imupose.synthetic.rigs",
+    "occluded_fraction": "imupose.synthetic.heatmap_sim",
+    "place_motion": "imupose.synthetic.motion",
+    "rates_from_targets": "imupose.synthetic.heatmap_sim",
+    "render_views": "imupose.synthetic.render",
+    "resolve_mocap_dir": "imupose.synthetic.mocap",
+    "ring_rig": "imupose.synthetic.camera_rigs",
+    "simulate_heatmaps": "imupose.synthetic.heatmap_sim",
+    "toy_poses": "imupose.synthetic.toy",
+}
 
 __all__ = [
     "SN_PCKH_HALF",
@@ -46,3 +65,16 @@ __all__ = [
     "simulate_heatmaps",
     "toy_poses",
 ]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
