@@ -51,13 +51,17 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from imupose.geometry.camera import crop_affine, project_points, root_box, scale_affine
+from imupose.geometry import crop_affine, project_points, root_box, scale_affine
 from imupose.heatmaps import gaussian_heatmaps
-from imupose.imu.reliability import bundle_reliability
-from imupose.pipelines.methods import FUSERS, METHODS
-from imupose.synthetic.heatmap_sim import HeatmapSimConfig, simulate_heatmaps
-from imupose.synthetic.scene import SceneConfig, build_synthetic_dataset
-from imupose.synthetic.splits import TEST_CLIPS, TRAIN_CLIPS
+from imupose.pipelines import FUSERS, METHODS, bundle_reliability
+from imupose.synthetic import (
+    TEST_CLIPS,
+    TRAIN_CLIPS,
+    HeatmapSimConfig,
+    SceneConfig,
+    build_synthetic_dataset,
+    simulate_heatmaps,
+)
 from imupose.tables import JOINT_TYPE_COLUMNS, joint_group_table, joint_group_values
 
 MODELS = ("sn", "far", "near", "swap", "blur", "missing", "occluder")

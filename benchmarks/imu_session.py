@@ -36,28 +36,22 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose.formats.bundle import Bundle
+from imupose import estimate
+from imupose.formats import Bundle
 from imupose.formats.imu import limb_sensors, load_sensor_map, read_imu
-from imupose.geometry.camera import (
-    cameras_to_arrays,
-    crop_affine,
-    project_points,
-    root_box,
-    scale_affine,
-)
-from imupose.imu.calibration_from_video import vector_angle_deg
-from imupose.imu.reliability import reliability_from_poses
-from imupose.pipelines.estimate import estimate
-from imupose.synthetic.body import BodyShape
-from imupose.synthetic.heatmap_sim import simulate_heatmaps
-from imupose.synthetic.render import joint_visibility
-from imupose.synthetic.session import (
+from imupose.geometry import cameras_to_arrays, crop_affine, project_points, root_box, scale_affine
+from imupose.imu import reliability_from_poses, vector_angle_deg
+from imupose.metrics import mpjpe
+from imupose.synthetic import (
+    BodyShape,
     SessionConfig,
-    _write_recording,
     build_session,
+    joint_visibility,
     sensor_map_yaml,
+    simulate_heatmaps,
+    write_recording,
 )
-from imupose.video.imu_raw import imu_from_raw, mpjpe_mm
+from imupose.video import imu_from_raw
 
 IMAGE = (256, 256)
 HEATMAP = (64, 64)
@@ -116,13 +110,13 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
         sensor_map = load_sensor_map(map_path)
         for fi, fmt in enumerate(formats):
             t0 = time.time()
-            paths = _write_recording(Path(tmp) / fmt, session.recording, fmt)
+            paths = write_recording(Path(tmp) / fmt, session.recording, fmt)
             rec = read_imu(paths[0] if len(paths) == 1 else paths)
             cols = limb_sensors(rec, sensor_map, bundle.skeleton).index
             imu = imu_from_raw(rec, cols, psm, truth["video_times_s"], limbs)
             tau_true = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) \
                 * truth["video_times_s"]
-            from imupose.imu.calibration_from_video import rotation_angle_deg
+            from imupose.imu import rotation_angle_deg
 
             g_err = np.nanmedian(rotation_angle_deg(imu.world_from_global,
                                                     truth["world_from_global"][None]), 0)
@@ -147,10 +141,10 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
                             limb_dirs=imu.limb_dirs[sub])
                 w = reliability_from_poses(imu.limb_dirs, psm, limbs)[sub]
                 gt = truth["joints_3d"][sub]
-                row["mpjpe_psm"] = mpjpe_mm(psm[sub], gt)
-                row["mpjpe_orpsm"] = mpjpe_mm(estimate(b, "orpsm", device=device)["poses_3d"],
+                row["mpjpe_psm"] = mpjpe(psm[sub], gt)
+                row["mpjpe_orpsm"] = mpjpe(estimate(b, "orpsm", device=device)["poses_3d"],
                                               gt)
-                row["mpjpe_orpsm_rel"] = mpjpe_mm(estimate(
+                row["mpjpe_orpsm_rel"] = mpjpe(estimate(
                     b, "orpsm", device=device, reliability=True, limb_weights=w)["poses_3d"], gt)
             rows.append(row)
             print(f"[{name}] {fmt}: offset {row['offset_err_ms']:+.2f} ms, "

@@ -35,14 +35,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from imupose.geometry.camera import apply_affine, project_points  # noqa: E402
+from imupose import estimate
+from imupose.geometry import apply_affine, project_points
 from imupose.heatmaps import gaussian_heatmaps  # noqa: E402
-from imupose.pipelines.estimate import estimate  # noqa: E402
-from imupose.psm.api import PSMConfig  # noqa: E402
-from imupose.psm.potentials import unary_log_potentials  # noqa: E402
+from imupose.psm import PSMConfig, unary_log_potentials
 from imupose.skeleton import TOTALCAPTURE16 as SK  # noqa: E402
-from imupose.synthetic.camera_rigs import h36m_cameras  # noqa: E402
-from imupose.synthetic.toy import clean_bundle, toy_poses  # noqa: E402
+from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
 
 
 def main() -> None:

@@ -51,11 +51,11 @@ def test_failures_and_dropout():
 
 @pytest.mark.parametrize("fmt", ["csv", "mvnx", "sto", "dot-csv", "mt-txt"])
 def test_recording_round_trips_through_every_writer(tmp_path, fmt):
-    from imupose.synthetic.session import _write_recording
+    from imupose.synthetic.session import write_recording
 
     s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.1,
                                     imu_offset_s=1.0), progress=False)
-    paths = _write_recording(tmp_path / "imu", s.recording, fmt)
+    paths = write_recording(tmp_path / "imu", s.recording, fmt)
     back = read_imu(paths[0] if len(paths) == 1 else paths)
     assert back.sensors == s.recording.sensors
     np.testing.assert_allclose(back.times_s, s.recording.times_s, atol=1e-4)

@@ -8,9 +8,9 @@ from _video_scene import TrackBackend, projected, write_video
 from imupose.formats.bundle import write_npz
 from imupose.synthetic.session import (
     SessionConfig,
-    _write_recording,
     build_session,
     sensor_map_yaml,
+    write_recording,
 )
 from imupose.video import VideoConfig
 from imupose.video.imu_raw import ImuRawConfig, run_video_imu_raw, write_imu_outputs
@@ -31,7 +31,7 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
         made.append(b)
         return b
 
-    rec = _write_recording(tmp_path / "imu", s.recording, "csv")
+    rec = write_recording(tmp_path / "imu", s.recording, "csv")
     (tmp_path / "map.yaml").write_text(sensor_map_yaml(s.sensor_map))
     write_npz(tmp_path / "truth.npz", s.truth)
     cfg = VideoConfig(method="orpsm", method_options={},

@@ -15,6 +15,7 @@ from imupose.pipelines.demo import (
 )
 from imupose.pipelines.methods import FUSERS, METHODS, orn_fuser
 from imupose.pipelines.psm import estimate_psm
+from imupose.pipelines.reliability import bundle_reliability
 
 __all__ = [
     "FUSERS",
@@ -22,6 +23,7 @@ __all__ = [
     "METHODS",
     "DemoConfig",
     "asset_path",
+    "bundle_reliability",
     "estimate_psm",
     "fusion_options",
     "network_heatmaps",

@@ -14,6 +14,7 @@ from imupose.psm.api import (
     save_limb_lengths,
     triangulate_heatmaps,
 )
+from imupose.psm.potentials import unary_log_potentials
 
 __all__ = [
     "PSMConfig",
@@ -23,4 +24,5 @@ __all__ = [
     "psm_poses",
     "save_limb_lengths",
     "triangulate_heatmaps",
+    "unary_log_potentials",
 ]

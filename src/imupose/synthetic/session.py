@@ -271,7 +271,7 @@ RECORDING_FILES = {"csv": "recording.csv", "mvnx": "recording.mvnx",
                    "sto": "recording_orientations.sto", "totalcapture": "s1_acting1_Xsens.sensors"}
 
 
-def _write_recording(folder: Path, recording: ImuRecording, imu_format: str) -> list[Path]:
+def write_recording(folder: Path, recording: ImuRecording, imu_format: str) -> list[Path]:
     """Write the recording in ``imu_format`` (:func:`imupose.formats.imu.write_imu`): one
     file in ``folder``, or one file per sensor there (``dot-csv``, ``mt-txt``)."""
     from imupose.formats.imu import IMU_FORMATS, write_imu
@@ -332,7 +332,7 @@ def write_session(out_dir: str | os.PathLike, session: Session,
             written["videos"].append(path)
     save_rig(out / "calibration.json", session.cameras)
     written["calibration"] = [out / "calibration.json"]
-    written["imu"] = _write_recording(out / "imu", session.recording, imu_format)
+    written["imu"] = write_recording(out / "imu", session.recording, imu_format)
     write_text(out / "sensor_map.yaml", sensor_map_yaml(session.sensor_map))
     written["sensor_map"] = [out / "sensor_map.yaml"]
     write_npz(out / "truth.npz", session.truth)

@@ -8,6 +8,7 @@
 from imupose.video.flips import apply_swaps, find_swaps
 from imupose.video.fusion_frame import write_fusion_frame
 from imupose.video.imu_file import read_imu_file
+from imupose.video.imu_raw import imu_from_raw
 from imupose.video.io import check_videos, match_videos, probe_video, read_frames
 from imupose.video.overlay import overlay_frame
 from imupose.video.pipeline import (
@@ -33,6 +34,7 @@ __all__ = [
     "estimate_from_detections",
     "estimate_offsets",
     "find_swaps",
+    "imu_from_raw",
     "format_table",
     "match_videos",
     "overlay_frame",

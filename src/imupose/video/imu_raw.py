@@ -49,6 +49,7 @@ from imupose.imu.time_alignment import (
     align_imu_clock,
     refine_offset_with_calibration,
 )
+from imupose.metrics import mpjpe
 
 CALIBRATION_FORMAT = "imupose-imu-calibration"
 # Total Capture-like suits: one global frame per sensor, gravity-referenced (heading only).
@@ -283,11 +284,6 @@ def _sensor_columns(recording: ImuRecording, imu_map, skeleton):
     return limbs.index, limbs.unused
 
 
-def mpjpe_mm(poses: np.ndarray, truth: np.ndarray) -> float:
-    """Mean per-joint position error (mm) over the joints both have."""
-    e = np.linalg.norm(np.asarray(poses) - np.asarray(truth), axis=-1)
-    return float(np.nanmean(e))
-
 
 def run_video_imu_raw(
     calibration,
@@ -382,8 +378,8 @@ def compare_truth(run: ImuRawRun, truth_file: str) -> dict[str, float]:
     if frames.max() >= len(joints):
         raise InputFileError(truth_file, "joints_3d", f"at least {frames.max() + 1} frames",
                              len(joints))
-    out = {"mpjpe_vision_mm": mpjpe_mm(run.vision.poses_3d, joints[frames]),
-           "mpjpe_mm": mpjpe_mm(run.result.poses_3d, joints[frames])}
+    out = {"mpjpe_vision_mm": mpjpe(run.vision.poses_3d, joints[frames]),
+           "mpjpe_mm": mpjpe(run.result.poses_3d, joints[frames])}
     clock = run.imu.clock
     out["offset_error_ms"] = 1e3 * (clock.offset_s - float(truth["imu_offset_s"]))
     out["drift_error_ppm"] = clock.drift_ppm - 1e6 * float(truth["imu_drift"])
