@@ -71,3 +71,19 @@ def test_architecture_names_every_layer_of_the_contracts():
     for layer in layers:
         for module in layer.split(":"):
             assert module.strip() in named, f"{module.strip()} missing from the Architecture"
+
+
+def test_every_reference_to_the_design_is_this_repositorys():
+    """The conventions are cited as docs/design.md (in the clone), never as a DESIGN.md
+    that a user's clone does not have."""
+    cited = []
+    for folder in ("src", "tests", "benchmarks", "scripts", "docs", "configs"):
+        for path in (REPO / folder).rglob("*"):
+            if path.suffix in (".py", ".md", ".yaml", ".txt") and path.is_file():
+                text = path.read_text(encoding="utf-8", errors="replace")
+                cited += [f"{path.relative_to(REPO)}:{i + 1}"
+                          for i, line in enumerate(text.splitlines()) if "DESIGN.md" in line
+                          and path.name != "test_design_doc.py"]
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    assert "DESIGN.md" not in readme and not cited, cited
+    assert (REPO / "docs" / "design.md").is_file()

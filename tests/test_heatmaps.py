@@ -82,7 +82,7 @@ def test_heatmap_image_round_trip():
     pixels = np.array([[[400.0, 390.0], [600.5, 555.25], [np.nan, np.nan]]])  # (1, 3, 2)
     heat_px = image_to_heatmap(pixels, A)
     np.testing.assert_allclose(heatmap_to_image(heat_px, A), pixels, atol=1e-9)
-    # The crop box edges land on -0.5 and W - 0.5 (DESIGN.md pixel convention).
+    # The crop box edges land on -0.5 and W - 0.5 (docs/design.md pixel convention).
     edge = image_to_heatmap(np.array([[[510.0 - 173.33333333333334, 480.0]]]), A)
     np.testing.assert_allclose(edge[0, 0, 0], -0.5, atol=1e-9)
 

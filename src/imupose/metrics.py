@@ -1,4 +1,4 @@
-r"""Pose metrics as the paper reports them: MPJPE, PA-MPJPE and PCKh (DESIGN.md).
+r"""Pose metrics as the paper reports them: MPJPE, PA-MPJPE and PCKh (docs/design.md, "Metrics").
 
 All functions take numpy (or anything ``np.asarray`` accepts), work in float64 and are
 NaN-aware: a joint that is NaN in the ground truth or in the prediction is left out of

@@ -3,7 +3,8 @@
 A :class:`Skeleton` is frozen and validates itself on construction. Joint ``j``'s limb is
 the segment ``parents[j] -> j``; the root has parent ``-1`` and no limb. IMU limbs are
 pairs of joint names ``(parent, child)``; an IMU limb direction is the unit vector from
-parent to child in the world frame (DESIGN.md). Heatmap channels follow ``joint_names``.
+parent to child in the world frame (docs/design.md, "Conventions"). Heatmap channels follow
+``joint_names``.
 
 Joint *types* group left/right joints for the paper's tables: ``"lknee"`` and
 ``"rknee"`` are both type ``"knee"``. The "six" group is the joints IMUs touch.

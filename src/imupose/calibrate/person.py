@@ -46,7 +46,7 @@ With the intrinsics known (``K``, ``dist``; kept fixed, not refined):
    hip centre dropped onto the floor; +Y is the first camera's viewing direction
    along the floor, X = Y x Z.
 
-The camera model is the repository's (docs/video.md, DESIGN.md): ``x_cam = R x_world + t``,
+The camera model is the repository's (docs/video.md, docs/design.md): ``x_cam = R x_world + t``,
 mm, OpenCV distortion ``(k1, k2, p1, p2, k3)``.
 """
 

@@ -71,7 +71,8 @@ def summary_suffix(result, bundle) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from imupose.pipelines.estimate import available_methods
 
-    parser.add_argument("bundle", help="multi-view bundle .npz (DESIGN.md format)")
+    parser.add_argument("bundle",
+                        help="multi-view bundle .npz (format: docs/design.md, 'The bundle')")
     parser.add_argument("--method", choices=available_methods(), default="triangulate",
                         help="3D estimation method (default: triangulate)")
     parser.add_argument("--fuse", action="store_true",

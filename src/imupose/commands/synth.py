@@ -1,7 +1,7 @@
 """``imupose synth``: build a synthetic multi-view + IMU dataset from BVH clips.
 
-Writes ``DIR/bundle.npz`` (the DESIGN.md bundle: simulated heatmaps, rig, crops, IMU limb
-directions, ground truth), ``DIR/imu_raw.npz`` (raw sensor quaternions and the true
+Writes ``DIR/bundle.npz`` (a bundle, docs/design.md "The bundle": simulated heatmaps, rig,
+crops, IMU limb directions, ground truth), ``DIR/imu_raw.npz`` (raw sensor quaternions and the true
 calibration, see :class:`imupose.synthetic.scene.SyntheticDataset`), ``DIR/scene.json``
 (the configuration) and, with ``--images``, ``DIR/images.npz`` (``images`` uint8
 ``(N, V, H, W, 3)`` crops with their annotations ``joints_2d`` in crop pixels,

@@ -3,8 +3,8 @@ r"""Dataset frames -> multi-view bundles: what ``imupose export-bundle`` does.
 For each sequence ``(subject, action, subaction)`` of a list of
 :class:`~imupose.datasets.multiview_frames.MultiViewFrame` (one rig per sequence) this crops
 every view with the toolbox box, runs a 2D heatmap source on the crops and writes one
-bundle (DESIGN.md) with the heatmaps, the rig, ``heatmap_from_image``, the IMU limb
-directions and the ground truth. The crop and heatmap geometry::
+bundle (docs/design.md, "The bundle") with the heatmaps, the rig, ``heatmap_from_image``, the IMU
+limb directions and the ground truth. The crop and heatmap geometry::
 
     crop_from_image    = box_affine(center, scale, crop_size)           (image -> crop px)
     heatmap_from_image = scale_affine(crop_from_image, crop_size, heatmap_size)

@@ -10,7 +10,8 @@ image ``(H, W, 3)`` (OpenCV's channel order) at a time and returns a :class:`Det
                                            NaN when no person was found
 
 so that a joint decoded at heatmap pixel ``p`` lies at image pixel
-``invert_affine(heatmap_from_image) @ (p, 1)`` -- the bundle convention (DESIGN.md). A
+``invert_affine(heatmap_from_image) @ (p, 1)`` -- the bundle convention (docs/design.md,
+"Conventions"). A
 backend may keep state between calls (tracking the person from the previous frame);
 :meth:`Backend.reset` forgets it, and the video pipeline uses one backend per view.
 

@@ -1,4 +1,4 @@
-"""The multi-view bundle (``.npz``): imupose's interchange format (DESIGN.md).
+"""The multi-view bundle (``.npz``): imupose's interchange format (docs/design.md, "The bundle").
 
 Everything that estimates 3D pose reads a bundle, so heatmaps may come from any 2D
 detector. Keys, shapes and dtypes (N frames, V views, J joints, L IMU limbs, H x W

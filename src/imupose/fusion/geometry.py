@@ -1,6 +1,6 @@
 r"""Geometry of ORN's fusion: depth hypotheses, source rays, visible depth intervals.
 
-Conventions (DESIGN.md, :mod:`imupose.geometry.camera`)::
+Conventions (docs/design.md, :mod:`imupose.geometry.camera`)::
 
     n_p   = pixel_to_normalized(p, K_i, dist_i, A_i)        undistorted (x', y') of pixel p
     P(z)  = C_i + z w_p,   w_p = R_i^T (x', y', 1),  C_i = -R_i^T t_i

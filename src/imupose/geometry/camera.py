@@ -3,7 +3,7 @@ r"""Pinhole cameras with OpenCV lens distortion: the one projection imupose uses
 ORN's fusion layer, ORPSM's unary term, triangulation, the renderer and the readers all
 go through :func:`project_points`, so there is exactly one camera model in the project.
 
-Conventions (DESIGN.md), millimetres and pixels::
+Conventions (docs/design.md), millimetres and pixels::
 
     x_cam = R @ x_world + t                        world -> camera
     x' = X / Z,   y' = Y / Z,   r2 = x'^2 + y'^2   perspective division

@@ -1,6 +1,6 @@
 r"""Multi-view triangulation: DLT, confidence-weighted DLT and RANSAC over views.
 
-Conventions (DESIGN.md; the projection is :mod:`imupose.geometry.camera`'s)::
+Conventions (docs/design.md; the projection is :mod:`imupose.geometry.camera`'s)::
 
     x_cam = R x_world + t,  (x', y') = undistorted normalised coords of pixel (u, v)
     P_v = [R_v | t_v]                       3x4 normalised projection of view v

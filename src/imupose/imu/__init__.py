@@ -1,7 +1,7 @@
 """Inertial sensors: quaternion maths, calibration to limb directions, simulation.
 
-An IMU limb direction is a unit vector parent -> child in the world frame (DESIGN.md);
-quaternions are scalar-first ``(w, x, y, z)``.
+An IMU limb direction is a unit vector parent -> child in the world frame (docs/design.md,
+"Conventions"); quaternions are scalar-first ``(w, x, y, z)``.
 """
 
 from imupose.imu.calibration import (

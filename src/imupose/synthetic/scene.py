@@ -1,6 +1,6 @@
 r"""The synthetic multi-view + IMU world built from real motion capture.
 
-:func:`build_synthetic_dataset` turns CMU clips into the DESIGN.md bundle:
+:func:`build_synthetic_dataset` turns CMU clips into the bundle (docs/design.md, "The bundle"):
 
 1. each clip is read (:mod:`imupose.formats.bvh`), subsampled (``step``, ``max_frames``) and
    placed on the floor of the rig's Z-up world (:mod:`imupose.synthetic.motion`) with a random
@@ -117,7 +117,7 @@ class SyntheticDataset:
     """A built dataset.
 
     Attributes:
-        bundle: the DESIGN.md bundle (simulated heatmaps, rig, crops, IMU limb
+        bundle: the bundle (docs/design.md, "The bundle") (simulated heatmaps, rig, crops, IMU limb
             directions, ground truth).
         imu_raw: arrays of ``imu_raw.npz``: ``quats (N, L, 4)`` raw readings in each
             sensor's global frame (NaN = dropped), ``clip_index (N,)``, and per clip

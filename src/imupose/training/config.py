@@ -5,8 +5,8 @@ misspelt key (``lr_stpes``) is an :class:`InputFileError` naming the key and the
 instead of a silently ignored setting. Values are type-checked against the field
 annotations (ints where ints are expected, lists of the right length, choices).
 
-Sizes are ``[width, height]`` (DESIGN.md: never assume H == W). Steps count optimiser
-updates; the learning-rate milestones are in steps too (the paper's step decay: Adam,
+Sizes are ``[width, height]`` (docs/design.md, "Conventions": never assume H == W). Steps count
+optimiser updates; the learning-rate milestones are in steps too (the paper's step decay: Adam,
 lr 1e-3, x0.1 at two milestones).
 """
 

@@ -9,8 +9,9 @@ Steps (:func:`run_video`):
 3. Estimate the integer time offsets between the videos from the decoded 2D joints
    (:mod:`imupose.video.sync`), or take them from the caller, and keep the instants that
    every video has; relabel the detector's left/right swaps (:mod:`imupose.video.flips`).
-4. Build a bundle (DESIGN.md format; IMU limb directions from ``--imu``), fuse its
-   heatmaps with the IMU directions first when ``fuse`` (ORN, :mod:`imupose.fusion`), and
+4. Build a bundle (format: docs/design.md, "The bundle"; IMU limb directions from
+   ``--imu``), fuse its heatmaps with the IMU directions first when ``fuse`` (ORN,
+   :mod:`imupose.fusion`), and
    estimate 3D per instant with :func:`imupose.pipelines.estimate.estimate` (``triangulate``,
    ``psm``, ``orpsm``). Implausible results are flagged (:mod:`imupose.video.plausibility`).
 5. Write ``poses.npz`` / ``poses.json`` (poses, skeleton, offsets, frames, 2D detections,
