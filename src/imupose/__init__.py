@@ -16,8 +16,7 @@ here::
     imupose.save_estimate("orpsm.npz", result)
 """
 
-import importlib as _importlib
-
+from imupose._lazy import lazy_face
 from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.skeleton import H36M17, SKELETONS, TOTALCAPTURE16, Skeleton, get_skeleton
 
@@ -69,14 +68,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'imupose' has no attribute {name!r}")
-    value = getattr(_importlib.import_module(module), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_face(__name__, _LAZY, globals())

@@ -4,7 +4,7 @@ recordings: :mod:`imupose.formats.calibration`, :mod:`imupose.formats.imu`).
 Every name loads on first use: importing one format does not import the others.
 """
 
-import importlib as _importlib
+from imupose._lazy import lazy_face
 
 # name -> its module, imported on first use (PEP 562): importing one module of the
 # package does not import them all.
@@ -33,14 +33,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(_importlib.import_module(module), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_face(__name__, _LAZY, globals())
