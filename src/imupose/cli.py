@@ -8,6 +8,9 @@ subcommand cannot break the others.
 Whatever goes wrong, a command ends with ONE line on stderr, ``imupose CMD: error: ...``
 (for input errors ``FILE: FIELD: expected ..., got ...``), and exit status 2; ``--debug``
 (before or after the command name) shows the traceback instead. Ctrl-C exits with 130.
+
+``--threads N`` (before or after the command name) sets the CPU threads of torch and
+numba alike (:mod:`imupose.threads`; default: the CPUs this process may use, capped).
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ _register("calibrate", "imupose.commands.calibrate", "make or convert camera cal
 _register("imu", "imupose.commands.imu", "inspect IMU recordings (sensors, rate, gaps, clock)")
 _register("export-bundle", "imupose.commands.export_bundle",
           "export a dataset split + 2D model as multi-view bundles")
+_register("batch", "imupose.commands.batch",
+          "estimate many sessions in parallel on Dask (a folder of bundles or a manifest)")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -48,6 +53,30 @@ class OneLineParser(argparse.ArgumentParser):
                      f"(see {self.prog} --help)\n")
 
 
+def command_name(argv: list[str]) -> str | None:
+    """The subcommand of ``argv``: its first word that is neither an option nor the value
+    of a global ``--threads N``."""
+    skip = False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--threads":
+            skip = True
+        elif not a.startswith("-"):
+            return a
+    return None
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="imupose",
@@ -56,13 +85,18 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an error instead of one line")
     parser.add_argument("--version", action="version", version=f"imupose {__version__}")
+    parser.add_argument("--threads", type=_positive_int, default=None, metavar="N",
+                        help="CPU threads for torch and numba (default: the CPUs this "
+                        "process may use, capped at 16; OMP_NUM_THREADS if set)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    chosen = next((a for a in argv if not a.startswith("-")), None)
+    chosen = command_name(argv)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         # SUPPRESS: `imupose --debug CMD` is not reset to False by the subparser.
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the traceback of an error instead of one line")
+        p.add_argument("--threads", type=_positive_int, default=argparse.SUPPRESS,
+                       metavar="N", help="CPU threads for torch and numba (see imupose --help)")
         if name == chosen:
             mod = importlib.import_module(module)
             mod.add_arguments(p)
@@ -96,13 +130,16 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # Known before parsing, so that even an error while building the parser obeys it.
     debug = "--debug" in argv
-    command = next((a for a in argv if not a.startswith("-")), None) or "imupose"
+    command = command_name(argv) or "imupose"
     try:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 2
+        from imupose.threads import configure
+
+        configure(args.threads)  # before the command imports torch / numba
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print(f"imupose {command}: interrupted", file=sys.stderr)

@@ -87,23 +87,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.formats.bundle import load_bundle, write_npz
-    from imupose.io_safety import check_output, command_inputs
     from imupose.metrics import mpjpe
-    from imupose.pipelines.estimate import estimate
+    from imupose.pipelines.session import estimate_file, timings_line
+    from imupose.threads import summary
 
     options = method_options(args.method, args.option)
     if args.fuse_option and not args.fuse:
         raise ImuposeError("--fuse-option: expected --fuse as well (the options of the "
                            "heatmap fusion), got no --fuse")
     fuse_options = fuser_options(args.fuse_option)
-    check_output(args.output, inputs=[args.bundle])  # before any work: never over the input
-    bundle = load_bundle(args.bundle)
-    result = estimate(bundle, args.method, fuse=args.fuse, fuse_options=fuse_options,
-                      progress=not args.no_progress,
-                      reliability=not getattr(args, "no_reliability", False), **options)
-    with command_inputs(args.bundle):
-        write_npz(args.output, result)
+    done = estimate_file(args.bundle, args.output, args.method, fuse=args.fuse,
+                         fuse_options=fuse_options, progress=not args.no_progress,
+                         reliability=not getattr(args, "no_reliability", False),
+                         options=options)
+    result, bundle = done.result, done.bundle
     poses = result["poses_3d"]
     line = f"wrote {args.output}: poses_3d {poses.shape} mm by {result['method']}"
     if bundle.joints_3d is not None:
@@ -112,4 +109,5 @@ def run(args: argparse.Namespace) -> int:
                  else "; no joint estimated to compare with the bundle's joints_3d")
     line += summary_suffix(result, bundle)
     print(line, file=sys.stdout)
+    print(f"{timings_line(done.timings, bundle.num_frames)}; {summary()}", file=sys.stdout)
     return 0

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -79,6 +80,7 @@ def estimate(
     fuse_options: dict | None = None,
     progress: bool = False,
     reliability: bool = False,
+    timings: dict[str, float] | None = None,
     **options,
 ) -> dict[str, np.ndarray]:
     """Estimate 3D poses for every frame of ``bundle``.
@@ -92,6 +94,8 @@ def estimate(
         progress: show progress bars.
         reliability: weight the IMU terms by sensor reliability (module doc; the CLI's
             default); a method option ``reliability`` overrides it.
+        timings: when a dict, filled with the seconds of the stages that ran:
+            ``reliability``, ``fusion``, ``method``, ``decode``.
         **options: keyword options for the method.
     Returns:
         ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8 (why a
@@ -105,6 +109,8 @@ def estimate(
     if method not in METHODS:
         raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
     out: dict[str, np.ndarray] = {}
+    timings = {} if timings is None else timings
+    tic = time.perf_counter()
     heatmaps = bundle.heatmaps
     fuse_options = dict(fuse_options or {})
     reliability = bool(options.pop("reliability", reliability))
@@ -114,6 +120,7 @@ def estimate(
     weights = options.get("limb_weights")
     if reliability and weights is None and imu_users and bundle.limb_dirs is not None:
         weights = _reliability_weights(bundle, options, progress)
+        timings["reliability"] = time.perf_counter() - tic
     if weights is not None:
         out["limb_weights"] = np.asarray(weights, dtype=np.float64)
         if _accepts(METHODS[method], "limb_weights"):
@@ -136,23 +143,29 @@ def estimate(
         fn = FUSERS[name]
         fuse_options = {k: v for k, v in fuse_options.items()
                         if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
+        tic = time.perf_counter()
         fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
+        timings["fusion"] = time.perf_counter() - tic
         fused = np.asarray(fused, dtype=np.float32)
         if fused.shape != heatmaps.shape:
             raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
                                f"expected {heatmaps.shape}")
         heatmaps = out["fused_heatmaps"] = fused
+    tic = time.perf_counter()
     result = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
                    **options)
+    timings["method"] = time.perf_counter() - tic
     result = dict(result) if isinstance(result, dict) else {"poses_3d": result}
     poses = np.asarray(result["poses_3d"], dtype=np.float64)
     expected = (bundle.num_frames, bundle.num_joints, 3)
     if poses.shape != expected:
         raise ImuposeError(f"method {method!r} returned shape {poses.shape}, expected {expected}")
     out["poses_3d"] = poses
+    tic = time.perf_counter()
     out["joints_2d"], out["confidence_2d"] = decode_to_image(
         heatmaps, bundle.heatmap_from_image
     )
+    timings["decode"] = time.perf_counter() - tic
     out["drop_reason"] = _drop_reasons(poses, result.get("drop_reason"), out["confidence_2d"])
     behind = result.get("views_behind")
     if behind is not None and np.any(behind):
