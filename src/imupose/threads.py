@@ -54,13 +54,13 @@ def configure(threads: int | None = None) -> int:
         raise ValueError(f"threads: expected a positive integer, got {threads!r}")
     for name in _ENV:
         os.environ[name] = str(n)
-    if "torch" in sys.modules:
-        torch = sys.modules["torch"]
-        torch.set_num_threads(n)
-    if "numba" in sys.modules:
-        numba = sys.modules["numba"]
-        # numba's pool was sized at its import (NUMBA_NUM_THREADS then): never above it
+    torch, numba = sys.modules.get("torch"), sys.modules.get("numba")  # None: not loaded
+    if numba is not None:
+        # numba's pool was sized at its import (NUMBA_NUM_THREADS then): never above it.
+        # First: starting its OpenMP layer can reset the OpenMP count torch shares.
         numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    if torch is not None:
+        torch.set_num_threads(n)
     return n
 
 
@@ -77,6 +77,7 @@ def summary() -> str:
     """``"2 threads (torch 2); compiled kernels: numba 0.60.0"`` for a command summary."""
     n = os.environ.get("OMP_NUM_THREADS") or str(default_threads())
     parts = [f"{n} threads"]
-    if "torch" in sys.modules:
-        parts.append(f"(torch {sys.modules['torch'].get_num_threads()})")
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        parts.append(f"(torch {torch.get_num_threads()})")
     return " ".join(parts) + f"; compiled kernels: {kernel_status()}"

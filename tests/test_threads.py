@@ -1,0 +1,127 @@
+"""imupose.threads: one thread count for torch and numba, the --threads option, and the
+torch fallback where numba does not import (reported, not a crash)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from imupose import threads
+from imupose.cli import command_name, main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def restore_threads():
+    saved = {k: os.environ.get(k) for k in threads._ENV}
+    before = torch.get_num_threads()
+    yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+    torch.set_num_threads(before)
+
+
+def test_default_is_the_affinity_capped_unless_omp_is_set(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(threads, "available_cpus", lambda: 64)
+    assert threads.default_threads() == threads.MAX_DEFAULT_THREADS
+    monkeypatch.setattr(threads, "available_cpus", lambda: 3)
+    assert threads.default_threads() == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "5")
+    assert threads.default_threads() == 5
+    monkeypatch.setenv("OMP_NUM_THREADS", "lots")  # not a count: ignored
+    assert threads.default_threads() == 3
+
+
+def test_available_cpus_is_the_affinity_mask():
+    if hasattr(os, "sched_getaffinity"):
+        assert threads.available_cpus() == len(os.sched_getaffinity(0))
+    assert threads.available_cpus() >= 1
+
+
+def test_configure_sets_torch_numba_and_the_environment(restore_threads):
+    numba = pytest.importorskip("numba")
+    assert threads.configure(1) == 1
+    assert torch.get_num_threads() == 1
+    assert numba.get_num_threads() == 1
+    assert all(os.environ[k] == "1" for k in threads._ENV)
+    with pytest.raises(ValueError, match="threads"):
+        threads.configure(0)
+
+
+def test_cli_threads_option_before_or_after_the_command(restore_threads, tmp_path, capsys):
+    assert command_name(["--threads", "2", "imu", "inspect"]) == "imu"
+    assert command_name(["--debug", "estimate", "--threads", "3"]) == "estimate"
+    missing = str(tmp_path / "none.json")
+    assert main(["--threads", "1", "imu", "inspect", missing]) == 2
+    assert torch.get_num_threads() == 1 and os.environ["OMP_NUM_THREADS"] == "1"
+    assert main(["imu", "--threads", "2", "inspect", missing]) == 2
+    assert os.environ["OMP_NUM_THREADS"] == "2"
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:  # a usage error: argparse's exit
+        main(["estimate", "--threads", "0", "b.npz", "-o", "o.npz"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--threads" in err[0] and "positive integer" in err[0]
+
+
+def test_kernel_status_reports_the_torch_fallback(monkeypatch):
+    pytest.importorskip("numba")
+    assert threads.kernel_status().startswith("numba ")
+    monkeypatch.setitem(sys.modules, "numba", None)  # as if numba were not installed
+    status = threads.kernel_status()
+    assert status.startswith("torch fallback (numba not importable")
+
+
+def test_estimate_with_fusion_runs_without_numba(tmp_path):
+    """A process where numba cannot be imported fuses with the torch path, gives the same
+    poses as with numba, and its summary says which kernel ran."""
+    from imupose.formats.bundle import save_bundle
+    from imupose.skeleton import TOTALCAPTURE16
+    from imupose.synthetic.camera_rigs import h36m_cameras
+    from imupose.synthetic.toy import clean_bundle, toy_poses
+
+    bundle = clean_bundle(TOTALCAPTURE16, toy_poses(TOTALCAPTURE16, 2, seed=3),
+                          h36m_cameras("S9"), (16, 16), 1.0)
+    path = tmp_path / "b.npz"
+    save_bundle(path, bundle)
+    code = ("import sys\nif sys.argv[1] == 'off': sys.modules['numba'] = None\n"
+            "from imupose.cli import main; sys.exit(main(sys.argv[2:]))")
+    env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
+    poses = {}
+    for mode in ("off", "on"):
+        if mode == "on" and not _has_numba():
+            continue
+        out = tmp_path / f"{mode}.npz"
+        r = subprocess.run([sys.executable, "-c", code, mode, "--threads", "1", "estimate",
+                            str(path), "--fuse", "--fuse-option", "num_depths=16", "-o",
+                            str(out), "--no-progress"], env=env, capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        want = "torch fallback (numba not importable" if mode == "off" else "numba "
+        assert f"compiled kernels: {want}" in r.stdout
+        assert "1 threads" in r.stdout and "fusion " in r.stdout
+        import numpy as np
+
+        with np.load(out) as f:
+            poses[mode] = f["poses_3d"]
+    if len(poses) == 2:
+        import numpy as np
+
+        # float32 rounding apart (the kernel reads in float64): 1e-4 mm seen
+        np.testing.assert_allclose(poses["on"], poses["off"], atol=1e-2, equal_nan=True)
+
+
+def _has_numba() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
