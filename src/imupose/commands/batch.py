@@ -11,12 +11,13 @@ manifest, one session per row, whose fields override those settings:
   space-separated ``KEY=VALUE`` and ``fuse`` / ``reliability`` as true/false.
 
 Relative paths are relative to the manifest's folder; a row without ``output`` writes
-``DIR/<name>.npz``. Every row is checked (and its options typed against its method)
-before any session starts, so a bad manifest is one error naming the file, the row and
-the field. The sessions then run on Dask (:mod:`imupose.pipelines.batch`): outputs atomic,
-complete outputs skipped on rerun, a failed session one line without stopping the others,
-then a table of session, status and seconds, and sessions per minute. Exit status 0
-when every session is done or skipped, 1 when some failed (2: nothing ran, an input error).
+``DIR/<name>.npz``; missing output folders are created. Every row is checked (and its
+options typed against its method) before any session starts, so a bad manifest is one
+error naming the file, the row and the field. The sessions then run on Dask
+(:mod:`imupose.pipelines.batch`): outputs atomic, complete outputs skipped on rerun, a
+failed session one line without stopping the others, then a table of session, status and
+seconds, and sessions per minute. Exit status 0 when every session is done or skipped, 1
+when some failed (2: nothing ran, an input error).
 """
 
 from __future__ import annotations
@@ -195,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
     defaults = {"method": args.method, "fuse": args.fuse, "option": args.option,
                 "fuse_option": args.fuse_option, "reliability": not args.no_reliability}
     sessions = sessions_from_source(args.source, args.out, defaults)
-    ensure_output_dir(args.out)
+    for folder in sorted({str(Path(s.output).parent) for s in sessions} | {args.out}):
+        ensure_output_dir(folder)  # a manifest's output folders too, before any work
     workers = args.workers or max(1, min(available_cpus(), len(sessions)))
     threads = getattr(args, "threads", None) or 1  # one per worker process unless asked
     where = f"Dask scheduler {args.address}" if args.address else \
