@@ -22,6 +22,7 @@ of one thread each use ``workers`` cores without oversubscribing them,
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import time
 import zipfile
@@ -126,7 +127,7 @@ def _client(workers: int, address: str | None):
             raise ImuposeError(f"--address {address}: expected a reachable Dask scheduler, "
                                f"got {one_line(e)}") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)  # 40: logging.ERROR
+                           dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 
