@@ -49,6 +49,20 @@ def make_sessions(folder: Path, sessions: int, frames: int) -> None:
         shutil.copy(work / "bundle.npz", folder / f"s{i}.npz")
 
 
+def make_toy_sessions(folder: Path, sessions: int, frames: int) -> None:
+    """``--quick``: noise-free toy bundles (16x16 heatmaps), made in no time."""
+    from imupose.formats.bundle import save_bundle
+    from imupose.skeleton import TOTALCAPTURE16
+    from imupose.synthetic.camera_rigs import h36m_cameras
+    from imupose.synthetic.toy import clean_bundle, toy_poses
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(sessions):
+        save_bundle(folder / f"s{i}.npz", clean_bundle(
+            TOTALCAPTURE16, toy_poses(TOTALCAPTURE16, frames, seed=i), h36m_cameras("S9"),
+            (16, 16), 1.0))
+
+
 def batch_command(bundles: Path, out: Path, workers: int, method: str) -> list[str]:
     """``method`` is ``NAME`` or ``NAME+fuse`` (ORN fusion first)."""
     name, _, fuse = method.partition("+")
@@ -111,22 +125,24 @@ def main() -> None:
     parser.add_argument("--kill-after", type=int, default=3,
                         help="kill the third run once this many outputs exist")
     parser.add_argument("--quick", action="store_true",
-                        help="3 sessions of 2 frames, 1 worker: a check that it runs (CI), "
-                        "not a measurement")
+                        help="2 toy sessions of 2 frames, 1 worker: a check that it runs "
+                        "(CI), not a measurement")
     args = parser.parse_args()
     if importlib.util.find_spec("distributed") is None:
         print("batch_sessions: needs the 'batch' extra (pip install 'imupose[batch]'): "
               "skipped")
         return
     if args.quick:
-        args.sessions, args.frames, args.workers, args.kill_after = 3, 2, [1], 1
+        args.sessions, args.frames, args.workers, args.kill_after = 2, 2, [1], 1
         args.method = "triangulate"
     with tempfile.TemporaryDirectory(prefix="imupose-batch-") as tmp:
         bundles = Path(tmp) / "bundles"
         tic = time.perf_counter()
-        make_sessions(bundles, args.sessions, args.frames)
+        (make_toy_sessions if args.quick else make_sessions)(bundles, args.sessions,
+                                                              args.frames)
+        made = "toy bundles" if args.quick else "imupose synth"
         print(f"{args.sessions} synthetic sessions of {args.frames} frames x 4 views "
-              f"(imupose synth, {time.perf_counter() - tic:.1f} s); method {args.method}; "
+              f"({made}, {time.perf_counter() - tic:.1f} s); method {args.method}; "
               f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
         for workers in args.workers:
             line = run_batch(bundles, Path(tmp) / f"out{workers}", workers, args.method)

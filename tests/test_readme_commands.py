@@ -73,7 +73,7 @@ def _imupose(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 # ("tests/path.py::test_name") that must exist.
 CHECKS: dict[str, str] = {
     r"^pip install -e \.$": "run: test_pip_extras_named_in_the_readme_exist",
-    r"^pip install -e \"\.\[(test|fast|viewer)\]\"$":
+    r"^pip install -e \"\.\[(test|fast|viewer|batch)\]\"$":
         "run: test_pip_extras_named_in_the_readme_exist",
     r"^python -m pytest$": ".ci/run (CI runs exactly this)",
     r"^imupose demo$": "tests/commands/test_cmd_demo.py::test_demo_cli_with_shipped_model",
@@ -85,6 +85,8 @@ CHECKS: dict[str, str] = {
     r"^imupose (estimate|evaluate|synth|video|export|export-bundle)( |$)":
         "run: test_every_subcommand_has_help",
     r"^imupose calibrate ": "tests/commands/test_cmd_calibrate.py::test_intrinsics_from_a_folder",
+    r"^imupose batch( |$)":
+        "tests/commands/test_cmd_batch.py::test_batch_folder_fail_rerun_and_kill_rerun",
     r"^imupose imu inspect ":
         "tests/commands/test_cmd_imu.py::test_imu_inspect_reports_rate_gaps_clock_and_nan",
     r"^imupose CMD: error: ":
@@ -167,7 +169,7 @@ def test_shipped_training_configs_run(tmp_path):
 
 
 # Benchmarks that need an optional extra: skipped without it.
-NEEDS = {"pose2sim_demo": "mediapipe"}
+NEEDS = {"pose2sim_demo": "mediapipe", "batch_sessions": "distributed"}
 
 
 @pytest.mark.parametrize("name", _benchmarks_in_readme())
