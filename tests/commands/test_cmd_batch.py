@@ -162,3 +162,13 @@ def test_bad_sources_are_one_error(tmp_path, capsys):
         assert main(["batch", str(source), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and what in err[0], err
+
+
+def test_without_dask_the_error_names_the_extra(bundles, tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # as if not installed
+    out = tmp_path / "out"
+    assert main(["batch", str(bundles), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "imupose[batch]" in err[0], err

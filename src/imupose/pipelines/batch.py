@@ -163,10 +163,9 @@ def run_sessions(
             todo.append(s)
     if not todo:
         return outcomes
-    from dask.distributed import as_completed
-
     tic = time.perf_counter()
-    client, cluster = _client(workers, address)
+    client, cluster = _client(workers, address)  # a clear error if Dask is missing
+    from dask.distributed import as_completed
     if stats is not None:
         stats["startup"] = time.perf_counter() - tic
     tic = time.perf_counter()
