@@ -72,7 +72,7 @@ def test_synth_session_command_writes_a_session(tmp_path):
                  "--imu-flip", "L_UpArm"]) == 0
     cams = read_calibration(out / "calibration.json")
     assert sorted(p.name for p in (out / "videos").iterdir()) == \
-        sorted(f"{c.name}.mp4" for c in cams)
+        sorted(f"{name}.mp4" for name in cams.names)
     truth = np.load(out / "truth.npz", allow_pickle=False)
     assert truth["joints_3d"].shape == (8, 16, 3) and float(truth["imu_offset_s"]) == 0.5
     rec = read_imu(out / "imu" / "recording.csv")
@@ -82,5 +82,5 @@ def test_synth_session_command_writes_a_session(tmp_path):
     assert load_sensor_map(out / "sensor_map.yaml").sensors["L_UpArm"] == ("lshoulder", "lelbow")
     from imupose.video.io import probe_video
 
-    info = probe_video(out / "videos" / f"{cams[0].name}.mp4")
+    info = probe_video(out / "videos" / f"{cams.names[0]}.mp4")
     assert info.num_frames == 8 and info.size == (64, 48)

@@ -350,8 +350,8 @@ def run_video_imu_raw(
         options["limb_weights"] = weights
     est = estimate(bundle, method, fuse=config.fuse, fuse_options=config.fuse_options,
                    progress=config.progress, reliability=config.reliability, **options)
-    reproj = reprojection_errors(est["poses_3d"], est["joints_2d"], est["confidence_2d"],
-                                 bundle.K, bundle.dist, bundle.R, bundle.t, config.min_confidence)
+    reproj = reprojection_errors(est.poses_3d, est.joints_2d, est.confidence_2d, bundle.rig,
+                                 config.min_confidence)
     result = replace(vision, bundle=bundle, poses_3d=est["poses_3d"], joints_2d=est["joints_2d"],
                      confidence_2d=est["confidence_2d"], reprojection_px=reproj,
                      method=method + ("+fuse" if config.fuse else "")
