@@ -223,6 +223,25 @@ def median_rate(times: np.ndarray) -> float | None:
     return float(1.0 / np.median(np.diff(times)))
 
 
+def recording_rate(path, declared: str | None, field: str, times: np.ndarray,
+                   single: str) -> float:
+    """The rate a file declares in ``field`` (text ``declared``; None: not declared), else
+    the median time step's; one :class:`InputFileError` for a declared rate that is not a
+    number > 0, or for no rate at all (``single``: what a one-sample file lacks)."""
+    if declared is not None:
+        try:
+            rate = float(declared)
+        except ValueError:
+            rate = float("nan")
+        if not (np.isfinite(rate) and rate > 0):
+            raise InputFileError(path, field, "a rate > 0 Hz", declared)
+        return rate
+    rate = median_rate(times)
+    if rate is None:
+        raise InputFileError(path, field, single, "none")
+    return rate
+
+
 def files_of(paths, suffixes: tuple[str, ...], what: str) -> list[Path]:
     """A folder (its files ending in ``suffixes``, sorted) or files -> a list of files."""
     items = [paths] if isinstance(paths, (str, PathLike)) else list(paths)

@@ -39,7 +39,7 @@ import numpy as np
 from imupose.errors import InputFileError, ShapeError
 from imupose.io_safety import atomic_output
 
-from ._common import check_quats, check_regular_file, median_rate
+from ._common import check_quats, check_regular_file, recording_rate
 from .recording import ImuRecording
 
 WHAT = "MVNX file (Xsens MVN, .mvnx)"
@@ -254,7 +254,8 @@ def _parse(path, f, source: str, hint: int = 0) -> ImuRecording:
     # Normal frames are numbered from 0 in file order (MVN's own 'index' counts the same way).
     q = check_quats(path, f"<{ELEMENT[chosen]}>", buf.array().reshape(-1, 4),
                     lambda i: f"frame {i // S}, {chosen[:-1]} {names[i % S]!r}", inplace=True)
-    rate = _rate(path, subject, t)
+    rate = recording_rate(path, subject.get("frameRate"), "<subject>, attribute 'frameRate'", t,
+                          "a rate for a one-frame file")
     meta = {"element": ELEMENT[chosen], "frame": "MVN global: z up, x magnetic north unless "
             "the heading was reset"}
     meta.update({f"skipped {k} frames": str(v) for k, v in skipped.items()})
@@ -314,22 +315,6 @@ def _time_ms(path, where: str, elem, subject) -> float:
         raise InputFileError(path, f"{where}, attribute 'time'", "milliseconds", repr(value))
     return ms
 
-
-def _rate(path, subject, t: np.ndarray) -> float:
-    if "frameRate" in subject:
-        try:
-            rate = float(subject["frameRate"])
-        except ValueError:
-            rate = float("nan")
-        if not (np.isfinite(rate) and rate > 0):
-            raise InputFileError(path, "<subject>, attribute 'frameRate'", "a rate > 0 Hz",
-                                 subject["frameRate"])
-        return rate
-    rate = median_rate(t)
-    if rate is None:
-        raise InputFileError(path, "<subject>, attribute 'frameRate'",
-                             "a rate for a one-frame file", "none")
-    return rate
 
 
 def write_mvnx(path: str | PathLike, sensors: ImuRecording | None = None,

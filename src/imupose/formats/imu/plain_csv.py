@@ -24,7 +24,7 @@ import numpy as np
 from imupose.errors import InputFileError, ShapeError
 from imupose.io_safety import atomic_output
 
-from ._common import check_quats, check_regular_file, iter_lines, median_rate, parse_number
+from ._common import check_quats, check_regular_file, iter_lines, parse_number, recording_rate
 from .recording import ImuRecording
 
 HEADER = ("time", "sensor", "w", "x", "y", "z")
@@ -98,26 +98,12 @@ def read_plain_csv(path: str | PathLike) -> ImuRecording:
     quats = np.full((len(times), len(sensors), 4), np.nan)
     quats[data[:, 0].astype(int), data[:, 1].astype(int)] = q
     times_a = np.array(times)
-    rate = _rate(path, meta, times_a)
+    rate = recording_rate(path, meta.get("rate_hz"), "comment '# rate_hz'", times_a,
+                          "a declared rate for a single-instant recording")
     return ImuRecording(times_s=times_a, sensors=tuple(sensors), quat_wxyz=quats, rate_hz=rate,
                         frame=meta.get("frame", "unknown"), source=str(path), format="csv",
                         metadata={k: v for k, v in meta.items() if k not in ("rate_hz", "frame")})
 
-
-def _rate(path, meta: dict[str, str], times: np.ndarray) -> float:
-    if "rate_hz" in meta:
-        try:
-            rate = float(meta["rate_hz"])
-        except ValueError:
-            rate = float("nan")
-        if not (np.isfinite(rate) and rate > 0):
-            raise InputFileError(path, "comment '# rate_hz'", "a rate > 0 Hz", meta["rate_hz"])
-        return rate
-    rate = median_rate(times)
-    if rate is None:
-        raise InputFileError(path, "comment '# rate_hz'",
-                             "a declared rate for a single-instant recording", "none")
-    return rate
 
 
 def write_plain_csv(path: str | PathLike, recording: ImuRecording) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 from imupose.errors import InputFileError, ShapeError
 from imupose.io_safety import atomic_output
 
-from ._common import check_increasing, check_quats, check_regular_file, iter_lines, median_rate
+from ._common import check_increasing, check_quats, check_regular_file, iter_lines, recording_rate
 from .recording import ImuRecording
 
 WHAT = "OpenSim orientation table (.sto)"
@@ -106,26 +106,13 @@ def read_sto(path: str | PathLike) -> ImuRecording:
     raw = np.array(cells).reshape(len(times), S, 4)
     q = check_quats(path, "quaternion w,x,y,z", raw.reshape(-1, 4),
                     lambda i: f"line {row_lines[i // S]}, column {columns[1 + i % S]!r}")
-    rate = _rate(path, header, times_a)
+    rate = recording_rate(path, header.get("DataRate"), "header 'DataRate'", times_a,
+                          "a rate for a one-row table")
     meta = {k: v for k, v in header.items() if k not in ("DataType", "DataRate")}
     return ImuRecording(times_s=times_a, sensors=tuple(columns[1:]), quat_wxyz=q.reshape(raw.shape),
                         rate_hz=rate, frame="unknown", source=str(path), format="sto",
                         metadata=meta)
 
-
-def _rate(path, header: dict[str, str], times: np.ndarray) -> float:
-    if "DataRate" in header:
-        try:
-            rate = float(header["DataRate"])
-        except ValueError:
-            rate = float("nan")
-        if not (np.isfinite(rate) and rate > 0):
-            raise InputFileError(path, "header 'DataRate'", "a rate > 0 Hz", header["DataRate"])
-        return rate
-    rate = median_rate(times)
-    if rate is None:
-        raise InputFileError(path, "header 'DataRate'", "a rate for a one-row table", "none")
-    return rate
 
 
 def write_sto(path: str | PathLike, recording: ImuRecording) -> None:
