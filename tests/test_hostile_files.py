@@ -412,6 +412,8 @@ def test_every_writer_is_atomic_and_refuses_inputs_and_special_files(tmp_path, e
 
 _KILL_SCRIPT = """
 import os, signal, sys, time
+# A shell's background job starts with SIGINT ignored; a user's Ctrl-C is Python's default.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from imupose.io_safety import atomic_output
 with atomic_output(sys.argv[1], "wb") as f:
     f.write(b"new" * 100000)
