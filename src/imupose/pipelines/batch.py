@@ -25,13 +25,11 @@ import dataclasses
 import logging
 import os
 import time
-import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import numpy as np
-
 from imupose.errors import ImuposeError
+from imupose.formats.estimate_file import load_estimate
 
 SKIPPED, DONE, FAILED = "skipped", "done", "failed"
 
@@ -66,20 +64,19 @@ class SessionOutcome:
 
 
 def output_is_complete(path: str | os.PathLike) -> bool:
-    """Whether ``path`` holds a whole estimate: an ``.npz`` (no pickles) whose
-    ``poses_3d`` is ``(N, J, 3)`` and whose ``method`` and ``skeleton`` are present.
+    """Whether ``path`` holds a whole estimate: one that the estimate reader
+    (:func:`~imupose.formats.estimate_file.load_estimate`) accepts.
 
     Atomic writing means an interrupted session leaves no output at all; this check also
     refuses a truncated or foreign file that happens to sit at the output path.
     """
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            if not {"poses_3d", "method", "skeleton"} <= set(f.files):
-                return False
-            poses = f["poses_3d"]
-            return poses.ndim == 3 and poses.shape[-1] == 3
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError):
+    if not os.path.isfile(path):
         return False
+    try:
+        load_estimate(path)
+    except ImuposeError:
+        return False
+    return True
 
 
 def one_line(e: BaseException) -> str:
