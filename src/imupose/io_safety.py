@@ -342,3 +342,28 @@ def write_bytes(path: str | os.PathLike, data: bytes, inputs=()) -> Path:
     with atomic_output(path, "wb", inputs) as f:
         f.write(data)
     return Path(path)
+
+
+@contextlib.contextmanager
+def scratch_path(folder: str | os.PathLike, name: str) -> Iterator[Path]:
+    """Yield a new, empty, hidden scratch file in ``folder`` that is removed when the
+    block ends (also on SIGINT / SIGTERM, rule 5; after a SIGKILL, rule 6 removes it).
+
+    For a writer that spools data next to its output before assembling it (the
+    temporary-file name pattern of rule 4, ending with ``name``); the file is never
+    renamed onto anything.
+    """
+    folder = Path(folder)
+    path = folder / f"{TEMP_PREFIX}{_HOST}.{os.getpid()}.{secrets.token_hex(4)}.{name}"
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as e:
+        raise _os_error(folder / name, e) from None
+    os.close(fd)
+    _register(os.fspath(path))
+    try:
+        yield path
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        _unregister(os.fspath(path))
