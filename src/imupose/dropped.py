@@ -36,12 +36,26 @@ def describe_drops(reasons: np.ndarray, behind_views: int = 0) -> str:
     """One line: joints and whole frames dropped, per reason, and the view detections
     excluded for cheirality; "" when nothing was dropped."""
     reasons = np.asarray(reasons)
+    frames = int((reasons != ESTIMATED).all(-1).sum()) if reasons.ndim == 2 else 0
+    return describe_drop_counts(reason_counts(reasons), frames, behind_views)
+
+
+def reason_counts(reasons: np.ndarray) -> np.ndarray:
+    """``(len(DROP_REASONS),)`` int64: how many entries of ``reasons`` hold each code
+    (summed over frame chunks, then :func:`describe_drop_counts`)."""
+    codes = np.asarray(reasons).reshape(-1).astype(np.int64)
+    return np.bincount(codes[(codes >= 0) & (codes < len(DROP_REASONS))],
+                       minlength=len(DROP_REASONS))
+
+
+def describe_drop_counts(counts: np.ndarray, frames: int = 0, behind_views: int = 0) -> str:
+    """:func:`describe_drops` from per-code ``counts`` (:func:`reason_counts`) and the
+    number of whole ``frames`` dropped."""
     parts = []
-    counts = count_reasons(reasons)
-    if counts:
-        frames = int((reasons != ESTIMATED).all(-1).sum()) if reasons.ndim == 2 else 0
-        text = ", ".join(f"{k} {v}" for k, v in counts.items())
-        parts.append(f"{sum(counts.values())} joints NaN ({text}; {frames} whole frames)")
+    named = {DROP_REASONS[c]: int(n) for c, n in enumerate(counts) if c != ESTIMATED and n}
+    if named:
+        text = ", ".join(f"{k} {v}" for k, v in named.items())
+        parts.append(f"{sum(named.values())} joints NaN ({text}; {frames} whole frames)")
     if behind_views:
         parts.append(f"{behind_views} view detections excluded (joint behind the camera)")
     return "; ".join(parts)

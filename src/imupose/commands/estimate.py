@@ -45,27 +45,35 @@ def fuser_options(items: list[str], flag: str = "--fuse-option") -> dict:
                          f"fuser {name!r}")
 
 
-def summary_suffix(result, bundle) -> str:
-    """``"; IMU reliability ...; 16 joints NaN (no signal 16; 1 whole frames)"`` or ""."""
-    from imupose.dropped import describe_drops
+def summary_suffix(summary) -> str:
+    """``"; IMU reliability ...; 16 joints NaN (no signal 16; 1 whole frames)"`` or "",
+    from a :class:`~imupose.pipelines.chunked.ChunkedSummary`."""
+    from imupose.dropped import describe_drop_counts
 
     parts = []
-    weights = result.limb_weights
-    if weights is not None and weights.size:
-        low = weights < 0.5
-        parts.append(f"IMU reliability weighting on ({int(low.sum())} of {weights.size} "
-                     "sensor readings down-weighted below 0.5)")
-    method = result.method
-    if bundle.limb_dirs is not None and ("+fuse" in method or method.startswith("orpsm")):
-        missing = np.isnan(bundle.limb_dirs).any(-1)
-        if missing.any():
-            parts.append(f"{int(missing.sum())} IMU readings missing (their terms dropped)")
-    behind = result.views_behind
-    drops = describe_drops(result.drop_reason, int(behind.sum()) if behind is not None
-                           else 0)
+    if summary.weights_size:
+        parts.append(f"IMU reliability weighting on ({summary.weights_low} of "
+                     f"{summary.weights_size} sensor readings down-weighted below 0.5)")
+    method = summary.method
+    if summary.has_imu and ("+fuse" in method or method.startswith("orpsm")):
+        if summary.imu_missing:
+            parts.append(f"{summary.imu_missing} IMU readings missing (their terms dropped)")
+    drops = describe_drop_counts(summary.drop_counts, summary.dropped_frames,
+                                 summary.views_behind)
     if drops:
         parts.append(drops)
     return "".join("; " + p for p in parts)
+
+
+def chunk_frames(text: str) -> int:
+    """``--chunk-frames``: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -85,13 +93,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-reliability", action="store_true",
                         help="do not weight IMU terms by sensor reliability (the paper's "
                         "fusion and ORPSM; to compare)")
+    parser.add_argument("--chunk-frames", type=chunk_frames, default=None, metavar="N",
+                        help="frames per chunk: memory stays that of one chunk, the run "
+                        "resumes after a kill from OUTPUT.partial/ (default: the frames "
+                        "whose heatmaps fill 256 MiB; 0: all frames at once, in memory)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.metrics import mpjpe
     from imupose.pipelines.session import estimate_file, timings_line
-    from imupose.threads import summary
+    from imupose.threads import summary as threads_summary
 
     options = method_options(args.method, args.option)
     if args.fuse_option and not args.fuse:
@@ -101,15 +112,20 @@ def run(args: argparse.Namespace) -> int:
     done = estimate_file(args.bundle, args.output, args.method, fuse=args.fuse,
                          fuse_options=fuse_options, progress=not args.no_progress,
                          reliability=not getattr(args, "no_reliability", False),
-                         options=options)
-    result, bundle = done.result, done.bundle
-    poses = result.poses_3d
-    line = f"wrote {args.output}: poses_3d {poses.shape} mm by {result.method}"
-    if bundle.joints_3d is not None:
-        err = mpjpe(poses, bundle.joints_3d)
+                         options=options, chunk_frames=getattr(args, "chunk_frames", None),
+                         log=lambda text: print(text, file=sys.stderr))
+    summary = done.summary
+    line = (f"wrote {args.output}: poses_3d ({summary.num_frames}, {summary.num_joints}, 3) "
+            f"mm by {summary.method}")
+    if summary.chunks > 1:
+        line += f" in {summary.chunks} chunks"
+        if summary.chunks_resumed:
+            line += f" ({summary.chunks_resumed} done before, resumed)"
+    err = summary.mpjpe
+    if err is not None:
         line += (f"; MPJPE against the bundle's joints_3d {err:.2f} mm" if np.isfinite(err)
                  else "; no joint estimated to compare with the bundle's joints_3d")
-    line += summary_suffix(result, bundle)
+    line += summary_suffix(summary)
     print(line, file=sys.stdout)
-    print(f"{timings_line(done.timings, bundle.num_frames)}; {summary()}", file=sys.stdout)
+    print(f"{timings_line(done.timings, summary.num_frames)}; {threads_summary()}", file=sys.stdout)
     return 0

@@ -107,7 +107,7 @@ def run_session(session: Session, threads: int = 1) -> SessionOutcome:
         return SessionOutcome(session.name, FAILED, time.perf_counter() - tic,
                               error=one_line(e))
     return SessionOutcome(session.name, DONE, time.perf_counter() - tic,
-                          frames=done.bundle.num_frames)
+                          frames=done.num_frames)
 
 
 def _client(workers: int, address: str | None):

@@ -73,6 +73,159 @@ def _call(kind: str, name: str, fn: Callable, *args, progress: bool, **options):
     return fn(*args, **options)
 
 
+@dataclasses.dataclass
+class EstimatePlan:
+    """What :func:`estimate` will run, decided (and refused) before any work: the method,
+    the fuser and their options, and whether IMU reliability weights are computed."""
+
+    method: str
+    options: dict
+    fuse: bool = False
+    fuser: str | None = None
+    fuse_options: dict = dataclasses.field(default_factory=dict)
+    reliability: bool = False
+    needs_weights: bool = False  # a vision-only pass computes limb_weights
+
+    @property
+    def name(self) -> str:
+        """The estimate's ``method`` (``"orpsm+fuse"``)."""
+        return self.method + ("+fuse" if self.fuse else "")
+
+
+def plan_estimate(
+    method: str,
+    has_imu: bool,
+    fuse: bool = False,
+    fuser: str | None = None,
+    fuse_options: dict | None = None,
+    reliability: bool = False,
+    options: dict | None = None,
+) -> EstimatePlan:
+    """The :class:`EstimatePlan` of :func:`estimate`'s arguments for a bundle with
+    (``has_imu``) or without IMU limb directions; raises ImuposeError for an unknown
+    method or fuser, or ``fuse`` without a fuser or IMU directions."""
+    if method not in METHODS:
+        raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
+    options = dict(options or {})
+    reliability = bool(options.pop("reliability", reliability))
+    name = None
+    if fuse:
+        if not FUSERS:
+            raise ImuposeError(
+                "--fuse: no heatmap fusion is available; run without --fuse"
+            )
+        name = fuser or next(iter(FUSERS))
+        if name not in FUSERS:
+            raise ImuposeError(f"unknown fuser {name!r}; available: {sorted(FUSERS)}")
+        if not has_imu:
+            raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
+    fuser_fn = FUSERS[name] if name is not None else None
+    imu_users = [fn for fn in (fuser_fn, METHODS[method])
+                 if fn is not None and _accepts(fn, "limb_weights")]
+    needs = bool(reliability and options.get("limb_weights") is None and imu_users
+                 and has_imu)
+    return EstimatePlan(method, options, bool(fuse), name, dict(fuse_options or {}),
+                        reliability, needs)
+
+
+def reliability_weights(bundle: Bundle, plan: EstimatePlan, progress: bool = False):
+    """``(N, L)`` sensor weights of ``plan`` (a vision-only PSM pass with the method's PSM
+    options), or None when the plan computes none."""
+    if not plan.needs_weights or bundle.limb_dirs is None:
+        return None
+    return _reliability_weights(bundle, plan.options, progress)
+
+
+def estimate_frames(
+    bundle: Bundle,
+    plan: EstimatePlan,
+    weights: np.ndarray | None = None,
+    progress: bool = False,
+    timings: dict[str, float] | None = None,
+    fused: np.ndarray | None = None,
+    **extra_options,
+) -> Estimate:
+    """Run ``plan`` on ``bundle`` with the reliability ``weights`` ``(N, L)`` already
+    computed (None: none, or ``plan``'s explicit ``limb_weights``); ``fused`` ``(N, V, J,
+    H, W)``: the fuser's output when already computed. ``extra_options`` are added to
+    the method's options (e.g. ``limb_lengths``). Stage seconds are *added* to
+    ``timings`` (``fusion``, ``method``, ``decode``). Returns what :func:`estimate` does."""
+    out: dict[str, np.ndarray] = {}
+    timings = {} if timings is None else timings
+    method = plan.method
+    options = {**plan.options, **extra_options}
+    heatmaps = bundle.heatmaps
+    if weights is None:
+        weights = options.get("limb_weights")
+    if weights is not None:
+        out["limb_weights"] = np.asarray(weights, dtype=np.float64)
+        if _accepts(METHODS[method], "limb_weights"):
+            options["limb_weights"] = weights
+    elif not plan.reliability:  # methods that weight by default must not
+        if _accepts(METHODS[method], "reliability"):
+            options["reliability"] = False
+    if plan.fuse:
+        if fused is None:
+            fused = fuse_frames(bundle, plan, weights, timings, progress)
+        fused = np.asarray(fused, dtype=np.float32)
+        if fused.shape != heatmaps.shape:
+            raise ImuposeError(f"fuser {plan.fuser!r} returned shape {fused.shape}, "
+                               f"expected {heatmaps.shape}")
+        heatmaps = out["fused_heatmaps"] = fused
+        if _accepts(METHODS[method], "fused_from"):  # so it need not count the IMUs twice
+            options.setdefault("fused_from", bundle.heatmaps)
+    tic = time.perf_counter()
+    result = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
+                   **options)
+    _add(timings, "method", time.perf_counter() - tic)
+    result = dict(result) if isinstance(result, dict) else {"poses_3d": result}
+    poses = np.asarray(result["poses_3d"], dtype=np.float64)
+    expected = (bundle.num_frames, bundle.num_joints, 3)
+    if poses.shape != expected:
+        raise ImuposeError(f"method {method!r} returned shape {poses.shape}, expected {expected}")
+    out["poses_3d"] = poses
+    tic = time.perf_counter()
+    out["joints_2d"], out["confidence_2d"] = decode_to_image(
+        heatmaps, bundle.heatmap_from_image
+    )
+    _add(timings, "decode", time.perf_counter() - tic)
+    out["drop_reason"] = _drop_reasons(poses, result.get("drop_reason"), out["confidence_2d"])
+    behind = result.get("views_behind")
+    if behind is not None and np.any(behind):
+        out["views_behind"] = np.asarray(behind, dtype=bool)
+    return Estimate(skeleton=bundle.skeleton, method=plan.name,
+                    frame_ids=bundle.frame_ids, **out)
+
+
+def fuse_frames(bundle: Bundle, plan: EstimatePlan, weights: np.ndarray | None = None,
+                timings: dict[str, float] | None = None, progress: bool = False) -> np.ndarray:
+    """The fuser of ``plan`` on ``bundle`` with reliability ``weights`` ``(N, L)`` (None:
+    none, or ``plan``'s explicit ``limb_weights``): ``(N, V, J, H, W)`` fused heatmaps
+    (their seconds added to ``timings["fusion"]``)."""
+    name = plan.fuser
+    if bundle.limb_dirs is None:
+        raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
+    fuse_options = dict(plan.fuse_options)
+    if weights is None:
+        weights = plan.options.get("limb_weights")
+    if weights is not None:
+        fuse_options.setdefault("limb_weights", weights)
+    elif not plan.reliability:  # fusers that weight by default must not
+        fuse_options.setdefault("reliability", False)
+    fn = FUSERS[name]
+    fuse_options = {k: v for k, v in fuse_options.items()
+                    if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
+    tic = time.perf_counter()
+    fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
+    if timings is not None:
+        _add(timings, "fusion", time.perf_counter() - tic)
+    return fused
+
+
+def _add(timings: dict[str, float], stage: str, seconds: float) -> None:
+    timings[stage] = timings.get(stage, 0.0) + seconds
+
+
 def estimate(
     bundle: Bundle,
     method: str,
@@ -108,74 +261,16 @@ def estimate(
         ``(N, V, J)`` bool when cheirality excluded view detections; ``method``
         (``"orpsm+fuse"``), the bundle's ``skeleton`` and ``frame_ids``.
     """
-    if method not in METHODS:
-        raise ImuposeError(f"unknown method {method!r}; available: {sorted(METHODS)}")
-    out: dict[str, np.ndarray] = {}
     timings = {} if timings is None else timings
+    for stage in ("reliability", "fusion", "method", "decode"):
+        timings.pop(stage, None)
+    plan = plan_estimate(method, bundle.limb_dirs is not None, fuse, fuser, fuse_options,
+                         reliability, options)
     tic = time.perf_counter()
-    heatmaps = bundle.heatmaps
-    fuse_options = dict(fuse_options or {})
-    reliability = bool(options.pop("reliability", reliability))
-    fuser_fn = FUSERS.get(fuser or next(iter(FUSERS), "")) if fuse else None
-    imu_users = [fn for fn in (fuser_fn, METHODS[method])
-                 if fn is not None and _accepts(fn, "limb_weights")]
-    weights = options.get("limb_weights")
-    if reliability and weights is None and imu_users and bundle.limb_dirs is not None:
-        weights = _reliability_weights(bundle, options, progress)
-        timings["reliability"] = time.perf_counter() - tic
+    weights = reliability_weights(bundle, plan, progress)
     if weights is not None:
-        out["limb_weights"] = np.asarray(weights, dtype=np.float64)
-        if _accepts(METHODS[method], "limb_weights"):
-            options["limb_weights"] = weights
-        fuse_options.setdefault("limb_weights", weights)
-    elif not reliability:  # methods and fusers that weight by default must not
-        if _accepts(METHODS[method], "reliability"):
-            options["reliability"] = False
-        fuse_options.setdefault("reliability", False)
-    if fuse:
-        if not FUSERS:
-            raise ImuposeError(
-                "--fuse: no heatmap fusion is available; run without --fuse"
-            )
-        name = fuser or next(iter(FUSERS))
-        if name not in FUSERS:
-            raise ImuposeError(f"unknown fuser {name!r}; available: {sorted(FUSERS)}")
-        if bundle.limb_dirs is None:
-            raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
-        fn = FUSERS[name]
-        fuse_options = {k: v for k, v in fuse_options.items()
-                        if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
-        tic = time.perf_counter()
-        fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
-        timings["fusion"] = time.perf_counter() - tic
-        fused = np.asarray(fused, dtype=np.float32)
-        if fused.shape != heatmaps.shape:
-            raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
-                               f"expected {heatmaps.shape}")
-        heatmaps = out["fused_heatmaps"] = fused
-        if _accepts(METHODS[method], "fused_from"):  # so it need not count the IMUs twice
-            options.setdefault("fused_from", bundle.heatmaps)
-    tic = time.perf_counter()
-    result = _call("method", method, METHODS[method], bundle, heatmaps, progress=progress,
-                   **options)
-    timings["method"] = time.perf_counter() - tic
-    result = dict(result) if isinstance(result, dict) else {"poses_3d": result}
-    poses = np.asarray(result["poses_3d"], dtype=np.float64)
-    expected = (bundle.num_frames, bundle.num_joints, 3)
-    if poses.shape != expected:
-        raise ImuposeError(f"method {method!r} returned shape {poses.shape}, expected {expected}")
-    out["poses_3d"] = poses
-    tic = time.perf_counter()
-    out["joints_2d"], out["confidence_2d"] = decode_to_image(
-        heatmaps, bundle.heatmap_from_image
-    )
-    timings["decode"] = time.perf_counter() - tic
-    out["drop_reason"] = _drop_reasons(poses, result.get("drop_reason"), out["confidence_2d"])
-    behind = result.get("views_behind")
-    if behind is not None and np.any(behind):
-        out["views_behind"] = np.asarray(behind, dtype=bool)
-    return Estimate(skeleton=bundle.skeleton, method=method + ("+fuse" if fuse else ""),
-                    frame_ids=bundle.frame_ids, **out)
+        timings["reliability"] = time.perf_counter() - tic
+    return estimate_frames(bundle, plan, weights, progress, timings)
 
 
 def _drop_reasons(poses: np.ndarray, reasons, confidence: np.ndarray) -> np.ndarray:

@@ -1,11 +1,15 @@
-"""One session, file to file: read a bundle, :func:`~imupose.pipelines.estimate.estimate`,
-write the estimate atomically -- the code path of ``imupose estimate`` and of every
-session of ``imupose batch``, with the seconds of each stage.
+"""One session, file to file: read a bundle, estimate, write the estimate atomically --
+the code path of ``imupose estimate`` and of every session of ``imupose batch``, with the
+seconds of each stage.
+
+By default the frames go in chunks (:mod:`imupose.pipelines.chunked`: bounded memory,
+resumable after a kill, the same output); ``chunk_frames=0`` reads the whole bundle and
+runs the in-memory :func:`~imupose.pipelines.estimate.estimate`.
 
 The stages (:data:`STAGES`): ``reading`` (the bundle, validated), ``reliability`` (the
 vision-only PSM pass that weights the IMUs), ``fusion`` (ORN), ``method`` (the 3D
 method), ``decode`` (2D detections from the heatmaps used) and ``writing`` (the atomic
-``.npz``). Stages that did not run are absent.
+``.npz``; chunked: also the partial results). Stages that did not run are absent.
 """
 
 from __future__ import annotations
@@ -13,10 +17,16 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from collections.abc import Callable
 
+import numpy as np
+
+from imupose.dropped import ESTIMATED, reason_counts
 from imupose.formats.bundle import Bundle, load_bundle
 from imupose.formats.estimate_file import Estimate, save_estimate
 from imupose.io_safety import check_output, command_inputs
+from imupose.metrics import joint_errors
+from imupose.pipelines.chunked import ChunkedSummary, estimate_chunked
 from imupose.pipelines.estimate import estimate
 
 STAGES = ("reading", "reliability", "fusion", "method", "decode", "writing")
@@ -24,11 +34,17 @@ STAGES = ("reading", "reliability", "fusion", "method", "decode", "writing")
 
 @dataclasses.dataclass
 class SessionResult:
-    """What :func:`estimate_file` did: the estimate, its bundle, seconds per stage."""
+    """What :func:`estimate_file` did: its summary, seconds per stage and, in memory
+    (``chunk_frames=0``), the estimate and its bundle (None when chunked)."""
 
-    result: Estimate
-    bundle: Bundle
+    summary: ChunkedSummary
     timings: dict[str, float]
+    result: Estimate | None = None
+    bundle: Bundle | None = None
+
+    @property
+    def num_frames(self) -> int:
+        return self.summary.num_frames
 
 
 def estimate_file(
@@ -40,13 +56,24 @@ def estimate_file(
     reliability: bool = True,
     progress: bool = False,
     options: dict | None = None,
+    chunk_frames: int | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> SessionResult:
     """Estimate the poses of the bundle at ``bundle_path`` and write them to ``output``.
 
     ``output`` is checked before any work (never over the input) and written atomically
     (:mod:`imupose.io_safety`): after a kill it is either absent or complete.
     ``options`` are the method's typed options (``imupose estimate -O``).
+    ``chunk_frames``: frames per chunk (None: the default of
+    :func:`~imupose.pipelines.chunked.default_chunk_frames`; 0: all at once, in memory).
+    ``log`` receives one-line notes of a chunked run (resuming, starting over).
     """
+    if chunk_frames != 0:
+        summary, timings = estimate_chunked(
+            bundle_path, output, method, fuse=fuse, fuse_options=fuse_options,
+            reliability=reliability, progress=progress, options=options,
+            chunk_frames=chunk_frames, log=log)
+        return SessionResult(summary, timings)
     check_output(output, inputs=[bundle_path])
     timings: dict[str, float] = {}
     tic = time.perf_counter()
@@ -58,7 +85,29 @@ def estimate_file(
     with command_inputs(bundle_path):
         save_estimate(output, result)
     timings["writing"] = time.perf_counter() - tic
-    return SessionResult(result, bundle, timings)
+    return SessionResult(summarise(result, bundle), timings, result, bundle)
+
+
+def summarise(result: Estimate, bundle: Bundle) -> ChunkedSummary:
+    """The :class:`ChunkedSummary` of an in-memory estimate (one chunk)."""
+    s = ChunkedSummary(bundle.num_frames, bundle.num_joints, result.method, chunks=1)
+    if result.drop_reason is not None:
+        s.drop_counts = reason_counts(result.drop_reason)
+        s.dropped_frames = int((result.drop_reason != ESTIMATED).all(-1).sum())
+    if bundle.joints_3d is not None:
+        s.has_gt = True
+        e = joint_errors(result.poses_3d, bundle.joints_3d)
+        ok = np.isfinite(e)
+        s.err_sum, s.err_count = float(e[ok].sum()), int(ok.sum())
+    if result.limb_weights is not None:
+        s.weights_low = int((result.limb_weights < 0.5).sum())
+        s.weights_size = int(result.limb_weights.size)
+    if bundle.limb_dirs is not None:
+        s.has_imu = True
+        s.imu_missing = int(np.isnan(bundle.limb_dirs).any(-1).sum())
+    if result.views_behind is not None:
+        s.views_behind = int(result.views_behind.sum())
+    return s
 
 
 def timings_line(timings: dict[str, float], num_frames: int) -> str:
