@@ -173,9 +173,9 @@ class PartialStore:
             elif old != manifest:
                 changed = sorted(k for k in set(old) | set(manifest)
                                  if old.get(k) != manifest.get(k))
-                self.restarted = ", ".join(changed)
-                log(f"{folder}: partial results are for another {self.restarted}; "
-                    "starting over")
+                self.restarted = " and ".join(changed)
+                log(f"{folder}: the partial results there are of another "
+                    f"{self.restarted}; starting over")
                 self.clear()
         ensure_output_dir(folder)
         if self._read_manifest(path) != manifest:
@@ -237,7 +237,6 @@ class _Run:
         self.reader, self.store, self.F = reader, store, chunk_frames
         self.starts = list(reader.chunk_starts(chunk_frames))
         self.progress, self.timings = progress, timings
-        self.resumed = 0
 
     def _chunks(self, todo):
         it = self.reader.chunks(self.F, select=todo)
@@ -259,7 +258,6 @@ class _Run:
         """``compute(index, start, chunk) -> arrays`` for every chunk without a file of
         pass ``name`` (``stage``: where its seconds count; None: compute counts itself)."""
         todo = [i for i in range(len(self.starts)) if not self.store.has(name, i)]
-        self.resumed = max(self.resumed, len(self.starts) - len(todo))
         N = self.reader.num_frames
         left = sum(min(self.F, N - self.starts[i]) for i in todo)
         with tqdm(total=N, initial=N - left, desc=desc, unit="frame",
@@ -335,10 +333,10 @@ def estimate_chunked(
         summary = ChunkedSummary(N, template.num_joints, plan.name, len(run.starts),
                                  restarted=store.restarted)
         done = sum(store.has("chunk", i) for i in range(len(run.starts)))
+        summary.chunks_resumed = done
         if done:
             log(f"{store.folder}: resuming, {done} of {len(run.starts)} chunks already done")
         _passes(run, plan, template)
-        summary.chunks_resumed = run.resumed
         tic = time.perf_counter()
         _assemble(run, final, summary, bundle_path, template)
         run._add("writing", time.perf_counter() - tic)
