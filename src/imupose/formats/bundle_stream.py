@@ -184,9 +184,9 @@ class BundleReader:
             name = str(name.reshape(()).item()) if name.size == 1 and name.dtype.kind in "US" \
                 else None
             if name is None or name not in SKELETONS:
-                # the first chunk's Bundle gives load_bundle's message for a bad skeleton
-                next(self.chunks(1))
-                return
+                # the first frame's Bundle gives load_bundle's message for a bad skeleton
+                self.read(0, 1)
+                raise InputFileError(None, "key 'skeleton'", "a preset name", repr(name))
             skeleton = get_skeleton(name)
             sizes: dict[str, tuple[int, str]] = {
                 "J": (skeleton.num_joints, f"skeleton {skeleton.name!r}")}
