@@ -1,4 +1,5 @@
-"""Files: the bundle, the estimate file, BVH motion, pose export (calibration and IMU
+"""Files: the bundle (whole, or streamed by frame chunks), the estimate file, streamed
+``.npz`` writing, BVH motion, pose export (calibration and IMU
 recordings: :mod:`imupose.formats.calibration`, :mod:`imupose.formats.imu`).
 
 Every name loads on first use: importing one format does not import the others.
@@ -10,6 +11,10 @@ from imupose._lazy import lazy_face
 # package does not import them all.
 _LAZY: dict[str, str] = {
     "Bundle": "imupose.formats.bundle",
+    "BundleReader": "imupose.formats.bundle_stream",
+    "FrameArraysWriter": "imupose.formats.npz_stream",
+    "NpzStreamWriter": "imupose.formats.npz_stream",
+    "open_bundle": "imupose.formats.bundle_stream",
     "Estimate": "imupose.formats.estimate_file",
     "SkeletonMotion": "imupose.formats.bvh",
     "export_poses": "imupose.formats.poses",
@@ -22,12 +27,16 @@ _LAZY: dict[str, str] = {
 
 __all__ = [
     "Bundle",
+    "BundleReader",
     "Estimate",
+    "FrameArraysWriter",
+    "NpzStreamWriter",
     "SkeletonMotion",
     "export_poses",
     "load_bundle",
     "load_estimate",
     "load_motion",
+    "open_bundle",
     "save_bundle",
     "save_estimate",
 ]
