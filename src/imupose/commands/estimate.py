@@ -7,6 +7,11 @@ mm, ``skeleton``, ``method``, the decoded 2D detections ``joints_2d`` ``(N, V, J
 (e.g. ``-O ransac=true -O threshold_px=15``), fusion options as ``--fuse-option``; both
 are typed against the method's / fuser's parameters (:mod:`imupose.options`), so
 ``-O num_bins=2.5`` or an unknown key is one clear error before any work starts.
+
+Frames go in chunks (``--chunk-frames N``; default: the frames whose heatmaps fill 256 MiB;
+``0``: all at once): memory stays that of one chunk whatever the recording's length, the
+output is the same file, and a run killed part-way resumes from ``OUT.npz.partial/``
+(:mod:`imupose.pipelines.chunked`); the summary says how many chunks were done before.
 """
 
 from __future__ import annotations
