@@ -249,6 +249,7 @@ class _Run:
             finally:
                 self._add("reading", time.perf_counter() - tic)
             yield start // self.F, start, chunk
+            del chunk  # before the next chunk is read: one chunk in memory, not two
 
     def _add(self, stage: str, seconds: float) -> None:
         self.timings[stage] = self.timings.get(stage, 0.0) + seconds
@@ -272,6 +273,7 @@ class _Run:
                 self._add("writing", time.perf_counter() - tic)
                 after_chunk(name, index)
                 bar.update(chunk.num_frames)
+                del chunk, arrays  # (the loop variable would hold it during the next read)
 
     def gather(self, name: str, key: str) -> np.ndarray:
         """Key ``key`` of pass ``name`` over all chunks, concatenated (small arrays)."""
@@ -351,11 +353,9 @@ def _passes(run: _Run, plan: EstimatePlan, template: Bundle) -> None:
     psm_config = _psm_config(options)
     threshold = psm_config.ransac_threshold_px
 
-    def tri(name, heat_of):
-        def compute(index, start, chunk):
-            return {"tri": triangulate_heatmaps(heat_of(index, chunk), chunk.rig,
-                                                chunk.heatmap_from_image, threshold)}
-        return compute
+    def tri_raw(index, start, chunk):  # what estimate_psm triangulates for its lengths
+        return {"tri": triangulate_heatmaps(chunk.heatmaps, chunk.rig,
+                                            chunk.heatmap_from_image, threshold)}
 
     def lengths(name: str) -> np.ndarray:
         return estimate_limb_lengths(run.gather(name, "tri"), template.skeleton)
@@ -366,7 +366,7 @@ def _passes(run: _Run, plan: EstimatePlan, template: Bundle) -> None:
         raw_lengths = template.limb_lengths_mm
         if source == "psm" and raw_lengths is None:
             run.run_pass("tri_raw", "reliability: triangulation", "reliability",
-                         tri("tri_raw", lambda i, c: c.heatmaps))
+                         tri_raw)
             raw_lengths = lengths("tri_raw")
 
         def vision(index, start, chunk):
@@ -406,7 +406,7 @@ def _passes(run: _Run, plan: EstimatePlan, template: Bundle) -> None:
         name = "fused" if fused_first else "tri_raw"
         if not fused_first:
             run.run_pass("tri_raw", "triangulation (limb lengths)", "method",
-                         tri("tri_raw", lambda i, c: c.heatmaps))
+                         tri_raw)
         tic = time.perf_counter()
         extra["limb_lengths"] = lengths(name)
         run._add("method", time.perf_counter() - tic)
