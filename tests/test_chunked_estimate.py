@@ -92,14 +92,15 @@ def test_chunked_equals_in_memory(paths, tmp_path, case, chunk, file):
     assert sorted(os.listdir(tmp_path)) == ["out.npz"]
 
 
-@pytest.mark.parametrize("method", ["triangulate", "orpsm"])
-def test_chunked_fuse_equals_in_memory(tmp_path, method):
+@pytest.mark.parametrize(("method", "chunk"), [("triangulate", 1), ("orpsm", 3)])
+def test_chunked_fuse_equals_in_memory(tmp_path, method, chunk):
+    # the in-memory fuser fuses frames 0-3 then 4-5; chunks of 1 or 3 frames cut across
     b = _bundle(6, (12, 12))
-    save_bundle(tmp_path / "b.npz", b)
+    save_bundle(tmp_path / "b.npz", b, compress=chunk == 1)
     estimate_file(tmp_path / "b.npz", tmp_path / "ref.npz", method, fuse=True, chunk_frames=0,
                   fuse_options={"num_depths": 8})
-    estimate_file(tmp_path / "b.npz", tmp_path / "out.npz", method, fuse=True, chunk_frames=4,
-                  fuse_options={"num_depths": 8})
+    estimate_file(tmp_path / "b.npz", tmp_path / "out.npz", method, fuse=True,
+                  chunk_frames=chunk, fuse_options={"num_depths": 8})
     ref = _read(tmp_path / "ref.npz")
     assert "fused_heatmaps" in ref and "limb_weights" in ref
     _same(_read(tmp_path / "out.npz"), ref)
