@@ -19,12 +19,14 @@ The outputs of before and after are compared array for array (``np.array_equal``
 ``--methods`` on every size (default ``triangulate``), ``--slow-methods`` (default ``psm``)
 only up to ``--slow-max`` frames (default 1,000: PSM runs ~10-30 frames/s on a shared
 core, so 10,000 frames would take many minutes per run; the frames/s column says what
-they cost). The disk is checked before each bundle (``shutil.disk_usage``) and every file
-is deleted at the end. ``--quick``: 20 and 60 frames of 16 x 16 heatmaps, triangulate,
-``--small-chunk 16`` (a few seconds; what tests/test_readme_commands.py runs).
+they cost), ``--fuse-methods`` (default ``orpsm``) with ``--fuse`` up to ``--fuse-max``
+frames (default 100: ORN fusion runs a few frames/s). The disk is checked before each
+bundle (``shutil.disk_usage``) and every file is deleted at the end. ``--quick``: 20 and 60
+frames of 16 x 16 heatmaps, triangulate, ``--small-chunk 16`` (a check that it runs, not a
+measurement; what tests/test_readme_commands.py runs).
 
     python benchmarks/estimate_memory.py [--frames 100 1000 10000] [--methods triangulate]
-        [--slow-methods psm] [--before-src SRC] [--quick]
+        [--slow-methods psm] [--fuse-methods orpsm] [--before-src SRC] [--quick]
 """
 
 from __future__ import annotations
@@ -103,9 +105,13 @@ def same_arrays(a: Path, b: Path) -> bool:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, nargs="+", default=[100, 1000, 10000])
-    p.add_argument("--methods", nargs="+", default=["triangulate"])
+    p.add_argument("--methods", nargs="*", default=["triangulate"])
     p.add_argument("--slow-methods", nargs="*", default=["psm"])
     p.add_argument("--slow-max", type=int, default=1000)
+    p.add_argument("--fuse-methods", nargs="*", default=["orpsm"],
+                   help="methods also run with --fuse (ORN), on bundles of at most "
+                   "--fuse-max frames")
+    p.add_argument("--fuse-max", type=int, default=100)
     p.add_argument("--heatmap", type=int, default=24)
     p.add_argument("--small-chunk", type=int, default=256)
     p.add_argument("--before-src", type=Path, default=None,
@@ -116,6 +122,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.quick:
         args.frames, args.methods, args.slow_methods = [20, 60], ["triangulate"], []
+        args.fuse_methods = []
         args.heatmap, args.small_chunk = 16, 16
     before_src = args.before_src or SRC
     before_extra = [] if args.before_src else ["--chunk-frames", "0"]
@@ -134,23 +141,25 @@ def main(argv=None) -> int:
             gen = time.perf_counter() - tic
             print(f"wrote {frames} frames ({nbytes / 2 ** 20:.0f} MiB of heatmaps, file "
                   f"{bundle.stat().st_size / 2 ** 20:.0f} MiB) in {gen:.1f} s", flush=True)
-            methods = list(args.methods) + [m for m in args.slow_methods
-                                            if frames <= args.slow_max]
-            for method in methods:
+            methods = [(m, []) for m in args.methods] + [
+                (m, []) for m in args.slow_methods if frames <= args.slow_max] + [
+                (m, ["--fuse"]) for m in args.fuse_methods if frames <= args.fuse_max]
+            for method, fuse in methods:
                 runs = [("before", before_src, before_extra),
                         ("after", SRC, []),
                         (f"after/{args.small_chunk}", SRC,
                          ["--chunk-frames", str(args.small_chunk)])]
                 outs = {}
+                label_method = method + ("+fuse" if fuse else "")
                 for label, src, extra in runs:
-                    out = work / f"out-{frames}-{method}-{label.replace('/', '_')}.npz"
-                    r = measure(src, bundle, out, method, extra)
+                    out = work / f"out-{frames}-{label_method}-{label.replace('/', '_')}.npz"
+                    r = measure(src, bundle, out, method, [*fuse, *extra])
                     outs[label] = out
                     equal = "" if label == "before" else (
                         "yes" if same_arrays(outs["before"], out) else "NO")
-                    rows.append((frames, method, label, r["rss"], r["wall"],
+                    rows.append((frames, label_method, label, r["rss"], r["wall"],
                                  frames / r["wall"], equal))
-                    print(f"  {frames:>6} {method:<12} {label:<10} peak RSS "
+                    print(f"  {frames:>6} {label_method:<12} {label:<10} peak RSS "
                           f"{r['rss']:8.0f} MiB  wall {r['wall']:7.1f} s  "
                           f"{frames / r['wall']:7.1f} frames/s  equal {equal or '-'}",
                           flush=True)
