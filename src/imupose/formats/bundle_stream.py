@@ -28,6 +28,7 @@ fail the zip CRC is found when its last chunk is read. No read limit
 
 from __future__ import annotations
 
+import hashlib
 import os
 import zipfile
 from collections.abc import Iterable, Iterator
@@ -241,6 +242,15 @@ class BundleReader:
             return Bundle(**arrays)
         except InputFileError as e:
             raise _with_path(e, self.path) from None
+
+    def fingerprint(self) -> str:
+        """SHA-256 (hex) of the zip directory: every member's name, CRC-32 and sizes (a
+        change of any array's bytes changes it, without reading them)."""
+        h = hashlib.sha256()
+        for info in self._npz.zip.infolist():
+            h.update(f"{info.filename}\0{info.CRC}\0{info.file_size}\0{info.compress_size}\n"
+                     .encode())
+        return h.hexdigest()
 
     def read_key(self, key: str) -> np.ndarray:
         """All ``N`` rows of frame key ``key``, as stored (for the small per-frame keys:

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import inspect
 import json
 import os
@@ -144,12 +143,8 @@ def input_identity(path: str | os.PathLike, reader: BundleReader) -> dict:
     """The input as the manifest records it: path, size, mtime and a hash of the zip
     directory (names, CRC-32s and sizes of every member)."""
     st = os.stat(path)
-    h = hashlib.sha256()
-    for info in reader._npz.zip.infolist():
-        h.update(f"{info.filename}\0{info.CRC}\0{info.file_size}\0{info.compress_size}\n"
-                 .encode())
     return {"path": os.path.realpath(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
-            "directory_sha256": h.hexdigest()}
+            "directory_sha256": reader.fingerprint()}
 
 
 class PartialStore:
