@@ -59,6 +59,7 @@ _SHAPES = (
     ("image_size", ("V", 2)), ("camera_names", ("V",)),
 )
 _UNREADABLE = (ValueError, OSError, zipfile.BadZipFile, EOFError)
+_PIECE = 8 * 2 ** 20  # bytes read at once into a chunk's buffer
 
 
 class _Member:
@@ -96,8 +97,8 @@ class _Member:
         n = stop - start
         buf = bytearray(n * self.row_bytes)
         view, pos = memoryview(buf), 0
-        while pos < len(buf):
-            got = self._stream.readinto(view[pos:])
+        while pos < len(buf):  # in pieces: zipfile's readinto copies from a bytes object
+            got = self._stream.readinto(view[pos:pos + _PIECE])
             if not got:
                 raise EOFError(f"{self.key}: member ends early")
             pos += got
@@ -108,7 +109,7 @@ class _Member:
 
     def _skip(self, nbytes: int) -> None:
         while nbytes > 0:
-            got = len(self._stream.read(min(nbytes, 16 * 2 ** 20)))
+            got = len(self._stream.read(min(nbytes, _PIECE)))
             if not got:
                 raise EOFError(f"{self.key}: member ends early")
             nbytes -= got
