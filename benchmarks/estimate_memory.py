@@ -6,7 +6,9 @@ the Human3.6M S9 rig, 16 joints, ``--heatmap`` x ``--heatmap`` heatmaps: 147 KiB
 heatmaps per frame at 24 x 24, 1.4 GiB for 10,000 frames), streaming them to disk with
 :class:`imupose.formats.FrameArraysWriter` (so the generator's memory is one block), then
 runs ``imupose estimate`` on each as a subprocess, as a user would, and measures its peak
-resident memory (``ru_maxrss`` of that child, from ``os.wait4``) and wall time:
+resident memory (``ru_maxrss`` of that child, from ``os.wait4``; this process makes the
+bundles and compares the outputs in helper subprocesses and holds no arrays itself, since
+a child's ``ru_maxrss`` starts at its parent's peak) and wall time:
 
 * ``before``: the code at ``--before-src`` (default: this tree's ``src`` with
   ``--chunk-frames 0``, the in-memory path; ``--before-src /path/to/main/src`` runs another
@@ -40,8 +42,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 SRC = Path(__file__).resolve().parents[1] / "src"
 BLOCK = 500  # frames generated at once
 
@@ -49,7 +49,7 @@ BLOCK = 500  # frames generated at once
 def write_bundle(path: Path, frames: int, size: int, seed: int = 0) -> int:
     """A noise-free synthetic bundle of ``frames`` frames, written block by block;
     returns its heatmap bytes."""
-    from imupose.formats import FrameArraysWriter
+    from imupose.formats import FrameArraysWriter  # (in a subprocess: see _helper)
     from imupose.skeleton import TOTALCAPTURE16
     from imupose.synthetic import clean_bundle, h36m_cameras, toy_poses
 
@@ -91,6 +91,8 @@ def measure(src: Path, bundle: Path, out: Path, method: str, extra: list[str]) -
 
 
 def same_arrays(a: Path, b: Path) -> bool:
+    import numpy as np
+
     with np.load(a, allow_pickle=False) as fa, np.load(b, allow_pickle=False) as fb:
         if sorted(fa.files) != sorted(fb.files):
             return False
@@ -102,7 +104,30 @@ def same_arrays(a: Path, b: Path) -> bool:
     return True
 
 
+def _helper(*args: str) -> str:
+    """Run this file's ``--helper`` mode in a subprocess: this process never holds arrays
+    (a child's ``ru_maxrss`` starts at its parent's peak: Linux carries the high-water
+    mark over fork and exec), so the children's peaks are their own."""
+    env = {**os.environ, "PYTHONPATH": str(SRC), "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, __file__, "--helper", *args], env=env,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"helper {args[0]} failed:\n{r.stderr[-2000:]}")
+    return r.stdout.strip()
+
+
+def helper_main(args: list[str]) -> int:
+    if args[0] == "write":
+        print(write_bundle(Path(args[1]), int(args[2]), int(args[3])))
+    elif args[0] == "same":
+        print("yes" if same_arrays(Path(args[1]), Path(args[2])) else "NO")
+    return 0
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--helper"]:
+        return helper_main(argv[1:])
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, nargs="+", default=[100, 1000, 10000])
     p.add_argument("--methods", nargs="*", default=["triangulate"])
@@ -137,7 +162,7 @@ def main(argv=None) -> int:
                                  f"bundle and outputs need about {2 * need / 2 ** 30:.1f} GiB")
             bundle = work / f"bundle{frames}.npz"
             tic = time.perf_counter()
-            nbytes = write_bundle(bundle, frames, args.heatmap)
+            nbytes = int(_helper("write", str(bundle), str(frames), str(args.heatmap)))
             gen = time.perf_counter() - tic
             print(f"wrote {frames} frames ({nbytes / 2 ** 20:.0f} MiB of heatmaps, file "
                   f"{bundle.stat().st_size / 2 ** 20:.0f} MiB) in {gen:.1f} s", flush=True)
@@ -155,8 +180,8 @@ def main(argv=None) -> int:
                     out = work / f"out-{frames}-{label_method}-{label.replace('/', '_')}.npz"
                     r = measure(src, bundle, out, method, [*fuse, *extra])
                     outs[label] = out
-                    equal = "" if label == "before" else (
-                        "yes" if same_arrays(outs["before"], out) else "NO")
+                    equal = "" if label == "before" else _helper(
+                        "same", str(outs["before"]), str(out))
                     rows.append((frames, label_method, label, r["rss"], r["wall"],
                                  frames / r["wall"], equal))
                     print(f"  {frames:>6} {label_method:<12} {label:<10} peak RSS "
