@@ -132,5 +132,8 @@ def run(args: argparse.Namespace) -> int:
                  else "; no joint estimated to compare with the bundle's joints_3d")
     line += summary_suffix(summary)
     print(line, file=sys.stdout)
-    print(f"{timings_line(done.timings, summary.num_frames)}; {threads_summary()}", file=sys.stdout)
+    times = timings_line(done.timings, summary.num_frames - summary.frames_resumed)
+    if summary.frames_resumed:
+        times += f" (of {summary.num_frames}; the others were done before)"
+    print(f"{times}; {threads_summary()}", file=sys.stdout)
     return 0

@@ -97,6 +97,7 @@ class ChunkedSummary:
     method: str
     chunks: int = 0
     chunks_resumed: int = 0
+    frames_resumed: int = 0  # frames of those chunks (not computed by this run)
     restarted: str | None = None  # why the partial results were discarded
     err_sum: float = 0.0
     err_count: int = 0
@@ -331,6 +332,8 @@ def estimate_chunked(
                                  restarted=store.restarted)
         done = sum(store.has("chunk", i) for i in range(len(run.starts)))
         summary.chunks_resumed = done
+        summary.frames_resumed = sum(min(F, N - s) for i, s in enumerate(run.starts)
+                                     if store.has("chunk", i))
         if done:
             log(f"{store.folder}: resuming, {done} of {len(run.starts)} chunks already done")
         _passes(run, plan, template)
