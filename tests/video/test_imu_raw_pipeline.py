@@ -42,7 +42,7 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
                             raw, str(calib), str(tmp_path / "truth.npz"),
                             backend_factory=factory)
     assert calib.exists() and run.imu.calibration_source == "video"
-    assert run.result.bundle.limb_dirs.shape == (len(joints), 8, 3)
+    assert run.result.limb_dirs.shape == (len(joints), 8, 3)
     assert run.result.method == "orpsm+reliability" and run.weights.shape == (len(joints), 8)
     assert np.isfinite(run.truth["mpjpe_mm"]) and run.truth["mpjpe_mm"] < 80
     assert abs(run.truth["offset_error_ms"]) < 1e-6

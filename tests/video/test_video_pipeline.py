@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -126,7 +127,7 @@ def test_psm_and_orpsm_with_imu_file(tmp_path):
         assert res.offsets.tolist() == [0, 1, 0]
         err = np.linalg.norm(res.poses_3d - truth[res.frames[:, 0]], axis=-1)
         assert np.nanmedian(err) < 40.0, method
-        assert res.bundle.limb_dirs.shape == (len(res.frames), 8, 3)
+        assert res.limb_dirs.shape == (len(res.frames), 8, 3)
 
 
 def test_bad_imu_file(tmp_path):
@@ -158,7 +159,10 @@ def test_fuse_writes_the_real_frame_figure(tmp_path):
     res = run_video(cams, videos, cfg, imu_file=imu, backend_factory=factory,
                     out_dir=tmp_path / "out")
     assert res.method == "triangulate+fuse"
-    assert res.fused_heatmaps.shape == res.bundle.heatmaps.shape
+    assert res.fused_heatmaps is None and res.fusion_instant.fused.shape[0] == 1
+    mem = run_video(cams, videos, replace(cfg, chunk_frames=0), imu_file=imu,
+                    backend_factory=factory)
+    assert mem.fused_heatmaps.shape == mem.bundle.heatmaps.shape
     assert (tmp_path / "out" / "fusion_frame.png").stat().st_size > 1000
     with pytest.raises(ImuposeError, match="--imu"):
         run_video(cams, videos, cfg, backend_factory=factory)

@@ -18,6 +18,10 @@ import sys
 from imupose.errors import ImuposeError
 from imupose.options import arg_number
 
+# imupose.video.chunks.DEFAULT_CHUNK_FRAMES, without importing the pipeline for --help
+# (tests/video/test_video_chunks.py checks they agree)
+CHUNK_FRAMES_HELP_DEFAULT = 64
+
 HELP = "3D poses from calibrated videos (+ overlay video)"
 
 
@@ -94,13 +98,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="device of the imupose network")
     parser.add_argument("--no-reliability", action="store_true",
                         help="orpsm: do not weight the IMU terms by sensor reliability")
+    parser.add_argument("--chunk-frames", type=arg_number(int, 0), default=None,
+                        metavar="N", help="instants per chunk of the 3D stage; the heatmaps "
+                        "wait in a temporary file, so memory does not grow with the video's "
+                        f"length (default {CHUNK_FRAMES_HELP_DEFAULT}; 0: everything in "
+                        "memory at once)")
+    parser.add_argument("--tmp-dir", metavar="DIR", help="folder of the temporary heatmap "
+                        "files (default: the system's temporary folder)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
     from imupose.commands.estimate import method_options
     from imupose.options import check_device
-    from imupose.video.pipeline import VideoConfig, run_video, summary_text, write_outputs
+    from imupose.video.chunks import DEFAULT_CHUNK_FRAMES
+    from imupose.video.pipeline import VideoConfig, run_video, summary_text
 
     if args.imu_raw:
         if args.imu:
@@ -133,6 +145,9 @@ def run(args: argparse.Namespace) -> int:
         overlay_height=args.overlay_height,
         save_bundle=args.save_bundle, fuse=args.fuse, progress=not args.no_progress,
         reliability=not args.no_reliability,
+        chunk_frames=(DEFAULT_CHUNK_FRAMES if args.chunk_frames is None
+                      else args.chunk_frames),
+        spill_dir=args.tmp_dir,
     )
     from imupose.io_safety import check_output_dir, command_inputs
     from imupose.video.pipeline import OUTPUT_NAMES
@@ -145,8 +160,8 @@ def run(args: argparse.Namespace) -> int:
         return run_command(args, config)
     with command_inputs(args.calibration, *args.videos, args.imu, args.checkpoint):
         check_output_dir(args.output, OUTPUT_NAMES)
-        result = run_video(args.calibration, args.videos, config, imu_file=args.imu)
-        paths = write_outputs(result, args.output)
+        result = run_video(args.calibration, args.videos, config, imu_file=args.imu,
+                           out_dir=args.output)
     print(summary_text(result), file=sys.stdout)
-    print("wrote " + ", ".join(paths.values()), file=sys.stdout)
+    print("wrote " + ", ".join(result.outputs.values()), file=sys.stdout)
     return 0

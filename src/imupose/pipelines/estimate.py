@@ -82,6 +82,7 @@ def estimate(
     progress: bool = False,
     reliability: bool = False,
     timings: dict[str, float] | None = None,
+    fused: np.ndarray | None = None,
     **options,
 ) -> Estimate:
     """Estimate 3D poses for every frame of ``bundle``.
@@ -97,7 +98,11 @@ def estimate(
             default); a method option ``reliability`` overrides it.
         timings: when a dict, filled with the seconds of the stages that ran:
             ``reliability``, ``fusion``, ``method``, ``decode``.
-        **options: keyword options for the method.
+        fused: with ``fuse``, heatmaps ``(N, V, J, H, W)`` the fuser already returned for
+            this bundle with these options (an earlier pass over the same frames, e.g.
+            :mod:`imupose.video.chunks`): used instead of fusing again.
+        **options: keyword options for the method (``limb_weights`` ``(N, L)``: given
+            reliability weights, passed to the method and the fuser that take them).
     Returns:
         An :class:`~imupose.formats.estimate_file.Estimate` (what ``imupose estimate``
         writes): ``poses_3d`` ``(N, J, 3)`` float64 mm; ``drop_reason`` ``(N, J)`` int8
@@ -119,7 +124,7 @@ def estimate(
     fuser_fn = FUSERS.get(fuser or next(iter(FUSERS), "")) if fuse else None
     imu_users = [fn for fn in (fuser_fn, METHODS[method])
                  if fn is not None and _accepts(fn, "limb_weights")]
-    weights = options.get("limb_weights")
+    weights = options.pop("limb_weights", None)
     if reliability and weights is None and imu_users and bundle.limb_dirs is not None:
         weights = _reliability_weights(bundle, options, progress)
         timings["reliability"] = time.perf_counter() - tic
@@ -133,25 +138,15 @@ def estimate(
             options["reliability"] = False
         fuse_options.setdefault("reliability", False)
     if fuse:
-        if not FUSERS:
-            raise ImuposeError(
-                "--fuse: no heatmap fusion is available; run without --fuse"
-            )
-        name = fuser or next(iter(FUSERS))
-        if name not in FUSERS:
-            raise ImuposeError(f"unknown fuser {name!r}; available: {sorted(FUSERS)}")
-        if bundle.limb_dirs is None:
-            raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
-        fn = FUSERS[name]
-        fuse_options = {k: v for k, v in fuse_options.items()
-                        if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
         tic = time.perf_counter()
-        fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
+        if fused is None:
+            fused = fuse_bundle(bundle, fuser, fuse_options, progress)
+        else:
+            fused = np.asarray(fused, dtype=np.float32)
+            if fused.shape != heatmaps.shape:
+                raise ImuposeError(f"fused heatmaps: shape {fused.shape}, expected "
+                                   f"{heatmaps.shape}")
         timings["fusion"] = time.perf_counter() - tic
-        fused = np.asarray(fused, dtype=np.float32)
-        if fused.shape != heatmaps.shape:
-            raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
-                               f"expected {heatmaps.shape}")
         heatmaps = out["fused_heatmaps"] = fused
         if _accepts(METHODS[method], "fused_from"):  # so it need not count the IMUs twice
             options.setdefault("fused_from", bundle.heatmaps)
@@ -176,6 +171,31 @@ def estimate(
         out["views_behind"] = np.asarray(behind, dtype=bool)
     return Estimate(skeleton=bundle.skeleton, method=method + ("+fuse" if fuse else ""),
                     frame_ids=bundle.frame_ids, **out)
+
+
+def fuse_bundle(bundle: Bundle, fuser: str | None = None, fuse_options: dict | None = None,
+                progress: bool = False) -> np.ndarray:
+    """The fuser's ``(N, V, J, H, W)`` float32 heatmaps for ``bundle`` (default fuser: the
+    first registered, ORN's ``"orn"``). ``fuse_options`` as :func:`estimate` passes them:
+    ``limb_weights`` and ``reliability`` reach only a fuser that takes them."""
+    if not FUSERS:
+        raise ImuposeError(
+            "--fuse: no heatmap fusion is available; run without --fuse"
+        )
+    name = fuser or next(iter(FUSERS))
+    if name not in FUSERS:
+        raise ImuposeError(f"unknown fuser {name!r}; available: {sorted(FUSERS)}")
+    if bundle.limb_dirs is None:
+        raise ImuposeError("--fuse needs IMU limb directions: the bundle has no 'limb_dirs'")
+    fn = FUSERS[name]
+    fuse_options = {k: v for k, v in (fuse_options or {}).items()
+                    if k not in ("limb_weights", "reliability") or _accepts(fn, k)}
+    fused = _call("fuser", name, fn, bundle, progress=progress, **fuse_options)
+    fused = np.asarray(fused, dtype=np.float32)
+    if fused.shape != bundle.heatmaps.shape:
+        raise ImuposeError(f"fuser {name!r} returned shape {fused.shape}, "
+                           f"expected {bundle.heatmaps.shape}")
+    return fused
 
 
 def _drop_reasons(poses: np.ndarray, reasons, confidence: np.ndarray) -> np.ndarray:

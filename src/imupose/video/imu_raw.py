@@ -296,14 +296,16 @@ def run_video_imu_raw(
     calibration_file: str | None = None,
     truth_file: str | None = None,
     backend_factory=None,
+    out_dir=None,
 ) -> ImuRawRun:
     """The whole ``--imu-raw`` path (module doc) for a :class:`~.pipeline.VideoConfig`;
-    ``backend_factory`` as in :func:`~.pipeline.run_video`."""
+    ``backend_factory`` as in :func:`~.pipeline.run_video`. The videos are detected once
+    (heatmaps on disk unless ``config.chunk_frames == 0``); the vision pass and the ORPSM
+    pass both run over chunks (:func:`~.pipeline.estimate_from_detections`), the second
+    writing the outputs into ``out_dir`` when given."""
     from imupose.formats.imu import read_imu
     from imupose.imu.reliability import reliability_from_poses
-    from imupose.pipelines.estimate import estimate
-    from imupose.video.pipeline import run_video
-    from imupose.video.stats import reprojection_errors
+    from imupose.video.pipeline import detect_videos, estimate_from_detections
 
     raw_config = raw_config or ImuRawConfig()
     recording = read_imu(raw_files if len(raw_files) > 1 else raw_files[0], imu_format)
@@ -324,41 +326,38 @@ def run_video_imu_raw(
     vision_options = {k: v for k, v in config.method_options.items() if k in psm_names}
     vision_cfg = replace(config, method="psm", method_options=vision_options, fuse=False,
                          overlay=False, save_bundle=False)
-    vision = run_video(calibration, videos, vision_cfg, backend_factory=backend_factory)
-    skeleton = vision.bundle.skeleton
-    columns, unused = _sensor_columns(recording, imu_map or "totalcapture", skeleton)
-    ref = config.reference
-    fps = vision.infos[ref].fps
-    times = vision.frames[:, ref] / fps
-    imu = imu_from_raw(recording, columns, vision.poses_3d, times, skeleton.imu_limb_indices,
-                       raw_config, loaded)
-    if unused:
-        imu.notes.append(f"sensors on no IMU limb (ignored): {', '.join(unused)}")
-    if calibration_file is not None and loaded is None:
-        has = [i for i, n in enumerate(imu.sensors) if n is not None]
-        save_imu_calibration(calibration_file, [imu.sensors[i] for i in has],
-                             [skeleton.imu_limbs[i] for i in has], imu.calibration)
-    bundle = replace(vision.bundle, imu_limbs=np.array(skeleton.imu_limbs),
-                     limb_dirs=imu.limb_dirs)
-    weights = None
-    if config.reliability:
-        weights = reliability_from_poses(imu.limb_dirs, vision.poses_3d,
-                                         skeleton.imu_limb_indices)
-    method = config.method if config.method == "orpsm" else "orpsm"
-    options = dict(config.method_options)
-    if weights is not None:
-        options["limb_weights"] = weights
-    est = estimate(bundle, method, fuse=config.fuse, fuse_options=config.fuse_options,
-                   progress=config.progress, reliability=config.reliability, **options)
-    reproj = reprojection_errors(est.poses_3d, est.joints_2d, est.confidence_2d, bundle.rig,
-                                 config.min_confidence)
-    result = replace(vision, bundle=bundle, poses_3d=est["poses_3d"], joints_2d=est["joints_2d"],
-                     confidence_2d=est["confidence_2d"], reprojection_px=reproj,
-                     method=method + ("+fuse" if config.fuse else "")
-                     + ("+reliability" if weights is not None else ""),
-                     config=config, drop_reason=est["drop_reason"],
-                     fused_heatmaps=est.get("fused_heatmaps"),
-                     notes=list(vision.notes) + imu.notes)
+    with detect_videos(calibration, videos, vision_cfg, backend_factory) as det:
+        vision = estimate_from_detections(det.rig, det.videos, det.infos, det.views,
+                                          det.skeleton, vision_cfg, notes=det.notes,
+                                          timings=det.timings)
+        skeleton = vision.skeleton
+        columns, unused = _sensor_columns(recording, imu_map or "totalcapture", skeleton)
+        ref = config.reference
+        fps = vision.infos[ref].fps
+        times = vision.frames[:, ref] / fps
+        imu = imu_from_raw(recording, columns, vision.poses_3d, times,
+                           skeleton.imu_limb_indices, raw_config, loaded)
+        if unused:
+            imu.notes.append(f"sensors on no IMU limb (ignored): {', '.join(unused)}")
+        if calibration_file is not None and loaded is None:
+            has = [i for i, n in enumerate(imu.sensors) if n is not None]
+            save_imu_calibration(calibration_file, [imu.sensors[i] for i in has],
+                                 [skeleton.imu_limbs[i] for i in has], imu.calibration)
+        weights = None
+        if config.reliability:
+            weights = reliability_from_poses(imu.limb_dirs, vision.poses_3d,
+                                             skeleton.imu_limb_indices)
+        method = config.method if config.method == "orpsm" else "orpsm"
+        timings = {k: v for k, v in vision.timings.items()
+                   if k in ("probe", "2D detection", "sync", "swaps")}
+        timings["vision pass"] = sum(v for k, v in vision.timings.items() if k.startswith("3D"))
+        result = estimate_from_detections(
+            det.rig, det.videos, det.infos, det.views, det.skeleton,
+            replace(config, method=method), out_dir=out_dir,
+            notes=list(vision.notes) + imu.notes, synced=(vision.sync, vision.offsets),
+            limb_dirs=imu.limb_dirs, limb_weights=weights,
+            method_suffix="+reliability" if weights is not None else "", flag=False,
+            timings=timings)
     run = ImuRawRun(result=result, vision=vision, imu=imu, weights=weights, imu_times=times)
     if truth_file is not None:
         run.truth = compare_truth(run, truth_file)
@@ -438,7 +437,7 @@ def run_command(args, config) -> int:
     import sys
 
     from imupose.io_safety import check_output_dir, command_inputs
-    from imupose.video.pipeline import OUTPUT_NAMES, summary_text, write_outputs
+    from imupose.video.pipeline import OUTPUT_NAMES, summary_text
 
     inputs = (args.calibration, *args.videos, *args.imu_raw, args.checkpoint, args.truth,
               args.imu_map)
@@ -447,8 +446,8 @@ def run_command(args, config) -> int:
         raw = ImuRawConfig(offset_s=args.imu_offset)
         run = run_video_imu_raw(args.calibration, args.videos, config, args.imu_raw,
                                 args.imu_format, args.imu_map, raw, args.imu_calibration,
-                                args.truth)
-        paths = write_outputs(run.result, args.output)
+                                args.truth, out_dir=args.output)
+        paths = dict(run.result.outputs)
         paths.update(write_imu_outputs(run, args.output))
     print(summary_text(run.result), file=sys.stdout)
     print(imu_summary_text(run), file=sys.stdout)

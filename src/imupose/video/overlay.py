@@ -97,51 +97,109 @@ def overlay_frame(frames: list[np.ndarray], pose: np.ndarray, cameras: list[Came
     return tile(drawn, height, columns)
 
 
+class OverlayWriter:
+    """The overlay ``.mp4`` (``mp4v``) written instant by instant, as the poses come.
+
+    The videos are decoded again, in step with :meth:`add`; the file is atomic like every
+    output (:mod:`imupose.io_safety`): it goes to a temporary file with the same
+    extension, which replaces ``path`` at :meth:`commit` (:meth:`abort`, or an instant
+    that no video can supply before the first frame, leaves ``path`` as it was).
+
+    Args:
+        videos: one path per view. first_frames: ``(V,)`` the frame number of each view
+            at the first instant (instants are consecutive frames). count: instants.
+    """
+
+    def __init__(self, path: str | os.PathLike, videos: list[str], first_frames: np.ndarray,
+                 count: int, cameras: list[Camera], skeleton: Skeleton, fps: float,
+                 height: int = 720, columns: int | None = None, progress: bool = False
+                 ) -> None:
+        self.path, self.videos, self.cameras, self.skeleton = path, videos, cameras, skeleton
+        self.fps, self.height, self.columns = fps, height, columns
+        self._readers = [read_frames(p, int(first_frames[v]), count)
+                         for v, p in enumerate(videos)]
+        self._writer = None
+        self._ended = False
+        self._atomic = atomic_path(path)
+        self._tmp = self._atomic.__enter__()
+        self._bar = tqdm(total=count, desc="overlay", unit="frame", disable=not progress)
+
+    def add(self, frames: np.ndarray, poses_3d: np.ndarray,
+            detections: np.ndarray | None = None) -> None:
+        """Draw instants ``frames`` ``(n, V)`` (frame numbers, for the labels) with poses
+        ``(n, J, 3)`` mm and optional detections ``(n, V, J, 2)`` image px."""
+        import cv2
+
+        for n in range(len(frames)):
+            if self._ended:
+                return
+            images = [next(r, None) for r in self._readers]
+            if any(im is None for im in images):
+                self._ended = True  # a video ended early: the overlay stops there
+                return
+            labels = [f"{os.path.basename(self.videos[v])} #{int(frames[n, v])}"
+                      for v in range(len(self.videos))]
+            canvas = overlay_frame(images, poses_3d[n], self.cameras, self.skeleton,
+                                   self.height, None if detections is None else detections[n],
+                                   labels, self.columns)
+            if self._writer is None:
+                h, w = canvas.shape[:2]
+                self._writer = cv2.VideoWriter(os.fspath(self._tmp),
+                                               cv2.VideoWriter_fourcc(*"mp4v"),
+                                               float(self.fps or 30.0), (w, h))
+                if not self._writer.isOpened():
+                    self.abort()
+                    raise ImuposeError(f"{self.path}: OpenCV cannot write an mp4v video here")
+            self._writer.write(canvas)
+            self._bar.update(1)
+
+    def _close_inputs(self) -> None:
+        for r in self._readers:
+            r.close()
+        self._readers = []
+        self._bar.close()
+
+    def commit(self) -> bool:
+        """Finish the file; False (and no file) when not one instant was drawn."""
+        self._close_inputs()
+        if self._atomic is None:
+            return False
+        if self._writer is None:
+            self.abort()
+            return False
+        self._writer.release()
+        atomic, self._atomic = self._atomic, None
+        atomic.__exit__(None, None, None)
+        return True
+
+    def abort(self) -> None:
+        """Drop the temporary file; ``path`` stays as it was."""
+        self._close_inputs()
+        if self._writer is not None:
+            self._writer.release()
+        if self._atomic is not None:
+            atomic, self._atomic = self._atomic, None
+            atomic.__exit__(_NoFrames, _NoFrames(), None)
+
+
 def write_overlay(path: str | os.PathLike, videos: list[str], frames: np.ndarray,
                   poses_3d: np.ndarray, cameras: list[Camera], skeleton: Skeleton, fps: float,
                   height: int = 720, detections: np.ndarray | None = None,
                   progress: bool = False, columns: int | None = None) -> None:
-    """Write the overlay ``.mp4`` (``mp4v``).
+    """Write the overlay ``.mp4`` of all instants at once (:class:`OverlayWriter`).
 
     Args:
         frames: ``(N, V)`` consecutive frame numbers of each view per instant.
         poses_3d: ``(N, J, 3)`` mm. detections: optional ``(N, V, J, 2)`` image px.
     """
-    import cv2
-
-    N, V = frames.shape
-    readers = [read_frames(p, int(frames[0, v]), N) for v, p in enumerate(videos)]
-    writer = None
+    w = OverlayWriter(path, videos, frames[0], len(frames), cameras, skeleton, fps, height,
+                      columns, progress)
     try:
-        # Atomic like every output (imupose.io_safety): the video goes to a temporary file
-        # with the same extension, which replaces ``path`` once complete.
-        with atomic_path(path) as tmp:
-            for n in tqdm(range(N), desc="overlay", unit="frame", disable=not progress):
-                images = [next(r, None) for r in readers]
-                if any(im is None for im in images):
-                    break
-                labels = [f"{os.path.basename(videos[v])} #{int(frames[n, v])}"
-                          for v in range(V)]
-                canvas = overlay_frame(images, poses_3d[n], cameras, skeleton, height,
-                                       None if detections is None else detections[n], labels,
-                                       columns)
-                if writer is None:
-                    h, w = canvas.shape[:2]
-                    writer = cv2.VideoWriter(os.fspath(tmp), cv2.VideoWriter_fourcc(*"mp4v"),
-                                             float(fps or 30.0), (w, h))
-                    if not writer.isOpened():
-                        raise ImuposeError(f"{path}: OpenCV cannot write an mp4v video here")
-                writer.write(canvas)
-            if writer is None:
-                raise _NoFrames
-            writer.release()
-    except _NoFrames:
-        pass  # no frame to draw: no file, as before
-    finally:
-        if writer is not None:
-            writer.release()
-        for r in readers:
-            r.close()
+        w.add(frames, poses_3d, detections)
+    except BaseException:
+        w.abort()
+        raise
+    w.commit()
 
 
 class _NoFrames(Exception):

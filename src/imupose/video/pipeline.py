@@ -9,8 +9,8 @@ Steps (:func:`run_video`):
 3. Estimate the integer time offsets between the videos from the decoded 2D joints
    (:mod:`imupose.video.sync`), or take them from the caller, and keep the instants that
    every video has; relabel the detector's left/right swaps (:mod:`imupose.video.flips`).
-4. Build a bundle (format: docs/design.md, "The bundle"; IMU limb directions from
-   ``--imu``), fuse its heatmaps with the IMU directions first when ``fuse`` (ORN,
+4. Build bundles (format: docs/design.md, "The bundle"; IMU limb directions from
+   ``--imu``), fuse their heatmaps with the IMU directions first when ``fuse`` (ORN,
    :mod:`imupose.fusion`), and
    estimate 3D per instant with :func:`imupose.pipelines.estimate.estimate` (``triangulate``,
    ``psm``, ``orpsm``). Implausible results are flagged (:mod:`imupose.video.plausibility`).
@@ -19,12 +19,33 @@ Steps (:func:`run_video`):
    (:mod:`imupose.video.overlay`); ``bundle.npz`` on request (re-estimate it with
    ``imupose estimate``); with ``fuse``, ``fusion_frame.png`` (Fig. 4 on a real frame,
    :mod:`imupose.video.fusion_frame`).
+
+**Bounded memory** (``chunk_frames``, ``imupose video --chunk-frames``, default
+:data:`~imupose.video.chunks.DEFAULT_CHUNK_FRAMES`): step 2 streams every video and keeps
+in memory only the per-frame 2D joints, confidences, crop affines and boxes (about 0.5 kB
+a frame and view); the heatmaps (``J h w`` floats a frame and view, 196 kB at 16 x 64 x 48)
+go to an anonymous temporary file per view (:class:`~imupose.video.spill.FrameSpill`,
+``spill_dir``). Steps 3 and the swap search read only those small arrays (the offsets
+need the whole tracks). Step 4 runs over chunks of ``chunk_frames`` instants
+(:func:`~imupose.video.chunks.estimate_chunks`: equal to one pass over all instants), and
+step 5 is written as the chunks come: the overlay frame by frame from the videos decoded
+again, ``poses.npz`` and ``bundle.npz`` by :class:`~imupose.video.spill.NpzStream`,
+``poses.json`` via a temporary file. What stays for the whole recording is small
+per-instant arrays: poses, reprojection errors, drop reasons, swaps and frame numbers
+(about 1.3 kB an instant with 4 views and 16 joints), for the summary and
+:class:`VideoResult`. Every output is atomic (:mod:`imupose.io_safety`) and committed at
+the end: a killed run leaves the outputs of the previous run as they were and no
+temporary file behind. ``chunk_frames=0`` keeps everything in memory and in the result
+(``bundle``, ``joints_2d``, ``fused_heatmaps``), for short clips and experiments.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
+import time
 import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -36,18 +57,20 @@ from tqdm.auto import tqdm
 from imupose.detect.base import Backend, make_backend
 from imupose.dropped import describe_drops
 from imupose.errors import ImuposeError
-from imupose.formats.bundle import Bundle, save_bundle
+from imupose.formats.bundle import Bundle
 from imupose.formats.calibration.readers import read_calibration
-from imupose.formats.estimate_file import Estimate, save_estimate
+from imupose.formats.estimate_file import Estimate
 from imupose.geometry.camera import Camera
 from imupose.geometry.rig import Rig
-from imupose.io_safety import ensure_output_dir, write_text
-from imupose.pipelines.estimate import estimate
+from imupose.io_safety import atomic_output, check_output, ensure_output_dir, write_text
+from imupose.video.chunks import DEFAULT_CHUNK_FRAMES, estimate_chunks
 from imupose.video.flips import GROUPS, apply_swaps, find_swaps
+from imupose.video.fusion_frame import FusionInstant
 from imupose.video.imu_file import read_imu_file
 from imupose.video.io import VideoInfo, check_videos, match_videos, probe_video, read_frames
-from imupose.video.overlay import write_overlay
+from imupose.video.overlay import OverlayWriter
 from imupose.video.plausibility import plausibility_flags
+from imupose.video.spill import FrameSpill, NpzStream
 from imupose.video.stats import (
     format_table,
     limb_lengths,
@@ -81,6 +104,9 @@ class VideoConfig:
         progress: tqdm bars.
         reliability: weight the IMU terms of ``orpsm`` by sensor reliability
             (:func:`imupose.pipelines.estimate.estimate`; ``imupose video --no-reliability``).
+        chunk_frames: instants per chunk of the 3D stage, heatmaps on disk between the
+            stages (module doc, "Bounded memory"); 0: everything in memory at once.
+        spill_dir: folder of the temporary heatmap files (default: the system's).
     """
 
     backend: str = "mediapipe"
@@ -103,29 +129,48 @@ class VideoConfig:
     max_median_px: float = 25.0
     progress: bool = True
     reliability: bool = True
+    chunk_frames: int = DEFAULT_CHUNK_FRAMES
+    spill_dir: str | None = None
 
     def __post_init__(self) -> None:
         if self.sync not in (*SYNC_METHODS, "none"):
             raise ImuposeError(f"sync must be one of {(*SYNC_METHODS, 'none')}, got {self.sync!r}")
         if self.max_offset < 0:
             raise ImuposeError(f"max_offset must be >= 0, got {self.max_offset}")
+        if isinstance(self.chunk_frames, bool) or not isinstance(self.chunk_frames, int) \
+                or self.chunk_frames < 0:
+            raise ImuposeError(f"chunk_frames must be an integer >= 0, got {self.chunk_frames!r}")
+
+    @property
+    def in_memory(self) -> bool:
+        return self.chunk_frames == 0
 
 
 @dataclass
 class ViewDetections:
-    """One video's per-frame backend output: heatmaps ``(T, J, h, w)``, affines
+    """One video's per-frame backend output: heatmaps ``(T, J, h, w)`` (an array, or a
+    :class:`~imupose.video.spill.FrameSpill` on disk that slices like one), affines
     ``(T, 2, 3)``, boxes ``(T, 4)``; decoded joints ``(T, J, 2)`` px, confidence ``(T, J)``."""
 
-    heatmaps: np.ndarray
+    heatmaps: np.ndarray | FrameSpill
     heatmap_from_image: np.ndarray
     boxes: np.ndarray
     joints_2d: np.ndarray
     confidence: np.ndarray
 
+    def close(self) -> None:
+        if isinstance(self.heatmaps, FrameSpill):
+            self.heatmaps.close()
+
 
 @dataclass
 class VideoResult:
-    """Everything :func:`run_video` computed (``N`` synchronised instants, ``V`` views)."""
+    """Everything :func:`run_video` computed (``N`` synchronised instants, ``V`` views).
+
+    ``bundle``, ``joints_2d``, ``confidence_2d`` and ``fused_heatmaps`` are kept only with
+    ``config.chunk_frames == 0`` (in memory); otherwise they went to the output files
+    chunk by chunk and are None here.
+    """
 
     rig: Rig  # the camera of each video, in video order
     videos: list[str]
@@ -133,22 +178,28 @@ class VideoResult:
     sync: SyncResult | None
     offsets: np.ndarray  # (V,)
     frames: np.ndarray  # (N, V) frame number of each view per instant
-    bundle: Bundle
+    skeleton: object  # the Skeleton of the 2D backend
     poses_3d: np.ndarray  # (N, J, 3) mm
-    joints_2d: np.ndarray  # (N, V, J, 2) px, decoded detections
-    confidence_2d: np.ndarray  # (N, V, J)
     reprojection_px: np.ndarray  # (N, V, J), NaN where the detection is unsure
     method: str
     config: VideoConfig
     swaps: np.ndarray | None = None  # (N, V, G) left/right relabelling (video.flips)
     drop_reason: np.ndarray | None = None  # (N, J) int8, why a joint is NaN (imupose.dropped)
     views_behind: int = 0  # view detections excluded for cheirality
-    fused_heatmaps: np.ndarray | None = None  # (N, V, J, h, w) with config.fuse
+    limb_dirs: np.ndarray | None = None  # (N, L, 3) the IMU directions used
+    bundle: Bundle | None = None  # in memory only
+    joints_2d: np.ndarray | None = None  # (N, V, J, 2) px, decoded detections; in memory only
+    confidence_2d: np.ndarray | None = None  # (N, V, J); in memory only
+    fused_heatmaps: np.ndarray | None = None  # (N, V, J, h, w) with config.fuse; in memory
+    fusion_instant: FusionInstant | None = None  # with config.fuse: the figure's instant
     notes: list[str] = field(default_factory=list)  # warnings and plausibility flags
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    outputs: dict[str, str] = field(default_factory=dict)  # name -> path written
 
     @property
-    def skeleton(self):
-        return self.bundle.skeleton
+    def frame_ids(self) -> np.ndarray:
+        """``(N,)`` the reference video's frame number of each instant."""
+        return self.frames[:, self.config.reference].astype(np.int64)
 
     @property
     def cameras(self) -> list[Camera]:
@@ -161,26 +212,62 @@ class VideoResult:
         return limb_summary(self.poses_3d, self.skeleton)
 
 
+DECODE_BLOCK = 64  # frames decoded (heatmap -> joints) at once while detecting
+
+
 def detect_video(path: str, backend: Backend, num_frames: int | None = None,
-                 progress: bool = False) -> ViewDetections:
-    """Run ``backend`` on every frame of ``path`` (after :meth:`Backend.reset`)."""
+                 progress: bool = False, spill: bool = False,
+                 spill_dir: str | None = None) -> ViewDetections:
+    """Run ``backend`` on every frame of ``path`` (after :meth:`Backend.reset`), decoding
+    as it goes; ``spill``: heatmaps to a temporary file (module doc), else in memory."""
     from imupose.heatmaps import decode_to_image
 
     backend.reset()
-    hms, affines, boxes = [], [], []
+    kept, affines, boxes, xs, cs = [], [], [], [], []
+    store, block = None, []
+
+    def flush():
+        nonlocal store
+        if not block:
+            return
+        hm = np.stack(block)  # (n, J, h, w)
+        A = np.stack(affines[-len(block):])  # (n, 2, 3)
+        x, c = decode_to_image(hm[:, None], A[:, None])  # (n, 1, J, 2), (n, 1, J)
+        xs.append(x[:, 0])
+        cs.append(c[:, 0])
+        if spill:
+            if store is None:
+                store = FrameSpill(hm.shape[1:], np.float32, spill_dir)
+            store.append(hm)
+        else:
+            kept.append(hm)
+        block.clear()
+
     frames = read_frames(path, 0, num_frames)
-    for frame in tqdm(frames, total=num_frames, desc=f"2D {Path(path).name}", unit="frame",
-                      disable=not progress):
-        d = backend.detect(frame)
-        hms.append(d.heatmaps)
-        affines.append(d.heatmap_from_image)
-        boxes.append(d.box)
-    if not hms:
+    try:
+        for frame in tqdm(frames, total=num_frames, desc=f"2D {Path(path).name}",
+                          unit="frame", disable=not progress):
+            d = backend.detect(frame)
+            if block and d.heatmaps.shape != block[0].shape:
+                raise ImuposeError(f"{path}: the 2D backend returned heatmaps of shape "
+                                   f"{d.heatmaps.shape} after {block[0].shape}")
+            block.append(d.heatmaps)
+            affines.append(d.heatmap_from_image)
+            boxes.append(d.box)
+            if len(block) == DECODE_BLOCK:
+                flush()
+        flush()
+    except BaseException:
+        if store is not None:
+            store.close()
+        raise
+    finally:
+        frames.close()
+    if not affines:
         raise ImuposeError(f"{path}: no frame could be decoded")
-    hm = np.stack(hms)  # (T, J, h, w)
-    A = np.stack(affines)  # (T, 2, 3)
-    x, c = decode_to_image(hm[:, None], A[:, None])  # (T, 1, J, 2), (T, 1, J)
-    return ViewDetections(hm, A, np.stack(boxes), x[:, 0], c[:, 0])
+    heatmaps = store if spill else np.concatenate(kept)
+    return ViewDetections(heatmaps, np.stack(affines), np.stack(boxes), np.concatenate(xs),
+                          np.concatenate(cs))
 
 
 def _rig(calibration) -> Rig:
@@ -189,6 +276,72 @@ def _rig(calibration) -> Rig:
     if isinstance(calibration, Rig):
         return calibration
     return Rig.from_cameras(calibration)
+
+
+@dataclass
+class DetectedVideos:
+    """Steps 1-2 of the module doc: the videos' cameras and per-view detections (heatmaps
+    possibly on disk: :meth:`close` frees them; a context manager)."""
+
+    rig: Rig
+    videos: list[str]
+    infos: list[VideoInfo]
+    views: list[ViewDetections]
+    skeleton: object
+    notes: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def close(self) -> None:
+        for v in self.views:
+            v.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def detect_videos(
+    calibration: str | os.PathLike | Rig | list[Camera],
+    videos: list[str | os.PathLike],
+    config: VideoConfig | None = None,
+    backend_factory: Callable[[], Backend] | None = None,
+) -> DetectedVideos:
+    """Steps 1-2 of the module doc (heatmaps on disk unless ``config.chunk_frames == 0``)."""
+    config = config or VideoConfig()
+    calibrated = _rig(calibration)
+    videos = [os.fspath(v) for v in videos]
+    rig = calibrated.subset(match_videos(calibrated.cameras(), videos))
+    if backend_factory is None:
+        def backend_factory():
+            return make_backend(config.backend, **config.backend_options)
+    backend = backend_factory()  # first, so a missing optional extra fails at once
+    notes = [backend.domain_warning] if getattr(backend, "domain_warning", None) else []
+    if notes:  # at once (stderr), and again in the summary
+        warnings.warn(notes[0], stacklevel=2)
+    timings = {}
+    views: list[ViewDetections] = []
+    try:
+        tic = time.perf_counter()
+        infos = [probe_video(v) for v in videos]
+        check_videos(rig.cameras(), infos, config.max_offset, config.size_tolerance_px)
+        timings["probe"] = time.perf_counter() - tic
+        tic = time.perf_counter()
+        for v, path in enumerate(videos):
+            if v > 0:
+                backend.close()
+                backend = backend_factory()  # fresh tracking state per view
+            views.append(detect_video(path, backend, infos[v].num_frames, config.progress,
+                                      spill=not config.in_memory, spill_dir=config.spill_dir))
+        timings["2D detection"] = time.perf_counter() - tic
+    except BaseException:
+        for d in views:
+            d.close()
+        raise
+    finally:
+        backend.close()
+    return DetectedVideos(rig, videos, infos, views, backend.skeleton, notes, timings)
 
 
 def run_video(
@@ -207,29 +360,30 @@ def run_video(
         backend_factory: makes one 2D backend per view (default: ``config.backend``).
     """
     config = config or VideoConfig()
-    calibrated = _rig(calibration)
-    videos = [os.fspath(v) for v in videos]
-    rig = calibrated.subset(match_videos(calibrated.cameras(), videos))
-    if backend_factory is None:
-        def backend_factory():
-            return make_backend(config.backend, **config.backend_options)
-    backend = backend_factory()  # first, so a missing optional extra fails at once
-    notes = [backend.domain_warning] if getattr(backend, "domain_warning", None) else []
-    if notes:  # at once (stderr), and again in the summary
-        warnings.warn(notes[0], stacklevel=2)
-    try:
-        infos = [probe_video(v) for v in videos]
-        check_videos(rig.cameras(), infos, config.max_offset, config.size_tolerance_px)
-        views = []
-        for v, path in enumerate(videos):
-            if v > 0:
-                backend.close()
-                backend = backend_factory()  # fresh tracking state per view
-            views.append(detect_video(path, backend, infos[v].num_frames, config.progress))
-    finally:
-        backend.close()
-    return estimate_from_detections(rig, videos, infos, views, backend.skeleton, config,
-                                    imu_file, out_dir, notes)
+    if config.fuse and imu_file is None:
+        raise ImuposeError("--fuse needs IMU limb directions: pass --imu FILE")
+    with detect_videos(calibration, videos, config, backend_factory) as det:
+        return estimate_from_detections(det.rig, det.videos, det.infos, det.views,
+                                        det.skeleton, config, imu_file, out_dir, det.notes,
+                                        timings=det.timings)
+
+
+def synchronise(views: list[ViewDetections], rig: Rig, config: VideoConfig
+                ) -> tuple[SyncResult | None, np.ndarray, list[str]]:
+    """Step 3's offsets: ``(sync result or None, (V,) offsets, warnings)``."""
+    V = len(views)
+    if config.offsets is not None:
+        offsets = np.asarray(config.offsets, dtype=np.int64)
+        if offsets.shape != (V,) or offsets[config.reference] != 0:
+            raise ImuposeError(f"offsets: expected {V} integers with 0 for the reference "
+                               f"video, got {offsets.tolist()}")
+        return None, offsets, []
+    if config.sync == "none":
+        return None, np.zeros(V, dtype=np.int64), []
+    sync = estimate_offsets([d.joints_2d for d in views], [d.confidence for d in views],
+                            rig.cameras(), config.max_offset, config.sync,
+                            config.reference, config.min_confidence)
+    return sync, sync.offsets, sync.warnings(list(rig.names))
 
 
 def estimate_from_detections(
@@ -242,66 +396,133 @@ def estimate_from_detections(
     imu_file: str | os.PathLike | None = None,
     out_dir: str | os.PathLike | None = None,
     notes: list[str] | None = None,
+    *,
+    synced: tuple[SyncResult | None, np.ndarray] | None = None,
+    limb_dirs: np.ndarray | None = None,
+    limb_weights: np.ndarray | None = None,
+    method_suffix: str = "",
+    flag: bool = True,
+    timings: dict[str, float] | None = None,
 ) -> VideoResult:
     """Steps 3-5 of the module doc on the 2D detections of every view (one per video,
-    view ``v`` of ``rig`` its camera) -- e.g. to try several methods on one detection pass."""
-    V = len(videos)
-    sync = None
+    view ``v`` of ``rig`` its camera) -- e.g. to try several methods on one detection pass.
+
+    Args:
+        synced: ``(sync result, offsets)`` of an earlier call on these detections (no
+            second estimation, no second set of sync warnings).
+        limb_dirs: ``(N, L, 3)`` IMU directions per instant on the skeleton's IMU limbs,
+            instead of ``imu_file``.
+        limb_weights: ``(N, L)`` reliability weights of those directions.
+        method_suffix: appended to the result's method name.
+        flag: add the plausibility flags of this result to ``notes``.
+        timings: seconds per stage of the earlier steps, kept in the result.
+    """
     notes = list(notes or [])
-    if config.fuse and imu_file is None:
+    timings = dict(timings or {})
+    if config.fuse and imu_file is None and limb_dirs is None:
         raise ImuposeError("--fuse needs IMU limb directions: pass --imu FILE")
-    if config.offsets is not None:
-        offsets = np.asarray(config.offsets, dtype=np.int64)
-        if offsets.shape != (V,) or offsets[config.reference] != 0:
-            raise ImuposeError(f"offsets: expected {V} integers with 0 for the reference "
-                               f"video, got {offsets.tolist()}")
-    elif config.sync == "none":
-        offsets = np.zeros(V, dtype=np.int64)
+    tic = time.perf_counter()
+    if synced is None:
+        sync, offsets, warned = synchronise(views, rig, config)
+        notes += warned
     else:
-        sync = estimate_offsets([d.joints_2d for d in views], [d.confidence for d in views],
-                                rig.cameras(), config.max_offset, config.sync,
-                                config.reference, config.min_confidence)
-        offsets = sync.offsets
-        notes += sync.warnings(list(rig.names))
-    frames = aligned_frames(offsets - offsets[config.reference],
-                            [len(d.heatmaps) for d in views])  # (N, V)
-    heatmaps = np.stack([d.heatmaps[frames[:, v]] for v, d in enumerate(views)], 1)
-    affines = np.stack([d.heatmap_from_image[frames[:, v]] for v, d in enumerate(views)], 1)
+        sync, offsets = synced[0], np.asarray(synced[1], dtype=np.int64)
+    ref = config.reference
+    frames = aligned_frames(offsets - offsets[ref], [len(d.joints_2d) for d in views])  # (N, V)
+    timings["sync"] = time.perf_counter() - tic
+    N, V = frames.shape
+    tic = time.perf_counter()
     swaps = None
     if config.fix_swaps:
         x = np.stack([d.joints_2d[frames[:, v]] for v, d in enumerate(views)], 1)
         c = np.stack([d.confidence[frames[:, v]] for v, d in enumerate(views)], 1)
         swaps = find_swaps(x, c, rig, skeleton, config.min_confidence)  # (N, V, G)
-        heatmaps = apply_swaps(heatmaps, swaps, skeleton)
-    optional = {}
-    if imu_file is not None:
-        optional["imu_limbs"], optional["limb_dirs"] = read_imu_file(
-            imu_file, skeleton, frames[:, config.reference])
-    bundle = Bundle.from_rig(skeleton, heatmaps, rig, affines,
-                             frame_ids=frames[:, config.reference].astype(np.int64),
-                             **optional)
-    est = estimate(bundle, config.method, fuse=config.fuse, fuse_options=config.fuse_options,
-                   progress=config.progress, reliability=config.reliability,
-                   **config.method_options)
-    poses = est.poses_3d
-    reproj = reprojection_errors(poses, est.joints_2d, est.confidence_2d, rig,
-                                 config.min_confidence)
-    behind = est.views_behind
-    result = VideoResult(rig, videos, infos, sync, offsets, frames, bundle, poses,
-                         est.joints_2d, est.confidence_2d, reproj,
-                         config.method + ("+fuse" if config.fuse else ""), config, swaps,
-                         drop_reason=est.drop_reason,
-                         views_behind=0 if behind is None else int(behind.sum()),
-                         fused_heatmaps=est.fused_heatmaps)
-    result.notes = notes + plausibility_flags(result.reprojection_table(), result.limb_table(),
-                                              config.max_median_px)
-    if out_dir is not None:
-        write_outputs(result, out_dir)
-    return result
+        del x, c
+    timings["swaps"] = time.perf_counter() - tic
+    imu_limbs = None
+    if limb_dirs is not None:
+        imu_limbs = np.array(skeleton.imu_limbs, dtype=str).reshape(-1, 2)
+        limb_dirs = np.asarray(limb_dirs, dtype=np.float64)
+    elif imu_file is not None:
+        imu_limbs, limb_dirs = read_imu_file(imu_file, skeleton, frames[:, ref])
+
+    def load(s: int, e: int) -> Bundle:
+        hm = np.stack([d.heatmaps[frames[s, v]:frames[s, v] + e - s]
+                       for v, d in enumerate(views)], 1)  # (n, V, J, h, w)
+        A = np.stack([d.heatmap_from_image[frames[s:e, v]] for v, d in enumerate(views)], 1)
+        if swaps is not None:
+            hm = apply_swaps(hm, swaps[s:e], skeleton)
+        optional = {}
+        if limb_dirs is not None:
+            optional["imu_limbs"], optional["limb_dirs"] = imu_limbs, limb_dirs[s:e]
+        return Bundle.from_rig(skeleton, hm, rig, A, frame_ids=frames[s:e, ref].astype(np.int64),
+                               **optional)
+
+    method = config.method + ("+fuse" if config.fuse else "") + method_suffix
+    options = dict(config.method_options)
+    if limb_weights is not None:
+        options["limb_weights"] = np.asarray(limb_weights, dtype=np.float64)
+    poses = np.full((N, skeleton.num_joints, 3), np.nan)
+    reproj = np.full((N, V, skeleton.num_joints), np.nan)
+    drops = np.zeros((N, skeleton.num_joints), dtype=np.int8)
+    behind = 0
+    keep = {"bundle": [], "joints_2d": [], "confidence_2d": [], "fused_heatmaps": []}
+    best = None
+    outputs = _Outputs(out_dir, config, rig, videos, infos, skeleton, frames, method, offsets,
+                       sync, swaps) if out_dir is not None else None
+    stage: dict[str, float] = {}
+    try:
+        tic = time.perf_counter()
+        for s, e, b, est in estimate_chunks(
+                load, N, config.method, fuse=config.fuse, fuse_options=config.fuse_options,
+                reliability=config.reliability, chunk_frames=config.chunk_frames,
+                progress=config.progress, timings=stage, spill_dir=config.spill_dir,
+                **options):
+            poses[s:e] = est.poses_3d
+            reproj[s:e] = reprojection_errors(est.poses_3d, est.joints_2d, est.confidence_2d,
+                                              rig, config.min_confidence)
+            drops[s:e] = est.drop_reason
+            if est.views_behind is not None:
+                behind += int(np.sum(est.views_behind))
+            fused = est.fused_heatmaps
+            if fused is not None:
+                best = FusionInstant.update(best, b, fused, s)
+            if config.in_memory:
+                for k, v in (("bundle", b), ("joints_2d", est.joints_2d),
+                             ("confidence_2d", est.confidence_2d), ("fused_heatmaps", fused)):
+                    keep[k].append(v)
+            if outputs is not None:
+                t = time.perf_counter()
+                outputs.add(s, e, b, est, reproj[s:e])
+                stage["outputs"] = stage.get("outputs", 0.0) + time.perf_counter() - t
+        stage["3D (all passes)"] = time.perf_counter() - tic - stage.get("outputs", 0.0)
+        timings.update({f"3D {k}" if k not in ("outputs", "3D (all passes)") else k: v
+                        for k, v in stage.items()})
+        result = VideoResult(rig, videos, infos, sync, offsets, frames, skeleton, poses, reproj,
+                             method, config, swaps, drop_reason=drops, views_behind=behind,
+                             limb_dirs=limb_dirs, fusion_instant=best, timings=timings)
+        if config.in_memory:
+            result.bundle = keep["bundle"][0] if len(keep["bundle"]) == 1 else None
+            result.joints_2d = np.concatenate(keep["joints_2d"])
+            result.confidence_2d = np.concatenate(keep["confidence_2d"])
+            if keep["fused_heatmaps"][0] is not None:
+                result.fused_heatmaps = np.concatenate(keep["fused_heatmaps"])
+        result.notes = notes + (plausibility_flags(result.reprojection_table(),
+                                                   result.limb_table(), config.max_median_px)
+                                if flag else [])
+        if outputs is not None:
+            t = time.perf_counter()
+            result.outputs = outputs.finish(result)
+            result.timings["outputs"] = result.timings.get("outputs", 0.0) + \
+                time.perf_counter() - t
+        return result
+    finally:
+        if outputs is not None:
+            outputs.abort()  # nothing left to drop after a finish
 
 
 def summary_text(result: VideoResult) -> str:
-    """Offsets, reprojection errors per view and limb lengths as text tables."""
+    """Offsets, reprojection errors per view, limb lengths and the time per stage."""
     names = list(result.rig.names)
     ref = result.config.reference
     lines = [f"method: {result.method}   instants: {len(result.frames)}   "
@@ -334,6 +555,11 @@ def summary_text(result: VideoResult) -> str:
               "", "limb lengths over the sequence (mm):",
               format_table(result.limb_table(), ["limb", "median_mm", "std_mm", "p10_mm",
                                                  "p90_mm", "spread_mm"])]
+    if result.timings:
+        chunk = result.config.chunk_frames
+        lines += ["", "time per stage (s; " + (f"3D in chunks of {chunk} instants"
+                                                if chunk else "all instants at once") + "): "
+                  + ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items())]
     if result.notes:
         lines += ["", "WARNINGS (results the evidence may not support):"]
         lines += [f"  - {n}" for n in result.notes]
@@ -348,71 +574,154 @@ def _json_safe(x):
 
 OUTPUT_NAMES = ("poses.npz", "poses.json", "summary.txt", "bundle.npz", "overlay.mp4",
                 "fusion_frame.png")
+# poses.npz keys with one row per instant (written chunk by chunk); the others once
+_ESTIMATE_FRAME_KEYS = ("poses_3d", "joints_2d", "confidence_2d", "drop_reason", "frame_ids")
+_JSON_FRAMES = '"@@frames@@"'
+
+
+def _frames_json(frames: np.ndarray, poses: np.ndarray) -> str:
+    """The ``"frames"`` entries of ``poses.json`` for some instants, as ``json.dumps(doc,
+    indent=1)`` would write them inside the document's list."""
+    items = [{"frames": [int(f) for f in frames[n]],
+              "joints_3d": [[round(float(c), 2) for c in p] if np.isfinite(p).all() else None
+                            for p in poses[n]]} for n in range(len(frames))]
+    return ",\n".join("  " + json.dumps(it, indent=1).replace("\n", "\n  ") for it in items)
+
+
+class _Outputs:
+    """Step 5 written chunk by chunk into ``out_dir`` (module doc); :meth:`finish` writes
+    what needs the whole sequence and commits every file, :meth:`abort` drops them."""
+
+    def __init__(self, out_dir, config: VideoConfig, rig: Rig, videos, infos, skeleton,
+                 frames, method, offsets, sync, swaps) -> None:
+        self.out = ensure_output_dir(out_dir)
+        self.config, self.rig, self.videos, self.infos = config, rig, videos, infos
+        self.skeleton, self.frames, self.method, self.offsets = skeleton, frames, method, offsets
+        self.sync, self.swaps = sync, swaps
+        for name in OUTPUT_NAMES:  # refused now (an input, a folder...), not after hours
+            check_output(self.out / name)
+        tmp = config.spill_dir
+        self.poses = NpzStream(self.out / "poses.npz", tmp)
+        self.bundle = NpzStream(self.out / "bundle.npz", tmp) if config.save_bundle else None
+        self.json = tempfile.TemporaryFile("w+", encoding="utf-8", dir=tmp)
+        self.overlay = None
+        if config.overlay:
+            self.overlay = OverlayWriter(self.out / "overlay.mp4", videos, frames[0],
+                                         len(frames), rig.cameras(), skeleton, infos[0].fps,
+                                         config.overlay_height, config.overlay_columns,
+                                         config.progress)
+        self._done = False
+
+    def add(self, s: int, e: int, b: Bundle, est: Estimate, reproj: np.ndarray) -> None:
+        piece = Estimate(est.poses_3d, self.skeleton, self.method, joints_2d=est.joints_2d,
+                         confidence_2d=est.confidence_2d, drop_reason=est.drop_reason,
+                         frame_ids=b.frame_ids)  # validates this chunk's rows
+        arrays = piece.to_arrays()
+        rows = {k: arrays[k] for k in _ESTIMATE_FRAME_KEYS}
+        rows.update(frames=self.frames[s:e], reprojection_px=reproj,
+                    limb_lengths_mm=limb_lengths(est.poses_3d, self.skeleton))
+        if self.swaps is not None:
+            rows["swaps"] = self.swaps[s:e]
+        self.poses.append(**rows)
+        if self.bundle is not None:
+            self.bundle.append(**{k: v for k, v in b.to_arrays().items()
+                                  if k in _BUNDLE_FRAME_KEYS})
+        if s > 0:
+            self.json.write(",\n")
+        self.json.write(_frames_json(self.frames[s:e], est.poses_3d))
+        if self.overlay is not None:
+            shown = np.where(est.confidence_2d[..., None] >= self.config.min_confidence,
+                             est.joints_2d, np.nan)
+            self.overlay.add(self.frames[s:e], est.poses_3d, shown)
+        self._last = b
+
+    def finish(self, result: VideoResult) -> dict[str, str]:
+        out, sk, names = self.out, self.skeleton, np.array(self.rig.names, dtype=str)
+        paths = {}
+        head = Estimate(result.poses_3d[:1], sk, result.method, fps=self.infos[0].fps,
+                        frame_ids=result.frame_ids[:1]).to_arrays()
+        self.poses.put(**{k: v for k, v in head.items() if k not in _ESTIMATE_FRAME_KEYS})
+        extras = {"camera_names": names, "videos": np.array(self.videos, dtype=str),
+                  "offsets": self.offsets}
+        if self.swaps is not None:
+            extras["swap_groups"] = np.array(list(GROUPS), dtype=str)
+        if self.sync is not None:
+            extras["sync_lags"], extras["sync_scores"] = self.sync.lags, self.sync.scores
+            extras["sync_method"] = np.array(self.sync.method)
+            extras["sync_fractional_offsets"] = self.sync.fractional_offsets
+            if self.sync.interval is not None:
+                extras["sync_interval"] = self.sync.interval
+        self.poses.put(**extras)
+        paths["poses.npz"] = self.poses.commit()
+        doc = {
+            "skeleton": sk.name, "joint_names": list(sk.joint_names), "units": "mm",
+            "method": result.method, "cameras": names.tolist(), "videos": self.videos,
+            "fps": self.infos[0].fps,
+            "offsets": {n: int(o) for n, o in zip(names, self.offsets)},
+            "offset_convention": "frame i of the reference video = frame i + offset of a view",
+            "reprojection": [{k: _json_safe(v) for k, v in r.items()}
+                             for r in result.reprojection_table()],
+            "limb_lengths": [{k: _json_safe(v) for k, v in r.items()}
+                             for r in result.limb_table()],
+            "warnings": list(result.notes), "frames": "@@frames@@",
+        }
+        before, after = json.dumps(doc, indent=1).split(_JSON_FRAMES)
+        paths["poses.json"] = str(out / "poses.json")
+        with atomic_output(paths["poses.json"], "w") as f:
+            f.write(before + "[\n")
+            self.json.seek(0)
+            shutil.copyfileobj(self.json, f, 1 << 20)
+            f.write("\n ]" + after)
+        paths["summary.txt"] = str(out / "summary.txt")
+        write_text(paths["summary.txt"], summary_text(result) + "\n")
+        if result.fusion_instant is not None:
+            from imupose.video.fusion_frame import write_fusion_frame
+
+            paths["fusion_frame.png"] = write_fusion_frame(result, out / "fusion_frame.png")
+        if self.bundle is not None:
+            self.bundle.put(**{k: v for k, v in self._last.to_arrays().items()
+                               if k not in _BUNDLE_FRAME_KEYS})
+            paths["bundle.npz"] = self.bundle.commit()
+        if self.overlay is not None:
+            if self.overlay.commit():
+                paths["overlay.mp4"] = str(out / "overlay.mp4")
+            self.overlay = None
+        self._done = True
+        return paths
+
+    def abort(self) -> None:
+        if self.overlay is not None:
+            self.overlay.abort()
+            self.overlay = None
+        self.poses.close()
+        if self.bundle is not None:
+            self.bundle.close()
+        self.json.close()
 
 
 def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, str]:
-    """Write ``poses.npz``, ``poses.json``, ``summary.txt``, ``overlay.mp4`` (and
-    ``bundle.npz``) into ``out_dir``; returns name -> path."""
-    out = ensure_output_dir(out_dir)
-    sk = result.skeleton
-    names = np.array(result.rig.names, dtype=str)
-    paths = {}
-    arrays = {  # the estimate file's extra keys (imupose.formats.estimate_file)
-        "camera_names": names,
-        "videos": np.array(result.videos, dtype=str), "offsets": result.offsets,
-        "frames": result.frames, "reprojection_px": result.reprojection_px,
-        "limb_lengths_mm": limb_lengths(result.poses_3d, sk),
-    }
-    if result.swaps is not None:
-        arrays["swaps"] = result.swaps
-        arrays["swap_groups"] = np.array(list(GROUPS), dtype=str)
-    if result.sync is not None:
-        arrays["sync_lags"], arrays["sync_scores"] = result.sync.lags, result.sync.scores
-        arrays["sync_method"] = np.array(result.sync.method)
-        arrays["sync_fractional_offsets"] = result.sync.fractional_offsets
-        if result.sync.interval is not None:
-            arrays["sync_interval"] = result.sync.interval
-    paths["poses.npz"] = str(out / "poses.npz")
-    save_estimate(paths["poses.npz"], Estimate(
-        result.poses_3d, sk, result.method, joints_2d=result.joints_2d,
-        confidence_2d=result.confidence_2d, drop_reason=result.drop_reason,
-        frame_ids=result.bundle.frame_ids, fps=result.infos[0].fps, extras=arrays))
-    doc = {
-        "skeleton": sk.name, "joint_names": list(sk.joint_names), "units": "mm",
-        "method": result.method, "cameras": names.tolist(), "videos": result.videos,
-        "fps": result.infos[0].fps,
-        "offsets": {n: int(o) for n, o in zip(names, result.offsets)},
-        "offset_convention": "frame i of the reference video = frame i + offset of a view",
-        "reprojection": [{k: _json_safe(v) for k, v in r.items()}
-                         for r in result.reprojection_table()],
-        "limb_lengths": [{k: _json_safe(v) for k, v in r.items()} for r in result.limb_table()],
-        "warnings": list(result.notes),
-        "frames": [
-            {"frames": [int(f) for f in result.frames[n]],
-             "joints_3d": [[round(float(c), 2) for c in p] if np.isfinite(p).all() else None
-                           for p in result.poses_3d[n]]}
-            for n in range(len(result.frames))
-        ],
-    }
-    paths["poses.json"] = str(out / "poses.json")
-    write_text(paths["poses.json"], json.dumps(doc, indent=1))
-    paths["summary.txt"] = str(out / "summary.txt")
-    write_text(paths["summary.txt"], summary_text(result) + "\n")
-    if result.fused_heatmaps is not None:
-        from imupose.video.fusion_frame import write_fusion_frame
+    """Write the outputs of an in-memory result (``config.chunk_frames == 0``) into
+    ``out_dir``; returns name -> path. (:func:`run_video` with ``out_dir`` writes them as
+    the chunks come, whatever ``chunk_frames``.)"""
+    if result.bundle is None or result.joints_2d is None:
+        raise ImuposeError("write_outputs needs a result computed in memory "
+                           "(chunk_frames=0); give run_video an out_dir instead")
+    b = result.bundle
+    est = Estimate(result.poses_3d, result.skeleton, result.method, joints_2d=result.joints_2d,
+                   confidence_2d=result.confidence_2d, drop_reason=result.drop_reason,
+                   frame_ids=result.frame_ids)
+    outputs = _Outputs(out_dir, result.config, result.rig, result.videos, result.infos,
+                       result.skeleton, result.frames, result.method, result.offsets,
+                       result.sync, result.swaps)
+    try:
+        outputs.add(0, len(result.frames), b, est, result.reprojection_px)
+        return outputs.finish(result)
+    finally:
+        outputs.abort()
 
-        paths["fusion_frame.png"] = write_fusion_frame(result, out / "fusion_frame.png")
-    if result.config.save_bundle:
-        paths["bundle.npz"] = str(out / "bundle.npz")
-        save_bundle(paths["bundle.npz"], result.bundle)
-    if result.config.overlay:
-        paths["overlay.mp4"] = str(out / "overlay.mp4")
-        shown = np.where(result.confidence_2d[..., None] >= result.config.min_confidence,
-                         result.joints_2d, np.nan)
-        write_overlay(paths["overlay.mp4"], result.videos, result.frames, result.poses_3d,
-                      result.cameras, sk, result.infos[0].fps, result.config.overlay_height,
-                      shown, result.config.progress, result.config.overlay_columns)
-    return paths
+
+_BUNDLE_FRAME_KEYS = ("heatmaps", "heatmap_from_image", "limb_dirs", "joints_3d", "joints_2d",
+                      "visibility", "frame_ids")
 
 
 def config_dict(config: VideoConfig) -> dict:
