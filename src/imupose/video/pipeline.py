@@ -29,7 +29,7 @@ go to an anonymous temporary file per view (:class:`~imupose.video.spill.FrameSp
 need the whole tracks). Step 4 runs over chunks of ``chunk_frames`` instants
 (:func:`~imupose.video.chunks.estimate_chunks`: equal to one pass over all instants), and
 step 5 is written as the chunks come: the overlay frame by frame from the videos decoded
-again, ``poses.npz`` and ``bundle.npz`` by :class:`~imupose.video.spill.NpzStream`,
+again, ``poses.npz`` and ``bundle.npz`` by :class:`~imupose.formats.npz_stream.FrameArraysWriter`,
 ``poses.json`` via a temporary file. What stays for the whole recording is small
 per-instant arrays: poses, reprojection errors, drop reasons, swaps and frame numbers
 (about 1.3 kB an instant with 4 views and 16 joints), for the summary and
@@ -60,6 +60,7 @@ from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
 from imupose.formats.calibration.readers import read_calibration
 from imupose.formats.estimate_file import Estimate
+from imupose.formats.npz_stream import FrameArraysWriter
 from imupose.geometry.camera import Camera
 from imupose.geometry.rig import Rig
 from imupose.io_safety import atomic_output, check_output, ensure_output_dir, write_text
@@ -70,7 +71,7 @@ from imupose.video.imu_file import read_imu_file
 from imupose.video.io import VideoInfo, check_videos, match_videos, probe_video, read_frames
 from imupose.video.overlay import OverlayWriter
 from imupose.video.plausibility import plausibility_flags
-from imupose.video.spill import FrameSpill, NpzStream
+from imupose.video.spill import FrameSpill
 from imupose.video.stats import (
     format_table,
     limb_lengths,
@@ -600,10 +601,11 @@ class _Outputs:
         self.sync, self.swaps = sync, swaps
         for name in OUTPUT_NAMES:  # refused now (an input, a folder...), not after hours
             check_output(self.out / name)
-        tmp = config.spill_dir
-        self.poses = NpzStream(self.out / "poses.npz", tmp)
-        self.bundle = NpzStream(self.out / "bundle.npz", tmp) if config.save_bundle else None
-        self.json = tempfile.TemporaryFile("w+", encoding="utf-8", dir=tmp)
+        N = len(frames)
+        self.poses = _open(FrameArraysWriter(self.out / "poses.npz", N))
+        self.bundle = (_open(FrameArraysWriter(self.out / "bundle.npz", N))
+                       if config.save_bundle else None)
+        self.json = tempfile.TemporaryFile("w+", encoding="utf-8", dir=config.spill_dir)
         self.overlay = None
         if config.overlay:
             self.overlay = OverlayWriter(self.out / "overlay.mp4", videos, frames[0],
@@ -640,7 +642,9 @@ class _Outputs:
         paths = {}
         head = Estimate(result.poses_3d[:1], sk, result.method, fps=self.infos[0].fps,
                         frame_ids=result.frame_ids[:1]).to_arrays()
-        self.poses.put(**{k: v for k, v in head.items() if k not in _ESTIMATE_FRAME_KEYS})
+        for k, v in head.items():
+            if k not in _ESTIMATE_FRAME_KEYS:
+                self.poses.add(k, v)
         extras = {"camera_names": names, "videos": np.array(self.videos, dtype=str),
                   "offsets": self.offsets}
         if self.swaps is not None:
@@ -651,8 +655,10 @@ class _Outputs:
             extras["sync_fractional_offsets"] = self.sync.fractional_offsets
             if self.sync.interval is not None:
                 extras["sync_interval"] = self.sync.interval
-        self.poses.put(**extras)
-        paths["poses.npz"] = self.poses.commit()
+        for k, v in extras.items():
+            self.poses.add(k, v)
+        paths["poses.npz"] = _commit(self.poses)
+        self.poses = None
         doc = {
             "skeleton": sk.name, "joint_names": list(sk.joint_names), "units": "mm",
             "method": result.method, "cameras": names.tolist(), "videos": self.videos,
@@ -679,9 +685,11 @@ class _Outputs:
 
             paths["fusion_frame.png"] = write_fusion_frame(result, out / "fusion_frame.png")
         if self.bundle is not None:
-            self.bundle.put(**{k: v for k, v in self._last.to_arrays().items()
-                               if k not in _BUNDLE_FRAME_KEYS})
-            paths["bundle.npz"] = self.bundle.commit()
+            for k, v in self._last.to_arrays().items():
+                if k not in _BUNDLE_FRAME_KEYS:
+                    self.bundle.add(k, v)
+            paths["bundle.npz"] = _commit(self.bundle)
+            self.bundle = None
         if self.overlay is not None:
             if self.overlay.commit():
                 paths["overlay.mp4"] = str(out / "overlay.mp4")
@@ -693,10 +701,25 @@ class _Outputs:
         if self.overlay is not None:
             self.overlay.abort()
             self.overlay = None
-        self.poses.close()
-        if self.bundle is not None:
-            self.bundle.close()
+        for w in (self.poses, self.bundle):
+            if w is not None:
+                w.__exit__(_Aborted, _Aborted(), None)
+        self.poses = self.bundle = None
         self.json.close()
+
+
+class _Aborted(Exception):
+    """The run stopped before its outputs were complete: drop them."""
+
+
+def _open(writer: FrameArraysWriter) -> FrameArraysWriter:
+    writer.__enter__()
+    return writer
+
+
+def _commit(writer: FrameArraysWriter) -> str:
+    writer.__exit__(None, None, None)
+    return os.fspath(writer.path)
 
 
 def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, str]:
