@@ -195,3 +195,22 @@ def test_interrupted_run_keeps_the_previous_outputs(tmp_path, monkeypatch):
     with np.load(out / "poses.npz") as z:
         assert z["poses_3d"].shape == res.poses_3d.shape
     assert "time per stage" in (out / "summary.txt").read_text()
+
+
+def test_blocked_sync_and_swap_search_equal_one_block(tmp_path, monkeypatch):
+    """The sub-frame sync cost and the swap search run in blocks of instants on long
+    videos (bounded transients): the blocks change nothing."""
+    import imupose.video.flips as flips
+    import imupose.video.sync as sync
+
+    cams, videos, factory, _ = _scene(tmp_path, swap_view=2)
+    cfg = VideoConfig(max_offset=3, progress=False, overlay=False, chunk_frames=0)
+    whole = run_video(cams, videos, cfg, backend_factory=factory)
+    monkeypatch.setattr(sync, "SUBFRAME_BLOCK", 4)
+    monkeypatch.setattr(flips, "SWAP_BLOCK", 5)
+    blocked = run_video(cams, videos, cfg, backend_factory=factory)
+    np.testing.assert_array_equal(blocked.sync.fractional, whole.sync.fractional)
+    np.testing.assert_array_equal(blocked.sync.interval, whole.sync.interval)
+    np.testing.assert_array_equal(blocked.swaps, whole.swaps)
+    assert whole.swaps[:, 2].any()
+    np.testing.assert_array_equal(blocked.poses_3d, whole.poses_3d)

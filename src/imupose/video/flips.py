@@ -72,6 +72,21 @@ def find_swaps(joints_2d: np.ndarray, confidence: np.ndarray, rig: Rig,
     swaps = np.zeros((N, V, len(GROUPS)), dtype=bool)
     if V > max_views or V < 2:
         return swaps
+    # Instants are independent once tau is known: blocks keep the transients (2^V
+    # triangulations of a block) bounded on long videos.
+    for a in range(0, N, SWAP_BLOCK):
+        b = slice(a, min(N, a + SWAP_BLOCK))
+        swaps[b] = _block_swaps(joints_2d[b], confidence[b], rig, skeleton, min_confidence,
+                                tau[b], pen[b])
+    return swaps
+
+
+SWAP_BLOCK = 4096  # instants searched at once
+
+
+def _block_swaps(joints_2d, confidence, rig, skeleton, min_confidence, tau, pen):
+    N, V = joints_2d.shape[:2]
+    swaps = np.zeros((N, V, len(GROUPS)), dtype=bool)
     cameras = rig.to_tensors()  # (K, dist, R, t) float64
     combos = np.array(list(itertools.product((False, True), repeat=V)))  # (C, V)
     for g, parts in enumerate(GROUPS.values()):

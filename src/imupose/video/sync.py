@@ -49,6 +49,7 @@ from imupose.errors import ImuposeError, ShapeError
 from imupose.geometry.camera import Camera, pixel_to_normalized
 
 SYNC_METHODS = ("epipolar", "speed")
+SUBFRAME_BLOCK = 256  # reference frames of the sub-frame cost computed at once
 
 
 @dataclass(frozen=True)
@@ -225,15 +226,30 @@ def subframe_offset(x_ref, c_ref, x_v, c_v, cam_ref: Camera, cam_v: Camera, k: i
         return float("nan"), np.full(2, np.nan)
     taus = k + np.arange(-1.0, 1.0 + step / 2, step)  # (S,)
     fl = np.floor(taus).astype(int)
-    alpha = (taus - fl)[:, None, None, None]  # (S, 1, 1, 1)
-    lo = nv[i[None, :] + fl[:, None]]  # (S, n, J, 2)
-    hi = nv[np.minimum(i[None, :] + fl[:, None] + 1, len(nv) - 1)]
-    interp = (1 - alpha) * lo + alpha * np.where(alpha > 0, hi, lo)
+    alpha_all = taus - fl  # (S,)
     E, f = essential_matrix(cam_ref, cam_v), _mean_focal(cam_ref, cam_v)
-    d = _normalized_epipolar(np.broadcast_to(na[i], interp.shape), interp, E, f)  # (S, n, J)
+
+    def distances(sel: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """``(len(which), len(sel), J)`` distances at lags ``taus[which]`` of frames
+        ``i[sel]``."""
+        ii = i[sel]
+        alpha = alpha_all[which][:, None, None, None]
+        lo = nv[ii[None, :] + fl[which][:, None]]  # (s, n, J, 2)
+        hi = nv[np.minimum(ii[None, :] + fl[which][:, None] + 1, len(nv) - 1)]
+        interp = (1 - alpha) * lo + alpha * np.where(alpha > 0, hi, lo)
+        return _normalized_epipolar(np.broadcast_to(na[ii], interp.shape), interp, E, f)
+
+    # In blocks of reference frames: the (S, n, J, 2) interpolations of a whole long
+    # video would take ~100 kB a frame; per_frame (S, n) is what the bootstrap needs.
+    blocks = [np.arange(a, min(len(i), a + SUBFRAME_BLOCK))
+              for a in range(0, len(i), SUBFRAME_BLOCK)]
     centre = int(np.argmin(np.abs(taus - k)))
-    cap = max(2.0, 3.0 * float(np.median(d[centre][ok])))
-    per_frame = np.where(ok, np.minimum(d, cap) ** 2, 0.0).sum(-1)  # (S, n)
+    d_centre = np.concatenate([distances(b, np.array([centre]))[0] for b in blocks])  # (n, J)
+    cap = max(2.0, 3.0 * float(np.median(d_centre[ok])))
+    every = np.arange(len(taus))
+    per_frame = np.concatenate(
+        [np.where(ok[b], np.minimum(distances(b, every), cap) ** 2, 0.0).sum(-1)
+         for b in blocks], axis=1)  # (S, n)
 
     def argmin(cost: np.ndarray) -> float:
         s = int(np.argmin(cost))
