@@ -265,8 +265,9 @@ def subframe_offset(x_ref, c_ref, x_v, c_v, cam_ref: Camera, cam_v: Camera, k: i
     rng = np.random.default_rng(seed)
     block = max(1, min(block, n))
     starts = rng.integers(0, n - block + 1, size=(num_boot, -(-n // block)))
-    idx = (starts[..., None] + np.arange(block)).reshape(num_boot, -1)[:, :n]  # (B, n)
-    boot = np.array([argmin(per_frame[:, b].sum(1)) for b in idx])
+    # one resample's (n,) frame indices at a time: (B, n) of them would take 1.6 kB a frame
+    boot = np.array([argmin(per_frame[:, (s[:, None] + np.arange(block)).reshape(-1)[:n]]
+                            .sum(1)) for s in starts])
     return best, np.percentile(boot, [2.5, 97.5])
 
 
