@@ -339,7 +339,9 @@ def run(args) -> int:
         print(f"{b:20s}: " + (f"{rates[b]:.1f}" if rates[b] else "cached (delete --cache-dir"
                                                                   " to measure)"))
 
-    base = VideoConfig(progress=False, overlay=False)
+    # in memory (chunk_frames=0): refit() re-estimates from the result's bundle and
+    # fused heatmaps
+    base = VideoConfig(progress=False, overlay=False, chunk_frames=0)
     res = {}
     for b in BACKENDS:
         for m in ("triangulate", "psm"):

@@ -101,6 +101,13 @@ def test_video_bad_options_one_line_before_any_work(tmp_path, capsys, deep_json,
     assert rc == 2 and message in line, line
 
 
+def test_video_missing_tmp_dir_one_line_before_any_work(tmp_path, capsys, deep_json):
+    rc = main(["video", str(deep_json), "cam01.mp4", "-o", str(tmp_path / "o"), "--tmp-dir",
+               str(tmp_path / "nowhere")])
+    line = _one_line(capsys)
+    assert rc == 2 and "nowhere: --tmp-dir: expected an existing folder" in line, line
+
+
 def test_train_bad_config_one_line(tmp_path, capsys):
     p = tmp_path / "cfg.yaml"
     p.write_text("optim: {lr: .nan}\n")
@@ -166,6 +173,10 @@ def test_real_process_prints_one_line(tmp_path, clean_bundle_path):
     (["video", "c.json", "v.mp4", "-o", "o", "--max-offset", "-1"],
      "argument --max-offset: expected an integer >= 0, got '-1'"),
     (["video", "c.json", "v.mp4", "-o", "o", "--heatmap-size", "1x1"], "at least 2x2"),
+    (["video", "c.json", "v.mp4", "-o", "o", "--chunk-frames", "-5"],
+     "argument --chunk-frames: expected an integer >= 0, got '-5'"),
+    (["video", "c.json", "v.mp4", "-o", "o", "--chunk-frames", "2.5"],
+     "argument --chunk-frames: expected an integer"),
     (["estimate"], "the following arguments are required"),
     (["bogus"], "invalid choice: 'bogus'"),
 ])

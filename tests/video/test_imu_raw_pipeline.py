@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from _video_scene import TrackBackend, projected, write_video
 
@@ -53,6 +55,21 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
     again = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
                               raw, str(calib), backend_factory=factory)
     assert again.imu.calibration_source == "file"
+    # in chunks of 5 instants (heatmaps on disk), writing the outputs: the same as in memory
+    for chunk, out in ((0, "mem"), (5, "chunked")):
+        made.clear()
+        r = run_video_imu_raw(cams, videos, replace(cfg, chunk_frames=chunk), [str(rec[0])],
+                              None, str(tmp_path / "map.yaml"), raw, str(calib),
+                              backend_factory=factory, out_dir=tmp_path / out)
+        if chunk == 0:
+            ref = r
+    np.testing.assert_allclose(r.result.poses_3d, ref.result.poses_3d, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(r.vision.poses_3d, ref.vision.poses_3d, atol=1e-9, rtol=0)
+    assert r.result.method == ref.result.method == "orpsm+reliability"
+    assert r.result.notes == ref.result.notes
+    for out in ("mem", "chunked"):
+        with np.load(tmp_path / out / "poses.npz") as z:
+            np.testing.assert_allclose(z["poses_3d"], ref.result.poses_3d, atol=1e-9, rtol=0)
 
 
 def test_imu_raw_flags_need_imu_raw(tmp_path, capsys):

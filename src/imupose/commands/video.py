@@ -13,6 +13,7 @@ and writes ``OUT/poses.npz``, ``OUT/poses.json``, ``OUT/summary.txt`` and
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from imupose.errors import ImuposeError
@@ -126,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
         raise ImuposeError("--method orpsm needs IMU limb directions: pass --imu FILE")
     if args.fuse and not (args.imu or args.imu_raw):
         raise ImuposeError("--fuse needs IMU limb directions: pass --imu FILE")
+    if args.tmp_dir is not None and not os.path.isdir(args.tmp_dir):
+        raise ImuposeError(f"{args.tmp_dir}: --tmp-dir: expected an existing folder")
     if args.imu:
         from imupose.video.imu_file import load_imu_arrays
 

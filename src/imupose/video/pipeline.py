@@ -32,7 +32,7 @@ step 5 is written as the chunks come: the overlay frame by frame from the videos
 again, ``poses.npz`` and ``bundle.npz`` by :class:`~imupose.formats.npz_stream.FrameArraysWriter`,
 ``poses.json`` via a temporary file. What stays for the whole recording is small
 per-instant arrays: poses, reprojection errors, drop reasons, swaps and frame numbers
-(about 1.3 kB an instant with 4 views and 16 joints), for the summary and
+(about 1 kB an instant with 4 views and 16 joints, beside the 2D tracks), for the summary and
 :class:`VideoResult`. Every output is atomic (:mod:`imupose.io_safety`) and committed at
 the end: a killed run leaves the outputs of the previous run as they were and no
 temporary file behind. ``chunk_frames=0`` keeps everything in memory and in the result
@@ -430,7 +430,7 @@ def estimate_from_detections(
         sync, offsets = synced[0], np.asarray(synced[1], dtype=np.int64)
     ref = config.reference
     frames = aligned_frames(offsets - offsets[ref], [len(d.joints_2d) for d in views])  # (N, V)
-    timings["sync"] = time.perf_counter() - tic
+    timings["sync"] = timings.get("sync", 0.0) + time.perf_counter() - tic
     N, V = frames.shape
     tic = time.perf_counter()
     swaps = None
@@ -439,7 +439,7 @@ def estimate_from_detections(
         c = np.stack([d.confidence[frames[:, v]] for v, d in enumerate(views)], 1)
         swaps = find_swaps(x, c, rig, skeleton, config.min_confidence)  # (N, V, G)
         del x, c
-    timings["swaps"] = time.perf_counter() - tic
+    timings["swaps"] = timings.get("swaps", 0.0) + time.perf_counter() - tic
     imu_limbs = None
     if limb_dirs is not None:
         imu_limbs = np.array(skeleton.imu_limbs, dtype=str).reshape(-1, 2)
@@ -469,8 +469,9 @@ def estimate_from_detections(
     behind = 0
     keep = {"bundle": [], "joints_2d": [], "confidence_2d": [], "fused_heatmaps": []}
     best = None
+    # (the overlay has no bar of its own here: the 3D bar counts the same instants)
     outputs = _Outputs(out_dir, config, rig, videos, infos, skeleton, frames, method, offsets,
-                       sync, swaps) if out_dir is not None else None
+                       sync, swaps, False) if out_dir is not None else None
     stage: dict[str, float] = {}
     try:
         tic = time.perf_counter()
@@ -594,7 +595,7 @@ class _Outputs:
     what needs the whole sequence and commits every file, :meth:`abort` drops them."""
 
     def __init__(self, out_dir, config: VideoConfig, rig: Rig, videos, infos, skeleton,
-                 frames, method, offsets, sync, swaps) -> None:
+                 frames, method, offsets, sync, swaps, progress: bool) -> None:
         self.out = ensure_output_dir(out_dir)
         self.config, self.rig, self.videos, self.infos = config, rig, videos, infos
         self.skeleton, self.frames, self.method, self.offsets = skeleton, frames, method, offsets
@@ -611,7 +612,7 @@ class _Outputs:
             self.overlay = OverlayWriter(self.out / "overlay.mp4", videos, frames[0],
                                          len(frames), rig.cameras(), skeleton, infos[0].fps,
                                          config.overlay_height, config.overlay_columns,
-                                         config.progress)
+                                         progress)
         self._done = False
 
     def add(self, s: int, e: int, b: Bundle, est: Estimate, reproj: np.ndarray) -> None:
@@ -735,7 +736,7 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
                    frame_ids=result.frame_ids)
     outputs = _Outputs(out_dir, result.config, result.rig, result.videos, result.infos,
                        result.skeleton, result.frames, result.method, result.offsets,
-                       result.sync, result.swaps)
+                       result.sync, result.swaps, result.config.progress)
     try:
         outputs.add(0, len(result.frames), b, est, result.reprojection_px)
         return outputs.finish(result)
