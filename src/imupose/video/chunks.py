@@ -18,13 +18,18 @@ unchunked one (``tests/video/test_video_chunks.py``: the poses to ``1e-9`` mm):
    runs once, as unchunked).
 2. **IMU reliability weights** (``reliability`` with a method or fuser that takes
    ``limb_weights``, and IMU directions): the vision-only PSM (or triangulation) poses of
-   every frame, then :func:`imupose.imu.reliability.reliability_from_poses` over the whole
-   sequence (its running windows and segments see every frame), ``(N, L)``.
+   every frame (:func:`imupose.pipelines.reliability.vision_poses`, per chunk), then
+   :func:`~imupose.pipelines.reliability.weights_from_vision` over the whole sequence (its
+   running windows and segments see every frame), ``(N, L)``.
 3. Nothing else: ORN fuses frame batches, PSM/ORPSM solve frames, decoding and drop
    reasons are per frame. The frames a batch of PSM solves together differ at chunk
    boundaries, which changes nothing beyond float rounding.
 
-A single chunk (``chunk_frames`` 0 or at least ``N``) is exactly one :func:`estimate` call.
+A single chunk (``chunk_frames`` 0 or at least ``N``) is exactly one :func:`estimate` call;
+several go through its pieces (:func:`~imupose.pipelines.estimate.plan_estimate`,
+:func:`~imupose.pipelines.estimate.fuse_frames`,
+:func:`~imupose.pipelines.estimate.estimate_frames`), as ``imupose estimate``'s chunked
+path (:mod:`imupose.pipelines.chunked`) does for a bundle file.
 """
 
 from __future__ import annotations
@@ -40,10 +45,9 @@ from tqdm.auto import tqdm
 from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle
 from imupose.formats.estimate_file import Estimate
-from imupose.imu.reliability import reliability_from_poses, segments_from_frame_ids
-from imupose.pipelines.estimate import estimate, fuse_bundle
-from imupose.pipelines.methods import FUSERS, METHODS
-from imupose.pipelines.psm import estimate_psm
+from imupose.pipelines.estimate import estimate, estimate_frames, fuse_frames, plan_estimate
+from imupose.pipelines.methods import METHODS
+from imupose.pipelines.reliability import vision_poses, weights_from_vision
 from imupose.psm.api import PSMConfig, estimate_limb_lengths, triangulate_heatmaps
 from imupose.video.spill import FrameSpill
 
@@ -67,16 +71,6 @@ def _psm_config(options: dict) -> PSMConfig:
     names = {f.name for f in dataclasses.fields(PSMConfig)}
     base = options.get("config") or PSMConfig()
     return dataclasses.replace(base, **{k: v for k, v in options.items() if k in names})
-
-
-def _fuse_options(fuse_options: dict, weights: np.ndarray | None, reliability: bool) -> dict:
-    """The fuser options :func:`estimate` passes for one chunk's ``weights``."""
-    out = dict(fuse_options)
-    if weights is not None:
-        out.setdefault("limb_weights", weights)
-    elif not reliability:
-        out.setdefault("reliability", False)
-    return out
 
 
 def estimate_chunks(
@@ -119,23 +113,18 @@ def estimate_chunks(
         yield 0, num_frames, b, est
         return
     opts = dict(options)
-    rel = bool(opts.pop("reliability", reliability))
     weights = opts.pop("limb_weights", None)
-    method_fn = METHODS[method]
-    fuser_fn = FUSERS.get(next(iter(FUSERS), "")) if fuse else None
-    imu_users = [fn for fn in (fuser_fn, method_fn)
-                 if fn is not None and _accepts(fn, "limb_weights")]
     first = load(*bounds[0])
-    psm_cfg = _psm_config(opts)
+    plan = plan_estimate(method, first.limb_dirs is not None, fuse, None, fuse_options,
+                         reliability, opts)
+    method_fn = METHODS[method]
+    psm_cfg = _psm_config(plan.options)
     bundle_lengths = first.limb_lengths_mm is not None
-    user_lengths = opts.get("limb_lengths") is not None or opts.get(
+    user_lengths = plan.options.get("limb_lengths") is not None or plan.options.get(
         "limb_lengths_file") is not None
     psm_based = _accepts(method_fn, "limb_lengths")
-    need_weights = (rel and weights is None and bool(imu_users)
-                    and first.limb_dirs is not None)
-    vision = opts.get("reliability_source", "psm")
-    if need_weights and vision not in ("psm", "triangulate"):
-        raise ImuposeError(f"reliability vision source: 'psm' or 'triangulate', got {vision!r}")
+    need_weights = weights is None and plan.needs_weights
+    vision = plan.options.get("reliability_source", "psm")
     need_raw = not bundle_lengths and ((need_weights and vision == "psm")
                                        or (psm_based and not user_lengths and not fuse))
     need_fused = fuse and psm_based and not user_lengths and not bundle_lengths
@@ -156,23 +145,19 @@ def estimate_chunks(
                                     psm_cfg.ransac_threshold_px)
                for _, _, b in passes("3D: limb lengths")]  # (n, J, 3) each
         lengths_raw = estimate_limb_lengths(np.concatenate(tri), first.skeleton)
-        timings["lengths"] = timings.get("lengths", 0.0) + time.perf_counter() - tic
+        _add(timings, {"lengths": time.perf_counter() - tic})
     if need_weights:
         tic = time.perf_counter()
         poses, dirs, ids = [], [], []
         for _, _, b in passes("3D: IMU reliability"):
-            if vision == "psm":
-                poses.append(estimate_psm(b, False, psm_cfg, limb_lengths=lengths_raw,
-                                          device=opts.get("device"), heatmaps=b.heatmaps))
-            else:
-                poses.append(triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image))
+            poses.append(vision_poses(b, vision, psm_cfg, device=plan.options.get("device"),
+                                      limb_lengths=lengths_raw))
             dirs.append(b.limb_dirs)
             ids.append(b.frame_ids)
-        frame_ids = None if ids[0] is None else np.concatenate(ids)
-        weights = reliability_from_poses(np.concatenate(dirs), np.concatenate(poses),
-                                         first.imu_limb_indices, None,
-                                         segments_from_frame_ids(frame_ids, num_frames))
-        timings["reliability"] = timings.get("reliability", 0.0) + time.perf_counter() - tic
+        weights = weights_from_vision(np.concatenate(dirs), np.concatenate(poses),
+                                      first.imu_limb_indices,
+                                      None if ids[0] is None else np.concatenate(ids))
+        _add(timings, {"reliability": time.perf_counter() - tic})
     spill = None
     method_lengths = None if (user_lengths or bundle_lengths or not psm_based) else lengths_raw
     try:
@@ -180,28 +165,21 @@ def estimate_chunks(
             tic = time.perf_counter()
             tri = []
             for s, e, b in passes("3D: ORN fusion"):
-                fo = _fuse_options(fuse_options, None if weights is None else weights[s:e],
-                                   rel)
-                fused = fuse_bundle(b, None, fo)
+                fused = np.asarray(fuse_frames(b, plan, None if weights is None
+                                               else np.asarray(weights)[s:e]), np.float32)
                 if spill is None:
                     spill = FrameSpill(fused.shape[1:], np.float32, spill_dir)
                 spill.append(fused)
                 tri.append(triangulate_heatmaps(fused, b.rig, b.heatmap_from_image,
                                                 psm_cfg.ransac_threshold_px))
             method_lengths = estimate_limb_lengths(np.concatenate(tri), first.skeleton)
-            timings["fusion"] = timings.get("fusion", 0.0) + time.perf_counter() - tic
+            _add(timings, {"fusion": time.perf_counter() - tic})
+        extra = {} if method_lengths is None else {"limb_lengths": method_lengths}
         for s, e, b in passes("3D"):
-            kw = dict(opts)
-            if weights is not None:
-                kw["limb_weights"] = np.asarray(weights)[s:e]
-            if method_lengths is not None:
-                kw["limb_lengths"] = method_lengths
-            t = {}
-            est = estimate(b, method, fuse=fuse, fuse_options=fuse_options, progress=False,
-                           reliability=rel, timings=t,
-                           fused=None if spill is None else spill.read(s, e), **kw)
-            if spill is not None:
-                t.pop("fusion", None)  # counted in the fusion pass
+            t: dict[str, float] = {}
+            est = estimate_frames(b, plan, None if weights is None else np.asarray(weights)[s:e],
+                                  False, t, None if spill is None else spill.read(s, e),
+                                  **extra)
             _add(timings, t)
             yield s, e, b, est
     finally:
