@@ -197,6 +197,8 @@ def main(argv=None) -> int:
     ap.add_argument("--backends", nargs="+", choices=("truth", "imupose"), default=None)
     ap.add_argument("--before-src", type=Path, default=None,
                     help="the 'before' code (default: this tree with --chunk-frames 0)")
+    ap.add_argument("--after-src", type=Path, default=SRC,
+                    help="the 'after' code (default: this tree's src; e.g. a frozen copy)")
     ap.add_argument("--before-max", type=int, default=None,
                     help="skip 'before' above this many frames (it holds every heatmap)")
     ap.add_argument("--chunk-frames", type=int, default=None,
@@ -232,7 +234,7 @@ def main(argv=None) -> int:
                     runs["before"] = measure(backend, session, videos,
                                              work / f"out-{backend}-{n}-before", src, chunk)
                 runs["after"] = measure(backend, session, videos,
-                                        work / f"out-{backend}-{n}-after", SRC,
+                                        work / f"out-{backend}-{n}-after", args.after_src,
                                         args.chunk_frames)
                 diff = float("nan")
                 if "before" in runs:
