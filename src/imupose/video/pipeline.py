@@ -71,7 +71,7 @@ from imupose.video.imu_file import read_imu_file
 from imupose.video.io import VideoInfo, check_videos, match_videos, probe_video, read_frames
 from imupose.video.overlay import OverlayWriter
 from imupose.video.plausibility import plausibility_flags
-from imupose.video.spill import FrameSpill
+from imupose.video.spill import FrameSpill, trim_heap
 from imupose.video.stats import (
     format_table,
     limb_lengths,
@@ -335,6 +335,7 @@ def detect_videos(
                 backend = backend_factory()  # fresh tracking state per view
             views.append(detect_video(path, backend, infos[v].num_frames, config.progress,
                                       spill=not config.in_memory, spill_dir=config.spill_dir))
+            trim_heap()
         timings["2D detection"] = time.perf_counter() - tic
     except BaseException:
         for d in views:
@@ -426,6 +427,7 @@ def estimate_from_detections(
     if synced is None:
         sync, offsets, warned = synchronise(views, rig, config)
         notes += warned
+        trim_heap()
     else:
         sync, offsets = synced[0], np.asarray(synced[1], dtype=np.int64)
     ref = config.reference
@@ -497,6 +499,9 @@ def estimate_from_detections(
                 t = time.perf_counter()
                 outputs.add(s, e, b, est, reproj[s:e])
                 stage["outputs"] = stage.get("outputs", 0.0) + time.perf_counter() - t
+            del b, est, fused
+            if not config.in_memory:
+                trim_heap()  # what the chunk freed goes back to the system (spill.trim_heap)
         stage["3D (all passes)"] = time.perf_counter() - tic - stage.get("outputs", 0.0)
         timings.update({f"3D {k}" if k not in ("outputs", "3D (all passes)") else k: v
                         for k, v in stage.items()})

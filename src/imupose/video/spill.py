@@ -10,6 +10,13 @@ and never count in the process's resident memory.
 
 (The outputs that grow chunk by chunk are written by
 :class:`imupose.formats.npz_stream.FrameArraysWriter`.)
+
+:func:`trim_heap` hands freed heap memory back to the system between chunks. glibc's
+``malloc`` raises its mmap threshold each time a large block is freed, so after the first
+chunk the chunk-sized arrays come from the heap, and the heap, fragmented by the small
+arrays kept between chunks, is not given back: without a trim the resident memory crept
+up by ~17 kB a frame on 3,000-frame videos although the live arrays did not
+(``benchmarks/video_memory.py``).
 """
 
 from __future__ import annotations
@@ -26,6 +33,24 @@ def _spill_error(where: str | None, e: OSError) -> ImuposeError:
     folder = where or tempfile.gettempdir()
     return ImuposeError(f"{folder}: cannot write the temporary frame data there "
                         f"({e.strerror or e}); free some space or choose another folder")
+
+
+def trim_heap() -> None:
+    """``malloc_trim(0)`` where the C library has it (glibc); a no-op elsewhere."""
+    global _TRIM
+    if _TRIM is None:
+        _TRIM = False
+        try:
+            import ctypes
+
+            _TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            pass
+    if _TRIM:
+        _TRIM(0)
+
+
+_TRIM = None
 
 
 class FrameSpill:

@@ -49,7 +49,7 @@ from imupose.errors import ImuposeError, ShapeError
 from imupose.geometry.camera import Camera, pixel_to_normalized
 
 SYNC_METHODS = ("epipolar", "speed")
-SUBFRAME_BLOCK = 256  # reference frames of the sub-frame cost computed at once
+SUBFRAME_BLOCK = 64  # reference frames of the sub-frame cost computed at once
 
 
 @dataclass(frozen=True)
