@@ -32,6 +32,7 @@ def restore_threads():
 
 def test_default_is_the_affinity_capped_unless_omp_is_set(monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(threads, "load_average", lambda: 0.0)  # an idle machine
     monkeypatch.setattr(threads, "available_cpus", lambda: 64)
     assert threads.default_threads() == threads.MAX_DEFAULT_THREADS
     monkeypatch.setattr(threads, "available_cpus", lambda: 3)
@@ -40,6 +41,38 @@ def test_default_is_the_affinity_capped_unless_omp_is_set(monkeypatch):
     assert threads.default_threads() == 5
     monkeypatch.setenv("OMP_NUM_THREADS", "lots")  # not a count: ignored
     assert threads.default_threads() == 3
+
+
+def test_default_leaves_the_cpus_other_work_keeps_busy(monkeypatch):
+    """On cores that other processes load, every extra torch thread makes each op wait
+    for a scheduler slice: the default takes only the idle ones, at least one."""
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(threads, "available_cpus", lambda: 2)
+    for load, want in ((0.0, 2), (0.4, 2), (0.6, 1), (1.0, 1), (6.5, 1)):
+        monkeypatch.setattr(threads, "load_average", lambda load=load: load)
+        assert threads.default_threads() == want, load
+    monkeypatch.setattr(threads, "load_average", lambda: None)  # unknown: all of them
+    assert threads.default_threads() == 2
+    # pinned to 4 of 16 CPUs at load 8: half of the load falls on ours -> 2 idle
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: 16)
+    monkeypatch.setattr(threads, "available_cpus", lambda: 4)
+    monkeypatch.setattr(threads, "load_average", lambda: 8.0)
+    assert threads.default_threads() == 2
+    assert threads.idle_cpus(4, float("nan")) == 4
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the user's count wins over the load
+    assert threads.default_threads() == 3
+
+
+def test_summary_says_what_the_default_saw(restore_threads, monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(threads, "available_cpus", lambda: 2)
+    monkeypatch.setattr(threads, "load_average", lambda: 5.0)
+    assert threads.configure() == 1
+    assert "1 threads (torch 1; default for 2 CPUs, load 5.0)" in threads.summary()
+    threads.configure(2)
+    assert "default for" not in threads.summary()
 
 
 def test_available_cpus_is_the_affinity_mask():

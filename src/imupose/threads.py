@@ -9,8 +9,14 @@ variables that torch, OpenMP/MKL and numba read when they start (``OMP_NUM_THREA
 ``torch.set_num_threads`` / ``numba.set_num_threads``.
 
 The default (:func:`default_threads`) is ``OMP_NUM_THREADS`` when the user set it, else
-the CPUs this process may run on (``os.sched_getaffinity``), capped at
-:data:`MAX_DEFAULT_THREADS`. ``imupose --threads N`` overrides it; ``imupose batch`` runs
+the CPUs this process may run on (``os.sched_getaffinity``) that other work does not
+already keep busy (:func:`idle_cpus`, from the 1-minute load average), capped at
+:data:`MAX_DEFAULT_THREADS`. Why the load counts: torch splits every elementwise op over
+its threads and waits for all of them at the op's end; when another process holds the
+core one of them needs, each op waits for a scheduler slice. On 2 shared cores at load
+~6 one ``addcmul_`` on 360 k floats took 13-20 ms with 2 threads and 0.15 ms with 1, and
+ORN's torch fusion (thousands of such ops per frame) ran ~10x slower with 2 threads than
+with 1 (measured for issue 18; ``benchmarks/command_vs_kernel.py`` times both). ``imupose --threads N`` overrides it; ``imupose batch`` runs
 each session with 1 thread per worker process unless ``--threads`` says otherwise.
 
 :func:`kernel_status` says whether the compiled (numba) kernels are in use or the torch
@@ -25,6 +31,7 @@ import sys
 
 MAX_DEFAULT_THREADS = 16  # beyond this intra-op threads rarely pay on one frame batch
 _ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+_CHOSEN: str | None = None  # what the last default choice saw, for summary()
 
 
 def available_cpus() -> int:
@@ -35,12 +42,34 @@ def available_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def load_average() -> float | None:
+    """The 1-minute load average of the machine (runnable processes), None where unknown."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):  # Windows
+        return None
+
+
+def idle_cpus(cpus: int, load: float | None) -> int:
+    """Of ``cpus`` CPUs, those the machine's ``load`` leaves free, at least 1.
+
+    The load average counts runnable processes on all ``os.cpu_count()`` CPUs; the share
+    that falls on this process's ``cpus`` is taken as proportional. ``load`` None: all.
+    """
+    if load is None or not load >= 0:
+        return cpus
+    total = max(cpus, os.cpu_count() or cpus)
+    busy = load * cpus / total
+    return max(1, min(cpus, int(cpus - busy + 0.5)))
+
+
 def default_threads() -> int:
-    """``OMP_NUM_THREADS`` if set to a positive integer, else the available CPUs capped."""
+    """``OMP_NUM_THREADS`` if set to a positive integer, else the idle available CPUs
+    (:func:`idle_cpus`), capped at :data:`MAX_DEFAULT_THREADS`."""
     given = os.environ.get("OMP_NUM_THREADS", "").strip()
     if given.isdigit() and int(given) > 0:
         return int(given)
-    return min(available_cpus(), MAX_DEFAULT_THREADS)
+    return min(idle_cpus(available_cpus(), load_average()), MAX_DEFAULT_THREADS)
 
 
 def configure(threads: int | None = None) -> int:
@@ -49,7 +78,13 @@ def configure(threads: int | None = None) -> int:
     Returns the count applied. Call it before the heavy work; calling it again changes
     the count of the libraries already loaded.
     """
+    global _CHOSEN
     n = default_threads() if threads is None else int(threads)
+    if threads is None and not os.environ.get("OMP_NUM_THREADS", "").strip().isdigit():
+        load = load_average()
+        _CHOSEN = f"{available_cpus()} CPUs" + ("" if load is None else f", load {load:.1f}")
+    else:
+        _CHOSEN = None
     if n < 1:
         raise ValueError(f"threads: expected a positive integer, got {threads!r}")
     for name in _ENV:
@@ -74,10 +109,14 @@ def kernel_status() -> str:
 
 
 def summary() -> str:
-    """``"2 threads (torch 2); compiled kernels: numba 0.60.0"`` for a command summary."""
+    """``"2 threads (torch 2; default for 2 CPUs, load 0.3); compiled kernels: numba
+    0.60.0"`` for a command summary."""
     n = os.environ.get("OMP_NUM_THREADS") or str(default_threads())
-    parts = [f"{n} threads"]
+    inner = []
     torch = sys.modules.get("torch")
     if torch is not None:
-        parts.append(f"(torch {torch.get_num_threads()})")
-    return " ".join(parts) + f"; compiled kernels: {kernel_status()}"
+        inner.append(f"torch {torch.get_num_threads()}")
+    if _CHOSEN is not None:
+        inner.append(f"default for {_CHOSEN}")
+    text = f"{n} threads" + (f" ({'; '.join(inner)})" if inner else "")
+    return text + f"; compiled kernels: {kernel_status()}"
