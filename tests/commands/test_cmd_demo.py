@@ -16,6 +16,11 @@ def test_demo_cli_with_shipped_model(tmp_path, capsys):
                   "PA-MPJPE"):
         assert title in out
     assert "wall time" in out
+    # every stage with its seconds per frame, then the threads and the kernel that ran
+    timing = next(line for line in out.splitlines() if line.startswith("wall time"))
+    for stage in ("scene", "network", "ORN fusion", "3D", "tables", "outputs"):
+        assert stage in timing, stage
+    assert "s/frame" in timing and "threads" in timing and "compiled kernels:" in timing
     html = (tmp_path / "report.html").read_text()
     assert html.count("<img") >= 4 and "data:image/png;base64," in html
     tables = json.loads((tmp_path / "tables.json").read_text())

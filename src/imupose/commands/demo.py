@@ -31,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     from imupose.io_safety import check_output_dir, command_inputs
     from imupose.pipelines.demo import DemoConfig, describe, run_demo, summary_line, write_outputs
+    from imupose.threads import summary
 
     start = time.perf_counter()
     cfg = DemoConfig(frames=args.frames, seed=args.seed, model=args.model,
@@ -38,7 +39,10 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, ("report.html", "tables.json", "tables.csv", "bundle.npz"))
     with command_inputs(args.model):
         result = run_demo(cfg)
+        tic = time.perf_counter()
         messages = write_outputs(result, args.out, rerun=args.rerun)
+        result.seconds["outputs (report, tables, estimates, exports)"] = (
+            time.perf_counter() - tic)
     elapsed = time.perf_counter() - start
     print()
     print(describe(result))
@@ -47,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(summary_line(result))
     print("\n".join(messages))
-    stages = ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
-    print(f"wall time {elapsed:.0f} s ({stages})")
+    frames = max(result.bundle.num_frames, 1)
+    stages = ", ".join(f"{k} {v:.1f} s ({v / frames:.3g} s/frame)"
+                       for k, v in result.seconds.items())
+    print(f"wall time {elapsed:.0f} s for {frames} frames ({stages}); {summary()}")
     return 0

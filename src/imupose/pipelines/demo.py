@@ -299,6 +299,7 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
                  ORN_SAME: fused["same"].joints_2d, ORN: fused["cross"].joints_2d}
     poses = {k: e.poses_3d for k, e in estimates.items()}
     tables = demo_tables(poses, joints_2d, bundle)
+    lap("tables (scoring)")
     return DemoResult(ds, heatmaps, joints_2d, poses, tables, seconds, model_path, cfg, opts,
                       estimates)
 
