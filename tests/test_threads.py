@@ -158,3 +158,8 @@ def _has_numba() -> bool:
     import importlib.util
 
     return importlib.util.find_spec("numba") is not None
+
+
+def test_load_average_is_a_non_negative_count_or_unknown():
+    load = threads.load_average()
+    assert load is None or load >= 0.0

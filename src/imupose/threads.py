@@ -10,7 +10,8 @@ variables that torch, OpenMP/MKL and numba read when they start (``OMP_NUM_THREA
 
 The default (:func:`default_threads`) is ``OMP_NUM_THREADS`` when the user set it, else
 the CPUs this process may run on (``os.sched_getaffinity``) that other work does not
-already keep busy (:func:`idle_cpus`, from the 1-minute load average), capped at
+already keep busy (:func:`idle_cpus`, from the load average and the tasks runnable at
+the start, :func:`load_average`), capped at
 :data:`MAX_DEFAULT_THREADS`. Why the load counts: torch splits every elementwise op over
 its threads and waits for all of them at the op's end; when another process holds the
 core one of them needs, each op waits for a scheduler slice. On 2 shared cores at load
@@ -43,7 +44,16 @@ def available_cpus() -> int:
 
 
 def load_average() -> float | None:
-    """The 1-minute load average of the machine (runnable processes), None where unknown."""
+    """How many CPUs other work keeps busy: the larger of the 1-minute load average and
+    the tasks runnable right now besides this one (``/proc/loadavg``'s 4th field; the
+    average lags a minute behind, so two processes started together would each miss the
+    other). None where neither is known."""
+    try:
+        with open("/proc/loadavg", encoding="ascii") as f:
+            fields = f.read().split()
+        return max(float(fields[0]), float(int(fields[3].split("/")[0]) - 1))
+    except (OSError, ValueError, IndexError):  # not Linux
+        pass
     try:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):  # Windows

@@ -149,7 +149,8 @@ class OrientationFusion(nn.Module):
                                 limb_weights) * scale
         dev = heatmaps.device
         f64 = torch.float64
-        pairs = _limb_pairs(imu_limbs).to(dev) if imu_limbs is not None else self.imu_limbs
+        # .to(dev): the layer has no parameters, so callers rarely move it to the device
+        pairs = (_limb_pairs(imu_limbs) if imu_limbs is not None else self.imu_limbs).to(dev)
         L = pairs.shape[0]
         if L and (pairs.min() < 0 or pairs.max() >= J):
             raise ShapeError(f"imu_limbs: joint indices must lie in [0, {J}), got {pairs.tolist()}")

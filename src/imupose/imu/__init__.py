@@ -34,7 +34,11 @@ from imupose.imu.quaternion import (
     quat_wxyz_to_rotvec,
     rotvec_to_quat_wxyz,
 )
-from imupose.imu.reliability import ReliabilityConfig, reliability_from_poses
+from imupose.imu.reliability import (
+    ReliabilityConfig,
+    reliability_from_poses,
+    segments_from_frame_ids,
+)
 from imupose.imu.simulate import (
     REALISTIC_NOISE,
     ImuNoiseConfig,
@@ -72,6 +76,7 @@ __all__ = [
     "reliability_from_poses",
     "rotation_angle_deg",
     "rotvec_to_quat_wxyz",
+    "segments_from_frame_ids",
     "sensor_quats_from_bones",
     "simulate_imus",
     "vector_angle_deg",
