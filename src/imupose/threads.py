@@ -10,15 +10,16 @@ variables that torch, OpenMP/MKL and numba read when they start (``OMP_NUM_THREA
 
 The default (:func:`default_threads`) is ``OMP_NUM_THREADS`` when the user set it, else
 the CPUs this process may run on (``os.sched_getaffinity``) that other work does not
-already keep busy (:func:`idle_cpus`, from the load average and the tasks runnable at
-the start, :func:`load_average`), capped at
-:data:`MAX_DEFAULT_THREADS`. Why the load counts: torch splits every elementwise op over
-its threads and waits for all of them at the op's end; when another process holds the
-core one of them needs, each op waits for a scheduler slice. On 2 shared cores at load
-~6 one ``addcmul_`` on 360 k floats took 13-20 ms with 2 threads and 0.15 ms with 1, and
-ORN's torch fusion (thousands of such ops per frame) ran ~10x slower with 2 threads than
-with 1 (measured for issue 18; ``benchmarks/command_vs_kernel.py`` times both). ``imupose --threads N`` overrides it; ``imupose batch`` runs
-each session with 1 thread per worker process unless ``--threads`` says otherwise.
+already keep busy (:func:`idle_cpus` of :func:`load_average`: the load average, or the
+tasks runnable at the start if more), at least 1 and at most :data:`MAX_DEFAULT_THREADS`.
+Why the load counts: torch splits every elementwise op over its threads and waits for
+all of them at the op's end; when another process holds the core one of them needs,
+each op waits for a scheduler slice (and spins meanwhile). On 2 shared cores at load ~6
+one ``addcmul_`` on 360 k floats took 13-20 ms with 2 threads and 0.15 ms with 1; ORN's
+torch fusion (thousands of such ops per frame) ran ~10x slower with 2 threads than with
+1, and ``imupose demo``'s PSM stage 25x (``benchmarks/command_vs_kernel.py`` times the
+command per stage). ``imupose --threads N`` overrides it; ``imupose batch`` runs each
+session with 1 thread per worker process unless ``--threads`` says otherwise.
 
 :func:`kernel_status` says whether the compiled (numba) kernels are in use or the torch
 fallback runs instead, for the commands' summaries: a missing numba is not an error (the
