@@ -10,7 +10,7 @@ perfect sharing of C cores two processes take ``max(1, 2 threads / C)`` times as
 one.
 
     python benchmarks/parallel_processes.py [--frames 16] [--settings default 1 2]
-    python benchmarks/parallel_processes.py --quick   # 4 frames, 16x16, K = 8
+    python benchmarks/parallel_processes.py --quick   # 4 frames, 16x16, K = 8, default only
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     frames = 4 if args.quick else args.frames
+    settings = ["default"] if args.quick else args.settings
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         r = subprocess.run([sys.executable, "-m", "imupose", "synth", "--frames",
@@ -77,7 +78,7 @@ def main() -> None:
         print(f"{frames} frames, `imupose estimate --fuse --method orpsm`; {os.cpu_count()} "
               f"CPUs, load {os.getloadavg()[0]:.1f} at the start")
         print(f"{'threads':<9} {'run':<10} {'wall s (each)':>22} {'CPU s (all)':>12}  chose")
-        for setting in args.settings:
+        for setting in settings:
             for n in (1, 2):
                 cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 res = run_together([command(bundle, tmp / f"o{i}.npz", setting, args.quick)
