@@ -111,5 +111,8 @@ def run(args: argparse.Namespace) -> int:
                  else "; no joint estimated to compare with the bundle's joints_3d")
     line += summary_suffix(result, bundle)
     print(line, file=sys.stdout)
-    print(f"{timings_line(done.timings, bundle.num_frames)}; {summary()}", file=sys.stdout)
+    chosen = fuse_options.get("backend", "auto") if args.fuse else "auto"
+    backend = f" (fusion backend {chosen}, as --fuse-option asked)" if chosen != "auto" else ""
+    print(f"{timings_line(done.timings, bundle.num_frames)}; {summary()}{backend}",
+          file=sys.stdout)
     return 0
