@@ -135,5 +135,7 @@ def run(args: argparse.Namespace) -> int:
     times = timings_line(done.timings, summary.num_frames - summary.frames_resumed)
     if summary.frames_resumed:
         times += f" (of {summary.num_frames}; the others were done before)"
-    print(f"{times}; {threads_summary()}", file=sys.stdout)
+    chosen = fuse_options.get("backend", "auto") if args.fuse else "auto"
+    backend = f" (fusion backend {chosen}, as --fuse-option asked)" if chosen != "auto" else ""
+    print(f"{times}; {threads_summary()}{backend}", file=sys.stdout)
     return 0
