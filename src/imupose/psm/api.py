@@ -54,9 +54,11 @@ from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.geometry.rig import Rig
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 from imupose.imu.directions import LimbDirections
-from imupose.psm.grid import cube_grid, limb_stencil
+from imupose.psm.grid import cube_grid, limb_stencil, nearest_offset_gap
 from imupose.psm.potentials import (
+    EVIDENCE_MEASURES,
     ORIENTATION_MODES,
+    evidence_weights,
     grid_orientation_weight,
     orientation_log_potential,
     unary_log_potentials,
@@ -110,6 +112,13 @@ class PSMConfig:
             (:func:`~imupose.psm.potentials.grid_orientation_weight`): coarse levels let
             clear image evidence hold a joint, fine levels enforce the IMU. False: one
             ``kappa`` at every level (the paper's).
+        evidence_weight: exponent ``gamma`` of the per-joint, per-frame weight of the
+            unary, ``w_j = a_j ** gamma`` (:func:`~imupose.psm.potentials.evidence_weights`:
+            ``a_j`` how well the views support one 3D location of joint ``j``), the same
+            at every level; 0 (default): every unary at full weight (the paper's).
+        evidence_measure: ``a_j`` of ``evidence_weight``: ``"agreement"`` (the best
+            bin's mean heatmap over the views' mean peak) or ``"height"`` (over the
+            frame's best joint's).
     """
 
     grid_size_mm: float = 2000.0
@@ -132,6 +141,8 @@ class PSMConfig:
     max_stencil_offsets: int = 100_000
     fused_unary: str = "fused"
     orientation_grid: bool = True
+    evidence_weight: float = 0.0
+    evidence_measure: str = "agreement"
 
     def __post_init__(self) -> None:
         checks = {
@@ -143,6 +154,7 @@ class PSMConfig:
             "ransac_threshold_px": self.ransac_threshold_px > 0, "batch_size": self.batch_size >= 1,
             "max_grid_cells": self.max_grid_cells >= 1,
             "max_stencil_offsets": self.max_stencil_offsets >= 1,
+            "evidence_weight": self.evidence_weight >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -154,6 +166,9 @@ class PSMConfig:
         if self.fused_unary not in FUSED_UNARIES:
             raise ImuposeError(f"PSMConfig: fused_unary must be one of {FUSED_UNARIES}, "
                                f"got {self.fused_unary!r}")
+        if self.evidence_measure not in EVIDENCE_MEASURES:
+            raise ImuposeError(f"PSMConfig: evidence_measure must be one of "
+                               f"{EVIDENCE_MEASURES}, got {self.evidence_measure!r}")
         if self.orientation_mode not in ORIENTATION_MODES:
             raise ImuposeError(
                 f"PSMConfig: orientation_mode must be one of {ORIENTATION_MODES}, "
@@ -335,6 +350,17 @@ def check_limits(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray,
                 f"{config.epsilon_mm:g}) does not fit the grid_size_mm = "
                 f"{config.grid_size_mm:g} cube (diagonal {diagonal:.0f} mm): the prior is "
                 f"wrong (a length in another unit?) or raise -O grid_size_mm=...")
+        gap = nearest_offset_gap(lengths[c], h)
+        if gap > config.epsilon_mm:
+            raise ImuposeError(
+                f"PSM: no offset of the first-level grid ({h:.4g} mm bins: grid_size_mm = "
+                f"{config.grid_size_mm:g} / num_bins = {n}) fits the limb-length shell of "
+                f"{name!r} ({lengths[c]:.6g} +- {config.epsilon_mm:g} mm; the nearest bin "
+                f"offset's length is {gap:.4g} mm from it): use num_bins >= "
+                f"{_bins_for_shells(config, skeleton, lengths)} or epsilon_mm >= "
+                f"{math.ceil(10 * _epsilon_for_shells(h, skeleton, lengths)) / 10:g} "
+                f"(-O num_bins=... / "
+                f"-O epsilon_mm=...)")
         # Lattice points in the shell ~ its volume in bins (+ a surface term for thin ones).
         outer, inner = (lengths[c] + config.epsilon_mm) / h, max(shortest, 0.0) / h
         offsets = 4.0 / 3.0 * math.pi * (outer ** 3 - inner ** 3) + 4 * math.pi * outer ** 2
@@ -344,6 +370,22 @@ def check_limits(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray,
                 f"{config.epsilon_mm:g} mm at {h:.4g} mm bins) has ~{offsets:.3g} offsets, "
                 f"above max_stencil_offsets = {config.max_stencil_offsets}; lower "
                 f"epsilon_mm or num_bins, or raise the limit (-O max_stencil_offsets=...)")
+
+
+def _epsilon_for_shells(spacing: float, skeleton: Skeleton, lengths: np.ndarray) -> float:
+    """The smallest ``epsilon_mm`` whose shells all hold a bin offset at ``spacing``."""
+    return max(nearest_offset_gap(lengths[c], spacing) for _, c in skeleton.limbs)
+
+
+def _bins_for_shells(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray) -> int:
+    """The smallest ``num_bins`` (above the configured one) whose first-level shells all
+    hold a bin offset; bins of ``epsilon_mm`` or finer always do (a shell is then at
+    least two bins thick)."""
+    top = max(config.num_bins + 1, int(math.ceil(config.grid_size_mm / config.epsilon_mm)))
+    for n in range(config.num_bins + 1, top + 1):
+        if _epsilon_for_shells(config.grid_size_mm / n, skeleton, lengths) <= config.epsilon_mm:
+            return n
+    return top
 
 
 # --------------------------------------------------------------------------- PSM
@@ -479,6 +521,11 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
     unary = unary_log_potentials(
         grid, hm, *cameras, A, config.unary_eps, config.interpolation
     )  # (B, J, n^3)
+    unary_weights = None
+    if config.evidence_weight > 0:  # how far the image evidence may hold each joint
+        unary_weights = evidence_weights(unary, hm, config.unary_eps, config.evidence_weight,
+                                         config.evidence_measure).to(unary.dtype)  # (B, J)
+        unary = unary * unary_weights.unsqueeze(-1)
     unary = unary.reshape(B, J, n, n, n)
     pots = {}
     if dirs is not None:
@@ -504,5 +551,6 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
             config.orientation_weight if dirs is not None else 0.0,
             config.orientation_mode, config.unary_eps, config.refine_interpolation,
             direction_weights=direction_weights, grid_weighting=config.orientation_grid,
+            unary_weights=unary_weights,
         )
     return poses

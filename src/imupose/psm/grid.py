@@ -74,6 +74,25 @@ def limb_stencil(length_mm: float, epsilon_mm: float, spacing_mm: float) -> np.n
     return d[keep].astype(np.int64)
 
 
+def nearest_offset_gap(length_mm: float, spacing_mm: float) -> float:
+    """``min over integer d != 0 of | spacing * ||d|| - length |`` (mm): the smallest
+    ``epsilon`` for which :func:`limb_stencil` is not empty.
+
+    ``||d||^2`` runs over the sums of three squares, i.e. every ``k >= 1`` not of the
+    form ``4^a (8 b + 7)`` (Legendre), so no stencil is built.
+    """
+    top = int(math.ceil((length_mm / spacing_mm + 2.0) ** 2))
+    k = np.arange(1, top + 1)
+    m = k.copy()
+    while True:  # strip factors of 4
+        four = m % 4 == 0
+        if not four.any():
+            break
+        m = np.where(four, m // 4, m)
+    k = k[m % 8 != 7]
+    return float(np.abs(spacing_mm * np.sqrt(k) - length_mm).min())
+
+
 @functools.lru_cache(maxsize=32)
 def _centred_bins(n: int, dtype: torch.dtype, device: torch.device | None) -> torch.Tensor:
     """``(n^3, 3)`` bin coordinates ``(i, j, k) - (n - 1) / 2`` in flat-index order (a cached

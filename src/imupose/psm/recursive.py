@@ -64,6 +64,7 @@ def refine_poses(
     interpolation: str = "bicubic",
     direction_weights: torch.Tensor | None = None,
     grid_weighting: bool = False,
+    unary_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Refine ``poses`` level by level on local grids.
 
@@ -80,6 +81,8 @@ def refine_poses(
         direction_weights: optional ``(B, J)`` factor on each joint's orientation term.
         grid_weighting: each level's ``kappa`` per limb from its spacing and the limb's
             length (:func:`~imupose.psm.potentials.grid_orientation_weight`).
+        unary_weights: optional ``(B, J)`` factor on each joint's unary (the first level's
+            :func:`~imupose.psm.potentials.evidence_weights`).
     Returns:
         ``(B, J, 3)`` float64 refined poses.
     """
@@ -107,6 +110,8 @@ def refine_poses(
         cand = poses.unsqueeze(2) + local  # (B, J, M, 3)
         unary = unary_log_potentials(cand, heatmaps, K, dist, R, t, heatmap_from_image,
                                      unary_eps, interpolation)  # (B, J, M) float32
+        if unary_weights is not None:
+            unary = unary * unary_weights.unsqueeze(-1).to(unary.dtype)
         # Limb vector of candidate pair (a of parent, b of child): D + off_b - off_a with
         # D = X_c - X_p, so norms and dots split into (B, L) / (M,) / (M, M) pieces and no
         # (B, L, M, M, 3) tensor is built.
