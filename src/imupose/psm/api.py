@@ -54,11 +54,10 @@ from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.geometry.rig import Rig
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 from imupose.imu.directions import LimbDirections
+from imupose.psm.evidence import evidence_weights, view_disagreement_mm
 from imupose.psm.grid import cube_grid, limb_stencil, nearest_offset_gap
 from imupose.psm.potentials import (
-    EVIDENCE_MEASURES,
     ORIENTATION_MODES,
-    evidence_weights,
     grid_orientation_weight,
     orientation_log_potential,
     unary_log_potentials,
@@ -113,12 +112,13 @@ class PSMConfig:
             clear image evidence hold a joint, fine levels enforce the IMU. False: one
             ``kappa`` at every level (the paper's).
         evidence_weight: exponent ``gamma`` of the per-joint, per-frame weight of the
-            unary, ``w_j = a_j ** gamma`` (:func:`~imupose.psm.potentials.evidence_weights`:
-            ``a_j`` how well the views support one 3D location of joint ``j``), the same
-            at every level; 0 (default): every unary at full weight (the paper's).
-        evidence_measure: ``a_j`` of ``evidence_weight``: ``"agreement"`` (the best
-            bin's mean heatmap over the views' mean peak) or ``"height"`` (over the
-            frame's best joint's).
+            unary from how well the views agree on the joint
+            (:func:`~imupose.psm.evidence.evidence_weights`), the same at every level: a
+            joint all views see at one place holds against its neighbours' pull through
+            the IMU direction, one the views disagree on follows it. 0 (default): every
+            unary at full weight (the paper's).
+        evidence_floor_mm: ``tau`` of those weights, the part of a joint's error that the
+            views' disagreement cannot show (> 0).
     """
 
     grid_size_mm: float = 2000.0
@@ -142,7 +142,7 @@ class PSMConfig:
     fused_unary: str = "fused"
     orientation_grid: bool = True
     evidence_weight: float = 0.0
-    evidence_measure: str = "agreement"
+    evidence_floor_mm: float = 10.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -155,6 +155,7 @@ class PSMConfig:
             "max_grid_cells": self.max_grid_cells >= 1,
             "max_stencil_offsets": self.max_stencil_offsets >= 1,
             "evidence_weight": self.evidence_weight >= 0,
+            "evidence_floor_mm": self.evidence_floor_mm > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -166,9 +167,6 @@ class PSMConfig:
         if self.fused_unary not in FUSED_UNARIES:
             raise ImuposeError(f"PSMConfig: fused_unary must be one of {FUSED_UNARIES}, "
                                f"got {self.fused_unary!r}")
-        if self.evidence_measure not in EVIDENCE_MEASURES:
-            raise ImuposeError(f"PSMConfig: evidence_measure must be one of "
-                               f"{EVIDENCE_MEASURES}, got {self.evidence_measure!r}")
         if self.orientation_mode not in ORIENTATION_MODES:
             raise ImuposeError(
                 f"PSMConfig: orientation_mode must be one of {ORIENTATION_MODES}, "
@@ -475,8 +473,13 @@ def psm_poses(
         if dirs is not None and joint_weights is not None:
             dw = torch.as_tensor(joint_weights[sel], device=dev)  # (B, J)
         centre = torch.as_tensor(roots[sel], device=dev)  # (B, 3)
+        uw = None  # (B, J) unary weights from the views' agreement (psm.evidence)
+        if config.evidence_weight > 0:
+            uw = torch.as_tensor(evidence_weights(
+                view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
+                config.evidence_floor_mm, config.evidence_weight), device=dev)
         out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,
-                                spacings, config, dw).cpu().numpy()
+                                spacings, config, dw, uw).cpu().numpy()
     out[reasons != 0] = np.nan
     return (out, reasons) if return_reasons else out
 
@@ -506,11 +509,12 @@ def _unsupported(heatmaps, roots, skeleton, directions, imu: LimbDirections | No
 
 
 def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spacings, config,
-                 direction_weights=None):
+                 direction_weights=None, unary_weights=None):
     """First level + refinement for one chunk of frames; ``(B, J, 3)`` float64.
 
     ``cameras`` are the rig's ``(K, dist, R, t)`` tensors (:meth:`Rig.to_tensors`);
-    ``direction_weights`` ``(B, J)`` (optional) scales each joint's orientation term.
+    ``direction_weights`` ``(B, J)`` (optional) scales each joint's orientation term,
+    ``unary_weights`` ``(B, J)`` (optional) each joint's unary.
     """
     B, J, n = hm.shape[0], hm.shape[2], config.num_bins
     h0 = config.first_spacing
@@ -521,10 +525,8 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
     unary = unary_log_potentials(
         grid, hm, *cameras, A, config.unary_eps, config.interpolation
     )  # (B, J, n^3)
-    unary_weights = None
-    if config.evidence_weight > 0:  # how far the image evidence may hold each joint
-        unary_weights = evidence_weights(unary, hm, config.unary_eps, config.evidence_weight,
-                                         config.evidence_measure).to(unary.dtype)  # (B, J)
+    if unary_weights is not None:  # how far the image evidence may hold each joint
+        unary_weights = unary_weights.to(unary.dtype)
         unary = unary * unary_weights.unsqueeze(-1)
     unary = unary.reshape(B, J, n, n, n)
     pots = {}

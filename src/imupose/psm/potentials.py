@@ -165,52 +165,6 @@ def grid_orientation_weight(
     return 1.0 / (1.0 / weight + quant)
 
 
-EVIDENCE_MEASURES = ("agreement", "height")
-
-
-def evidence_weights(
-    unary: torch.Tensor, heatmaps: torch.Tensor, eps: float, power: float,
-    measure: str = "agreement",
-) -> torch.Tensor:
-    r"""Per-joint, per-frame weight of the image evidence (``PSMConfig.evidence_weight``).
-
-    The log-unary ``log(m_j(x) + eps)`` (``m_j`` the mean over views of the heatmaps at
-    the projections of ``x``) has the same *shape* whatever the height of the peak: a
-    joint whose views disagree pulls its neighbours (through the limb length and the IMU
-    direction) as hard as one all views see at the same place. This weight measures how
-    well the views support one 3D location at the first-level grid's best bin
-    ``x* = argmax_x m_j(x)``::
-
-        agreement  a_j = m_j(x*) / mean_v max H_j^v      (1: every view's peak projects
-                                                          from x*; ~1/V: no two agree)
-        height     a_j = m_j(x*) / max_k m_k(x*_k)       (also the detector's confidence,
-                                                          relative to the frame's best joint)
-        w_j = a_j ** power,   the unary becomes w_j U_j
-
-    so a clearly, consistently seen joint keeps its unary (``w ~ 1``) and an ambiguous one
-    lets the pairwise terms (the IMU direction, the limb length) place it. Views without
-    a peak for the joint (zero maps) enter both means alike. ``power = 0`` gives 1.
-
-    Args:
-        unary: ``(B, J, P)`` log-potentials of the first level (``eps`` added).
-        heatmaps: ``(B, V, J, H, W)`` the maps the unary read.
-        eps: the unary's ``eps``.
-        power: the exponent (>= 0).
-        measure: ``"agreement"`` or ``"height"``.
-    Returns:
-        ``(B, J)`` weights in ``[0, 1]`` (1 where a frame has no evidence at all).
-    """
-    if measure not in EVIDENCE_MEASURES:
-        raise ValueError(f"evidence measure must be one of {EVIDENCE_MEASURES}, got {measure!r}")
-    best = (unary.amax(dim=-1).double().exp() - eps).clamp_min(0)  # (B, J) m_j(x*)
-    if measure == "agreement":
-        ref = heatmaps.amax(dim=(-2, -1)).double().mean(dim=1)  # (B, J) mean_v peak_v
-    else:
-        ref = best.amax(dim=1, keepdim=True).expand_as(best)  # (B, J)
-    ratio = torch.where(ref > 0, best / ref.clamp_min(1e-30), torch.ones_like(best))
-    return ratio.clamp(0.0, 1.0) ** power
-
-
 def orientation_log_potential(
     vectors: torch.Tensor, direction: torch.Tensor, weight: float,
     mode: str = "cosine", floor: float = 1e-3,

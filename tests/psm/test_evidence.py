@@ -1,0 +1,88 @@
+"""Per-joint, per-frame unary weights from the views' agreement (issue 19, psm.evidence)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from imupose.errors import ImuposeError, ShapeError
+from imupose.geometry.camera import project_points
+from imupose.heatmaps import gaussian_heatmaps
+from imupose.pipelines.psm import estimate_psm
+from imupose.psm import PSMConfig
+from imupose.psm.evidence import evidence_weights, view_disagreement_mm
+
+
+def _moved(scene, joint: int, views, offset_mm):
+    """The scene's heatmaps with ``joint``'s peak moved by ``offset_mm`` in ``views``."""
+    wrong = scene.joints_3d[:, joint] + np.asarray(offset_mm, dtype=float)
+    px = project_points(wrong[:, None, None], scene.K[None], scene.dist[None], scene.R[None],
+                        scene.t[None], scene.heatmap_from_image)  # (N, V, 1, 2)
+    hm = scene.heatmaps.copy()
+    W, H = scene.heatmap_size
+    hm[:, views, joint] = gaussian_heatmaps(px[:, views], (W, H), 2.0)[:, :, 0]
+    return hm.astype(np.float32)
+
+
+def test_disagreement_is_small_when_the_views_agree_and_grows_with_one_wrong_view(scene):
+    clean = view_disagreement_mm(scene.heatmaps, scene.rig, scene.heatmap_from_image)
+    assert clean.shape == (scene.num_frames, scene.skeleton.num_joints)
+    # peaks rendered at the true projections: only the sub-pixel decoding error remains
+    assert np.nanmax(clean) < 10.0
+    j = scene.skeleton.index("lelbow")
+    across = 150.0 * scene.R[0, 0]  # along view 0's image x axis
+    bad = view_disagreement_mm(_moved(scene, j, [0], across), scene.rig,
+                               scene.heatmap_from_image)
+    assert (bad[:, j] > 30.0).all()
+    others = np.arange(scene.skeleton.num_joints) != j
+    np.testing.assert_allclose(bad[:, others], clean[:, others])
+
+
+def test_disagreement_is_nan_below_two_views(scene):
+    hm = scene.heatmaps.copy()
+    hm[:, 1:, 3] = 0.0  # joint 3 seen by view 0 only
+    r = view_disagreement_mm(hm, scene.rig, scene.heatmap_from_image)
+    assert np.isnan(r[:, 3]).all() and np.isfinite(np.delete(r, 3, axis=1)).all()
+    with pytest.raises(ShapeError):
+        view_disagreement_mm(hm[:, :2], scene.rig, scene.heatmap_from_image)
+
+
+def test_weights_known_answer():
+    r = np.array([[0.0, 10.0, 10.0, 30.0, np.nan]])  # median of r^2: 100
+    w = evidence_weights(r, floor_mm=10.0, power=1.0)
+    np.testing.assert_allclose(w, [[2.0, 1.0, 1.0, 1.0, 1.0]])  # (100+100)/(100+0) = 2
+    np.testing.assert_allclose(evidence_weights(r, 10.0, 2.0), [[4.0, 1.0, 1.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(evidence_weights(r, 10.0, 0.0), np.ones((1, 5)))
+    # a frame without any known joint, and monotone: better agreement, larger weight
+    assert (evidence_weights(np.full((2, 3), np.nan), 5.0, 2.0) == 1.0).all()
+    w = evidence_weights(np.array([[0.0, 2.0, 5.0, 20.0, 20.0, 20.0]]), 5.0, 2.0)[0]
+    assert (np.diff(w) <= 0).all() and w.min() == 1.0
+
+
+def test_config_checks_and_off_by_default(scene):
+    with pytest.raises(ImuposeError, match="evidence_weight"):
+        PSMConfig(evidence_weight=-1.0)
+    with pytest.raises(ImuposeError, match="evidence_floor_mm"):
+        PSMConfig(evidence_floor_mm=0.0)
+    assert PSMConfig().evidence_weight == 0.0
+    # a floor that makes every weight 1 is the paper's model exactly
+    huge = PSMConfig(evidence_weight=1.0, evidence_floor_mm=1e9)
+    np.testing.assert_array_equal(estimate_psm(scene, True, huge), estimate_psm(scene, True))
+
+
+def test_a_clear_shoulder_is_not_dragged_by_a_wrong_elbow(scene):
+    """The demo's trade in miniature: the left elbow detected 150 mm off in two of four
+    views, the shoulder clear. The weight keeps the shoulder at least as well placed as
+    the paper's ORPSM, on a clean scene still at mm accuracy."""
+    sk = scene.skeleton
+    e, s = sk.index("lelbow"), sk.index("lshoulder")
+    bad = dataclasses.replace(scene, heatmaps=_moved(scene, e, [0, 1], [0.0, 150.0, 0.0]))
+    cfg = PSMConfig(evidence_weight=2.0, evidence_floor_mm=5.0)
+
+    def err(b, c, j):
+        return np.linalg.norm(estimate_psm(b, True, c)[:, j] - scene.joints_3d[:, j], -1)
+
+    assert err(bad, cfg, s).mean() <= err(bad, PSMConfig(), s).mean() + 0.5
+    assert np.linalg.norm(estimate_psm(scene, True, cfg) - scene.joints_3d, axis=-1).mean() < 5
