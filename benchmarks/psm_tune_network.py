@@ -81,6 +81,8 @@ def main() -> None:
                         "else data/mocap/cmu)")
     parser.add_argument("--weights", default="5,10,20,40,80")
     parser.add_argument("--paper-weights", default="2,5,10")
+    parser.add_argument("--evidence-weights", default="2",
+                        help="PSMConfig.evidence_weight values to run (empty: none)")
     parser.add_argument("--quick", action="store_true", help="3 training clips x 1 frame, one "
                         "weight of each kind: a check that it runs (CI), not a measurement")
     args = parser.parse_args()
@@ -105,6 +107,11 @@ def main() -> None:
         runs.append((f"ORPSM paper k={w:g}", True,
                      PSMConfig(orientation_weight=w, orientation_mode="paper"), None))
     runs.append(("ORPSM k=40, no upper-arm IMU", True, PSMConfig(), upper))
+    # The per-joint evidence weight (psm.evidence, docs/orpsm.md section 6), PSM and ORPSM.
+    for g in (float(x) for x in args.evidence_weights.split(",") if x):
+        runs.append((f"PSM evidence_weight={g:g}", False, PSMConfig(evidence_weight=g), None))
+        runs.append((f"ORPSM k=40 evidence_weight={g:g}", True, PSMConfig(evidence_weight=g),
+                     None))
     for label, hm in heatmaps.items():
         errors = {}
         for name, orient, cfg, weights in runs:

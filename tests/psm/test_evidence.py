@@ -40,11 +40,12 @@ def test_disagreement_is_small_when_the_views_agree_and_grows_with_one_wrong_vie
     np.testing.assert_allclose(bad[:, others], clean[:, others])
 
 
-def test_disagreement_is_nan_below_two_views(scene):
+def test_disagreement_is_unknown_below_three_views(scene):
     hm = scene.heatmaps.copy()
     hm[:, 1:, 3] = 0.0  # joint 3 seen by view 0 only
+    hm[:, 2:, 5] = 0.0  # joint 5 by two views: two rays always nearly meet
     r = view_disagreement_mm(hm, scene.rig, scene.heatmap_from_image)
-    assert np.isnan(r[:, 3]).all() and np.isfinite(np.delete(r, 3, axis=1)).all()
+    assert np.isnan(r[:, [3, 5]]).all() and np.isfinite(np.delete(r, [3, 5], axis=1)).all()
     with pytest.raises(ShapeError):
         view_disagreement_mm(hm[:, :2], scene.rig, scene.heatmap_from_image)
 
@@ -55,6 +56,8 @@ def test_weights_known_answer():
     np.testing.assert_allclose(w, [[2.0, 1.0, 1.0, 1.0, 1.0]])  # (100+100)/(100+0) = 2
     np.testing.assert_allclose(evidence_weights(r, 10.0, 2.0), [[4.0, 1.0, 1.0, 1.0, 1.0]])
     np.testing.assert_array_equal(evidence_weights(r, 10.0, 0.0), np.ones((1, 5)))
+    np.testing.assert_allclose(evidence_weights(r, 10.0, 2.0, max_weight=3.0),
+                               [[3.0, 1.0, 1.0, 1.0, 1.0]])
     # a frame without any known joint, and monotone: better agreement, larger weight
     assert (evidence_weights(np.full((2, 3), np.nan), 5.0, 2.0) == 1.0).all()
     w = evidence_weights(np.array([[0.0, 2.0, 5.0, 20.0, 20.0, 20.0]]), 5.0, 2.0)[0]
@@ -66,6 +69,8 @@ def test_config_checks_and_off_by_default(scene):
         PSMConfig(evidence_weight=-1.0)
     with pytest.raises(ImuposeError, match="evidence_floor_mm"):
         PSMConfig(evidence_floor_mm=0.0)
+    with pytest.raises(ImuposeError, match="evidence_max"):
+        PSMConfig(evidence_max=0.5)
     assert PSMConfig().evidence_weight == 0.0
     # a floor that makes every weight 1 is the paper's model exactly
     huge = PSMConfig(evidence_weight=1.0, evidence_floor_mm=1e9)

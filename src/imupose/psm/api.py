@@ -119,6 +119,7 @@ class PSMConfig:
             unary at full weight (the paper's).
         evidence_floor_mm: ``tau`` of those weights, the part of a joint's error that the
             views' disagreement cannot show (> 0).
+        evidence_max: the largest of those weights (>= 1).
     """
 
     grid_size_mm: float = 2000.0
@@ -142,7 +143,8 @@ class PSMConfig:
     fused_unary: str = "fused"
     orientation_grid: bool = True
     evidence_weight: float = 0.0
-    evidence_floor_mm: float = 10.0
+    evidence_floor_mm: float = 5.0
+    evidence_max: float = 10.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -156,6 +158,7 @@ class PSMConfig:
             "max_stencil_offsets": self.max_stencil_offsets >= 1,
             "evidence_weight": self.evidence_weight >= 0,
             "evidence_floor_mm": self.evidence_floor_mm > 0,
+            "evidence_max": self.evidence_max >= 1,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -477,7 +480,8 @@ def psm_poses(
         if config.evidence_weight > 0:
             uw = torch.as_tensor(evidence_weights(
                 view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
-                config.evidence_floor_mm, config.evidence_weight), device=dev)
+                config.evidence_floor_mm, config.evidence_weight, config.evidence_max),
+                device=dev)
         out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,
                                 spacings, config, dw, uw).cpu().numpy()
     out[reasons != 0] = np.nan

@@ -15,8 +15,9 @@ from the decoded peaks (the heatmaps the unary reads, nothing else)::
 
     r_j   = RMS over the views with a peak of the distance (mm, at the point's depth)
             between the view's peak and the projection of the views' weighted DLT point
+            (unknown below three views with a peak: two rays always nearly meet)
     m     = median over the frame's joints of r_j          (the frame's typical joint)
-    w_j   = max(1, ( (tau^2 + m^2) / (tau^2 + r_j^2) ) ** gamma)   (1 where r_j unknown)
+    w_j   = clip(( (tau^2 + m^2) / (tau^2 + r_j^2) ) ** gamma, 1, w_max)   (1: r_j unknown)
 
 ``(tau^2 + m^2) / (tau^2 + r_j^2)`` is the precision of joint ``j`` relative to the
 frame's typical joint, if a joint's error has variance ``~ tau^2 + r_j^2`` (``tau`` the
@@ -25,11 +26,13 @@ part of it the views' disagreement cannot show: shared bias, the blob's width);
 the pull of a worse-seen neighbour through the IMU direction (the max-sum no longer
 splits the difference between them); a joint seen worse keeps the paper's unary (weight
 1), not less: along its limb (the length shell is ``+- epsilon_mm`` wide) nothing but its
-own unary places it. Tuned on the training clips (``docs/orpsm.md``).
+own unary places it. ``w_max`` bounds how far one joint may overrule the soft
+limb-length term of the refinement. Tuned on the training clips (``docs/orpsm.md``).
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -61,6 +64,8 @@ def view_disagreement_mm(heatmaps: np.ndarray, rig: Rig,
     A = torch.as_tensor(np.asarray(heatmap_from_image, dtype=np.float64))
     px = heatmap_to_image(coords.double(), A)  # (N, V, J, 2) image px
     seen = conf > 0  # (N, V, J)
+    # Two rays always nearly meet: a disagreement needs a third view to show.
+    enough = seen.sum(dim=1) >= 3  # (N, J)
     px = torch.where(seen.unsqueeze(-1), px, torch.full_like(px, float("nan")))
     weight = torch.where(seen, conf.double(), torch.zeros_like(conf, dtype=torch.float64))
     K, dist, R, t = rig.to_tensors(torch.float64)
@@ -70,19 +75,21 @@ def view_disagreement_mm(heatmaps: np.ndarray, rig: Rig,
     focal = 0.5 * (K[:, 0, 0] + K[:, 1, 1])  # (V,)
     mm = err * depth / focal[None, :, None]  # (N, V, J)
     mm = torch.where(seen & torch.isfinite(mm), mm, torch.full_like(mm, float("nan")))
-    return torch.nanmean(mm ** 2, dim=1).sqrt().numpy()  # (N, J)
+    r = torch.nanmean(mm ** 2, dim=1).sqrt()  # (N, J)
+    return torch.where(enough, r, torch.full_like(r, float("nan"))).numpy()
 
 
 def evidence_weights(disagreement_mm: np.ndarray, floor_mm: float,
-                     power: float) -> np.ndarray:
+                     power: float, max_weight: float = math.inf) -> np.ndarray:
     """``w_j`` of the module doc from ``r_j``.
 
     Args:
         disagreement_mm: ``(N, J)`` :func:`view_disagreement_mm` (NaN: unknown).
         floor_mm: ``tau`` (> 0).
         power: ``gamma`` (>= 0; 0 gives all ones).
+        max_weight: the largest weight (>= 1).
     Returns:
-        ``(N, J)`` float32 positive weights, 1 where ``r_j`` is unknown.
+        ``(N, J)`` float32 weights in ``[1, max_weight]``, 1 where ``r_j`` is unknown.
     """
     r2 = np.asarray(disagreement_mm, dtype=np.float64) ** 2  # (N, J)
     if r2.ndim != 2:
@@ -97,5 +104,5 @@ def evidence_weights(disagreement_mm: np.ndarray, floor_mm: float,
     # Never below 1: a joint seen worse than the frame's typical one keeps the paper's
     # unary, since along its limb (the length shell is +-epsilon_mm wide) nothing but its
     # own unary places it (measured without this floor: wrists 30.6 -> 37.5 mm).
-    w = np.maximum(w, 1.0)
+    w = np.clip(w, 1.0, max(float(max_weight), 1.0))
     return np.where(known, w, 1.0).astype(np.float32)
