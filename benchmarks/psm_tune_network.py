@@ -14,6 +14,8 @@ Measured (26 clips x 5 frames, seed 1): ORN + ORPSM 20.50 mm at kappa 40 and 20.
 worse (24.1 mm); so the demo keeps ``PSMConfig``'s kappa = 40. The network's training-clip
 elbows are far better than its test-clip ones (SN + PSM elbow 53 vs 112 mm), which is why a
 training-clip fit cannot see the test clips' shoulder loss (see the demo's Table 2).
+It also runs ``PSMConfig.evidence_weight`` (``--evidence-weights``, ``docs/orpsm.md``
+section 6; with ``--per-clip 3``, 78 frames: ORN + ORPSM 20.2 -> 19.7 mm at 2).
 
     python benchmarks/psm_tune_network.py [--per-clip 5] [--seed 1] [--threads 1]
 """
