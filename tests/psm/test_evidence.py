@@ -12,6 +12,7 @@ from imupose.geometry.camera import project_points
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.pipelines.psm import estimate_psm
 from imupose.psm import PSMConfig
+from imupose.psm.api import chain_roots
 from imupose.psm.evidence import evidence_weights, view_disagreement_mm
 
 
@@ -90,4 +91,30 @@ def test_a_clear_shoulder_is_not_dragged_by_a_wrong_elbow(scene):
         return np.linalg.norm(estimate_psm(b, True, c)[:, j] - scene.joints_3d[:, j], -1)
 
     assert err(bad, cfg, s).mean() <= err(bad, PSMConfig(), s).mean() + 0.5
+    assert np.linalg.norm(estimate_psm(scene, True, cfg) - scene.joints_3d, axis=-1).mean() < 5
+
+
+def test_chain_roots_are_the_torso_ends_of_the_imu_chains(scene):
+    sk = scene.skeleton
+    roots = chain_roots(sk, scene.imu_limb_indices)
+    assert [sk.joint_names[j] for j in roots] == ["rhip", "lhip", "lshoulder", "rshoulder"]
+    assert chain_roots(sk, np.zeros((0, 2), dtype=int)) == []
+
+
+def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
+    with pytest.raises(ImuposeError, match="chain_root_weight"):
+        PSMConfig(chain_root_weight=0.0)
+    cfg = PSMConfig(chain_root_weight=3.0)
+    np.testing.assert_array_equal(estimate_psm(scene, False, cfg), estimate_psm(scene, False))
+    sk = scene.skeleton
+    e, s = sk.index("lelbow"), sk.index("lshoulder")
+    across = 150.0 * scene.R[0, 0]
+    bad = dataclasses.replace(scene, heatmaps=_moved(scene, e, [0, 1, 2, 3], across))
+
+    def err(c, j):
+        return np.linalg.norm(estimate_psm(bad, True, c)[:, j] - scene.joints_3d[:, j], -1)
+
+    # the elbow wrong the same way in every view (the demo's failure): the paper's ORPSM
+    # moves the clear shoulder toward it, the chain-root weight keeps it nearer the truth
+    assert err(cfg, s).mean() < err(PSMConfig(), s).mean()
     assert np.linalg.norm(estimate_psm(scene, True, cfg) - scene.joints_3d, axis=-1).mean() < 5

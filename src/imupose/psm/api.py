@@ -120,6 +120,11 @@ class PSMConfig:
         evidence_floor_mm: ``tau`` of those weights, the part of a joint's error that the
             views' disagreement cannot show (> 0).
         evidence_max: the largest of those weights (>= 1).
+        chain_root_weight: ORPSM only: the weight of the unary of each joint where a chain
+            of IMU limbs starts on the torso (the parent of an IMU limb whose own limb has
+            no IMU: the hips and shoulders of ``totalcapture16``), so the IMU direction
+            does not pull a well-seen torso joint toward its limb's worse-seen far end
+            (``docs/orpsm.md`` section 7). 1 (default): the paper's.
     """
 
     grid_size_mm: float = 2000.0
@@ -145,6 +150,7 @@ class PSMConfig:
     evidence_weight: float = 0.0
     evidence_floor_mm: float = 5.0
     evidence_max: float = 10.0
+    chain_root_weight: float = 1.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -159,6 +165,7 @@ class PSMConfig:
             "evidence_weight": self.evidence_weight >= 0,
             "evidence_floor_mm": self.evidence_floor_mm > 0,
             "evidence_max": self.evidence_max >= 1,
+            "chain_root_weight": self.chain_root_weight > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -449,6 +456,10 @@ def psm_poses(
         if imu.weights is not None:
             joint_weights = np.ones((N, J))
             joint_weights[:, imu.limbs[:, 1]] = imu.weights
+    roots_of_chains = None  # (J,) unary factor of the IMU chains' torso ends
+    if directions is not None and config.chain_root_weight != 1.0:
+        roots_of_chains = np.ones(J, dtype=np.float32)
+        roots_of_chains[chain_roots(skeleton, imu.limbs)] = config.chain_root_weight
     if roots is None:
         tri = triangulate_heatmaps(heatmaps, rig, heatmap_from_image, config.ransac_threshold_px)
         roots = fill_roots(tri, skeleton.root)
@@ -476,16 +487,31 @@ def psm_poses(
         if dirs is not None and joint_weights is not None:
             dw = torch.as_tensor(joint_weights[sel], device=dev)  # (B, J)
         centre = torch.as_tensor(roots[sel], device=dev)  # (B, 3)
-        uw = None  # (B, J) unary weights from the views' agreement (psm.evidence)
+        uw = None  # (B, J) unary weights (psm.evidence; the chain roots)
         if config.evidence_weight > 0:
-            uw = torch.as_tensor(evidence_weights(
+            uw = evidence_weights(
                 view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
-                config.evidence_floor_mm, config.evidence_weight, config.evidence_max),
-                device=dev)
+                config.evidence_floor_mm, config.evidence_weight, config.evidence_max)
+        if roots_of_chains is not None:
+            uw = roots_of_chains[None] * (1.0 if uw is None else uw)
+        if uw is not None:
+            uw = torch.as_tensor(np.ascontiguousarray(uw, dtype=np.float32), device=dev)
         out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,
                                 spacings, config, dw, uw).cpu().numpy()
     out[reasons != 0] = np.nan
     return (out, reasons) if return_reasons else out
+
+
+def chain_roots(skeleton: Skeleton, imu_limbs: np.ndarray) -> list[int]:
+    """Joints where a chain of IMU limbs starts: the parent of an IMU limb whose own limb
+    (to its parent) has no IMU (``totalcapture16``: hips and shoulders).
+
+    Args:
+        imu_limbs: ``(L, 2)`` ``(parent, child)`` joint indices.
+    """
+    limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
+    children = set(limbs[:, 1].tolist())
+    return sorted({int(p) for p in limbs[:, 0] if int(p) not in children})
 
 
 def _unsupported(heatmaps, roots, skeleton, directions, imu: LimbDirections | None):
