@@ -85,27 +85,37 @@ def test_a_clear_shoulder_is_not_dragged_by_a_wrong_elbow(scene):
     sk = scene.skeleton
     e, s = sk.index("lelbow"), sk.index("lshoulder")
     bad = dataclasses.replace(scene, heatmaps=_moved(scene, e, [0, 1], [0.0, 150.0, 0.0]))
-    cfg = PSMConfig(evidence_weight=2.0, evidence_floor_mm=5.0)
 
     def err(b, c, j):
         return np.linalg.norm(estimate_psm(b, True, c)[:, j] - scene.joints_3d[:, j], -1)
 
-    assert err(bad, cfg, s).mean() <= err(bad, PSMConfig(), s).mean() + 0.5
+    paper = PSMConfig(chain_root_weight=1.0)
+    cfg = dataclasses.replace(paper, evidence_weight=2.0)
+    assert err(bad, cfg, s).mean() <= err(bad, paper, s).mean() + 0.5
     assert np.linalg.norm(estimate_psm(scene, True, cfg) - scene.joints_3d, axis=-1).mean() < 5
 
 
 def test_chain_roots_are_the_torso_ends_of_the_imu_chains(scene):
     sk = scene.skeleton
-    roots = chain_roots(sk, scene.imu_limb_indices)
-    assert [sk.joint_names[j] for j in roots] == ["rhip", "lhip", "lshoulder", "rshoulder"]
-    assert chain_roots(sk, np.zeros((0, 2), dtype=int)) == []
+    limbs = np.asarray(scene.imu_limb_indices)
+    reading = np.ones((3, len(limbs)), dtype=bool)
+    thigh = [li for li, (p, c) in enumerate(limbs) if sk.joint_names[c] == "lknee"][0]
+    reading[1, thigh] = False  # frame 1: no left thigh reading: the left knee starts a chain
+    reading[2] = False  # frame 2: no reading at all
+    roots = chain_roots(limbs, reading, sk.num_joints)
+    names = lambda row: sorted(sk.joint_names[j] for j in np.flatnonzero(row))  # noqa: E731
+    assert names(roots[0]) == ["lhip", "lshoulder", "rhip", "rshoulder"]
+    assert names(roots[1]) == ["lknee", "lshoulder", "rhip", "rshoulder"]
+    assert names(roots[2]) == []
 
 
 def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
     with pytest.raises(ImuposeError, match="chain_root_weight"):
         PSMConfig(chain_root_weight=0.0)
-    cfg = PSMConfig(chain_root_weight=3.0)
-    np.testing.assert_array_equal(estimate_psm(scene, False, cfg), estimate_psm(scene, False))
+    cfg, paper = PSMConfig(chain_root_weight=3.0), PSMConfig(chain_root_weight=1.0)
+    assert PSMConfig().chain_root_weight == 3.0
+    np.testing.assert_array_equal(estimate_psm(scene, False, cfg),
+                                  estimate_psm(scene, False, paper))
     sk = scene.skeleton
     e, s = sk.index("lelbow"), sk.index("lshoulder")
     across = 150.0 * scene.R[0, 0]
@@ -116,5 +126,5 @@ def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
 
     # the elbow wrong the same way in every view (the demo's failure): the paper's ORPSM
     # moves the clear shoulder toward it, the chain-root weight keeps it nearer the truth
-    assert err(cfg, s).mean() < err(PSMConfig(), s).mean()
+    assert err(cfg, s).mean() < err(paper, s).mean()
     assert np.linalg.norm(estimate_psm(scene, True, cfg) - scene.joints_3d, axis=-1).mean() < 5

@@ -124,7 +124,8 @@ class PSMConfig:
             of IMU limbs starts on the torso (the parent of an IMU limb whose own limb has
             no IMU: the hips and shoulders of ``totalcapture16``), so the IMU direction
             does not pull a well-seen torso joint toward its limb's worse-seen far end
-            (``docs/orpsm.md`` section 7). 1 (default): the paper's.
+            (``docs/orpsm.md`` section 7). Default 3, tuned on the training clips; 1:
+            the paper's.
     """
 
     grid_size_mm: float = 2000.0
@@ -150,7 +151,7 @@ class PSMConfig:
     evidence_weight: float = 0.0
     evidence_floor_mm: float = 5.0
     evidence_max: float = 10.0
-    chain_root_weight: float = 1.0
+    chain_root_weight: float = 3.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -456,10 +457,13 @@ def psm_poses(
         if imu.weights is not None:
             joint_weights = np.ones((N, J))
             joint_weights[:, imu.limbs[:, 1]] = imu.weights
-    roots_of_chains = None  # (J,) unary factor of the IMU chains' torso ends
+    roots_of_chains = None  # (N, J) unary factor of the IMU chains' torso ends
     if directions is not None and config.chain_root_weight != 1.0:
-        roots_of_chains = np.ones(J, dtype=np.float32)
-        roots_of_chains[chain_roots(skeleton, imu.limbs)] = config.chain_root_weight
+        reading = np.isfinite(imu.directions).all(-1)  # (N, L)
+        if imu.weights is not None:
+            reading &= np.asarray(imu.weights) > 0
+        roots_of_chains = np.where(chain_roots(imu.limbs, reading, J),
+                                   config.chain_root_weight, 1.0).astype(np.float32)
     if roots is None:
         tri = triangulate_heatmaps(heatmaps, rig, heatmap_from_image, config.ransac_threshold_px)
         roots = fill_roots(tri, skeleton.root)
@@ -493,7 +497,7 @@ def psm_poses(
                 view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
                 config.evidence_floor_mm, config.evidence_weight, config.evidence_max)
         if roots_of_chains is not None:
-            uw = roots_of_chains[None] * (1.0 if uw is None else uw)
+            uw = roots_of_chains[sel] * (1.0 if uw is None else uw)
         if uw is not None:
             uw = torch.as_tensor(np.ascontiguousarray(uw, dtype=np.float32), device=dev)
         out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,
@@ -502,16 +506,26 @@ def psm_poses(
     return (out, reasons) if return_reasons else out
 
 
-def chain_roots(skeleton: Skeleton, imu_limbs: np.ndarray) -> list[int]:
-    """Joints where a chain of IMU limbs starts: the parent of an IMU limb whose own limb
-    (to its parent) has no IMU (``totalcapture16``: hips and shoulders).
+def chain_roots(imu_limbs: np.ndarray, reading: np.ndarray, num_joints: int) -> np.ndarray:
+    """Per frame, the joints where a chain of IMU limbs starts: the parent of an IMU limb
+    with a reading whose own limb (to its parent) has none (``totalcapture16`` with every
+    reading: the hips and shoulders).
 
     Args:
         imu_limbs: ``(L, 2)`` ``(parent, child)`` joint indices.
+        reading: ``(N, L)`` bool, the limb's term is in the tree (a finite direction at a
+            weight above 0).
+    Returns:
+        ``(N, num_joints)`` bool.
     """
     limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
-    children = set(limbs[:, 1].tolist())
-    return sorted({int(p) for p in limbs[:, 0] if int(p) not in children})
+    reading = np.asarray(reading, dtype=bool).reshape(-1, len(limbs))
+    has = np.zeros((len(reading), num_joints), dtype=bool)  # the joint's own limb reads
+    has[:, limbs[:, 1]] = reading
+    out = np.zeros_like(has)
+    for li, (p, _) in enumerate(limbs):
+        out[:, p] |= reading[:, li] & ~has[:, p]
+    return out
 
 
 def _unsupported(heatmaps, roots, skeleton, directions, imu: LimbDirections | None):
