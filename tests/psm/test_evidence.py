@@ -113,7 +113,7 @@ def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
     with pytest.raises(ImuposeError, match="chain_root_weight"):
         PSMConfig(chain_root_weight=0.0)
     cfg, paper = PSMConfig(chain_root_weight=3.0), PSMConfig(chain_root_weight=1.0)
-    assert PSMConfig().chain_root_weight == 3.0
+    assert PSMConfig().chain_root_weight == 1.0
     np.testing.assert_array_equal(estimate_psm(scene, False, cfg),
                                   estimate_psm(scene, False, paper))
     sk = scene.skeleton

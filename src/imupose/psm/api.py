@@ -124,8 +124,9 @@ class PSMConfig:
             of IMU limbs starts on the torso (the parent of an IMU limb whose own limb has
             no IMU: the hips and shoulders of ``totalcapture16``), so the IMU direction
             does not pull a well-seen torso joint toward its limb's worse-seen far end
-            (``docs/orpsm.md`` section 7). Default 3, tuned on the training clips; 1:
-            the paper's.
+            (``docs/orpsm.md`` section 7: 3, tuned on the training clips, cures the
+            demo's shoulder trade but costs the simulated ``swap`` detectors). 1
+            (default): the paper's.
     """
 
     grid_size_mm: float = 2000.0
@@ -151,7 +152,7 @@ class PSMConfig:
     evidence_weight: float = 0.0
     evidence_floor_mm: float = 5.0
     evidence_max: float = 10.0
-    chain_root_weight: float = 3.0
+    chain_root_weight: float = 1.0
 
     def __post_init__(self) -> None:
         checks = {
