@@ -54,7 +54,8 @@ from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.geometry.rig import Rig
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 from imupose.imu.directions import LimbDirections
-from imupose.psm.grid import cube_grid, limb_stencil
+from imupose.psm.evidence import evidence_weights, view_disagreement_mm
+from imupose.psm.grid import cube_grid, limb_stencil, nearest_offset_gap
 from imupose.psm.potentials import (
     ORIENTATION_MODES,
     grid_orientation_weight,
@@ -110,6 +111,22 @@ class PSMConfig:
             (:func:`~imupose.psm.potentials.grid_orientation_weight`): coarse levels let
             clear image evidence hold a joint, fine levels enforce the IMU. False: one
             ``kappa`` at every level (the paper's).
+        evidence_weight: exponent ``gamma`` of the per-joint, per-frame weight of the
+            unary from how well the views agree on the joint
+            (:func:`~imupose.psm.evidence.evidence_weights`), the same at every level: a
+            joint all views see at one place holds against its neighbours' pull through
+            the IMU direction, one the views disagree on follows it. 0 (default): every
+            unary at full weight (the paper's).
+        evidence_floor_mm: ``tau`` of those weights, the part of a joint's error that the
+            views' disagreement cannot show (> 0).
+        evidence_max: the largest of those weights (>= 1).
+        chain_root_weight: ORPSM only: the weight of the unary of each joint where a chain
+            of IMU limbs starts on the torso (the parent of an IMU limb whose own limb has
+            no IMU: the hips and shoulders of ``totalcapture16``), so the IMU direction
+            does not pull a well-seen torso joint toward its limb's worse-seen far end
+            (``docs/orpsm.md`` section 7: 3, tuned on the training clips, cures the
+            demo's shoulder trade but costs the simulated ``swap`` detectors). 1
+            (default): the paper's.
     """
 
     grid_size_mm: float = 2000.0
@@ -132,6 +149,10 @@ class PSMConfig:
     max_stencil_offsets: int = 100_000
     fused_unary: str = "fused"
     orientation_grid: bool = True
+    evidence_weight: float = 0.0
+    evidence_floor_mm: float = 5.0
+    evidence_max: float = 10.0
+    chain_root_weight: float = 1.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -143,6 +164,10 @@ class PSMConfig:
             "ransac_threshold_px": self.ransac_threshold_px > 0, "batch_size": self.batch_size >= 1,
             "max_grid_cells": self.max_grid_cells >= 1,
             "max_stencil_offsets": self.max_stencil_offsets >= 1,
+            "evidence_weight": self.evidence_weight >= 0,
+            "evidence_floor_mm": self.evidence_floor_mm > 0,
+            "evidence_max": self.evidence_max >= 1,
+            "chain_root_weight": self.chain_root_weight > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -335,6 +360,17 @@ def check_limits(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray,
                 f"{config.epsilon_mm:g}) does not fit the grid_size_mm = "
                 f"{config.grid_size_mm:g} cube (diagonal {diagonal:.0f} mm): the prior is "
                 f"wrong (a length in another unit?) or raise -O grid_size_mm=...")
+        gap = nearest_offset_gap(lengths[c], h)
+        if gap > config.epsilon_mm:
+            raise ImuposeError(
+                f"PSM: no offset of the first-level grid ({h:.4g} mm bins: grid_size_mm = "
+                f"{config.grid_size_mm:g} / num_bins = {n}) fits the limb-length shell of "
+                f"{name!r} ({lengths[c]:.6g} +- {config.epsilon_mm:g} mm; the nearest bin "
+                f"offset's length is {gap:.4g} mm from it): use num_bins >= "
+                f"{_bins_for_shells(config, skeleton, lengths)} or epsilon_mm >= "
+                f"{math.ceil(10 * _epsilon_for_shells(h, skeleton, lengths)) / 10:g} "
+                f"(-O num_bins=... / "
+                f"-O epsilon_mm=...)")
         # Lattice points in the shell ~ its volume in bins (+ a surface term for thin ones).
         outer, inner = (lengths[c] + config.epsilon_mm) / h, max(shortest, 0.0) / h
         offsets = 4.0 / 3.0 * math.pi * (outer ** 3 - inner ** 3) + 4 * math.pi * outer ** 2
@@ -344,6 +380,22 @@ def check_limits(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray,
                 f"{config.epsilon_mm:g} mm at {h:.4g} mm bins) has ~{offsets:.3g} offsets, "
                 f"above max_stencil_offsets = {config.max_stencil_offsets}; lower "
                 f"epsilon_mm or num_bins, or raise the limit (-O max_stencil_offsets=...)")
+
+
+def _epsilon_for_shells(spacing: float, skeleton: Skeleton, lengths: np.ndarray) -> float:
+    """The smallest ``epsilon_mm`` whose shells all hold a bin offset at ``spacing``."""
+    return max(nearest_offset_gap(lengths[c], spacing) for _, c in skeleton.limbs)
+
+
+def _bins_for_shells(config: PSMConfig, skeleton: Skeleton, lengths: np.ndarray) -> int:
+    """The smallest ``num_bins`` (above the configured one) whose first-level shells all
+    hold a bin offset; bins of ``epsilon_mm`` or finer always do (a shell is then at
+    least two bins thick)."""
+    top = max(config.num_bins + 1, int(math.ceil(config.grid_size_mm / config.epsilon_mm)))
+    for n in range(config.num_bins + 1, top + 1):
+        if _epsilon_for_shells(config.grid_size_mm / n, skeleton, lengths) <= config.epsilon_mm:
+            return n
+    return top
 
 
 # --------------------------------------------------------------------------- PSM
@@ -406,6 +458,13 @@ def psm_poses(
         if imu.weights is not None:
             joint_weights = np.ones((N, J))
             joint_weights[:, imu.limbs[:, 1]] = imu.weights
+    roots_of_chains = None  # (N, J) unary factor of the IMU chains' torso ends
+    if directions is not None and config.chain_root_weight != 1.0:
+        reading = np.isfinite(imu.directions).all(-1)  # (N, L)
+        if imu.weights is not None:
+            reading &= np.asarray(imu.weights) > 0
+        roots_of_chains = np.where(chain_roots(imu.limbs, reading, J),
+                                   config.chain_root_weight, 1.0).astype(np.float32)
     if roots is None:
         tri = triangulate_heatmaps(heatmaps, rig, heatmap_from_image, config.ransac_threshold_px)
         roots = fill_roots(tri, skeleton.root)
@@ -433,10 +492,41 @@ def psm_poses(
         if dirs is not None and joint_weights is not None:
             dw = torch.as_tensor(joint_weights[sel], device=dev)  # (B, J)
         centre = torch.as_tensor(roots[sel], device=dev)  # (B, 3)
+        uw = None  # (B, J) unary weights (psm.evidence; the chain roots)
+        if config.evidence_weight > 0:
+            uw = evidence_weights(
+                view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
+                config.evidence_floor_mm, config.evidence_weight, config.evidence_max)
+        if roots_of_chains is not None:
+            uw = roots_of_chains[sel] * (1.0 if uw is None else uw)
+        if uw is not None:
+            uw = torch.as_tensor(np.ascontiguousarray(uw, dtype=np.float32), device=dev)
         out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,
-                                spacings, config, dw).cpu().numpy()
+                                spacings, config, dw, uw).cpu().numpy()
     out[reasons != 0] = np.nan
     return (out, reasons) if return_reasons else out
+
+
+def chain_roots(imu_limbs: np.ndarray, reading: np.ndarray, num_joints: int) -> np.ndarray:
+    """Per frame, the joints where a chain of IMU limbs starts: the parent of an IMU limb
+    with a reading whose own limb (to its parent) has none (``totalcapture16`` with every
+    reading: the hips and shoulders).
+
+    Args:
+        imu_limbs: ``(L, 2)`` ``(parent, child)`` joint indices.
+        reading: ``(N, L)`` bool, the limb's term is in the tree (a finite direction at a
+            weight above 0).
+    Returns:
+        ``(N, num_joints)`` bool.
+    """
+    limbs = np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2)
+    reading = np.asarray(reading, dtype=bool).reshape(-1, len(limbs))
+    has = np.zeros((len(reading), num_joints), dtype=bool)  # the joint's own limb reads
+    has[:, limbs[:, 1]] = reading
+    out = np.zeros_like(has)
+    for li, (p, _) in enumerate(limbs):
+        out[:, p] |= reading[:, li] & ~has[:, p]
+    return out
 
 
 def _unsupported(heatmaps, roots, skeleton, directions, imu: LimbDirections | None):
@@ -464,11 +554,12 @@ def _unsupported(heatmaps, roots, skeleton, directions, imu: LimbDirections | No
 
 
 def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spacings, config,
-                 direction_weights=None):
+                 direction_weights=None, unary_weights=None):
     """First level + refinement for one chunk of frames; ``(B, J, 3)`` float64.
 
     ``cameras`` are the rig's ``(K, dist, R, t)`` tensors (:meth:`Rig.to_tensors`);
-    ``direction_weights`` ``(B, J)`` (optional) scales each joint's orientation term.
+    ``direction_weights`` ``(B, J)`` (optional) scales each joint's orientation term,
+    ``unary_weights`` ``(B, J)`` (optional) each joint's unary.
     """
     B, J, n = hm.shape[0], hm.shape[2], config.num_bins
     h0 = config.first_spacing
@@ -479,6 +570,9 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
     unary = unary_log_potentials(
         grid, hm, *cameras, A, config.unary_eps, config.interpolation
     )  # (B, J, n^3)
+    if unary_weights is not None:  # how far the image evidence may hold each joint
+        unary_weights = unary_weights.to(unary.dtype)
+        unary = unary * unary_weights.unsqueeze(-1)
     unary = unary.reshape(B, J, n, n, n)
     pots = {}
     if dirs is not None:
@@ -504,5 +598,6 @@ def _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths, dirs, spac
             config.orientation_weight if dirs is not None else 0.0,
             config.orientation_mode, config.unary_eps, config.refine_interpolation,
             direction_weights=direction_weights, grid_weighting=config.orientation_grid,
+            unary_weights=unary_weights,
         )
     return poses
