@@ -8,10 +8,26 @@ integers). Without a previous box (first frame, or the person was lost) the whol
 is the crop, and the network runs a second time in the box that first pass found, so
 every frame is seen at the training scale. ``initial_box`` seeds the first frame.
 
+The network was trained on crops centred on the root (a 2000 mm square about it, the
+Total Capture toolbox crop) and has learnt that the root lies at the crop's centre: on a
+crop moved by 8 % of its side it still puts the root (and the hips) at the centre, and
+the other joints move half as far, so its own joints cannot re-centre the crop (on
+320x240 session renders a crop centred on the joints' box, 7 % of its side off the
+root, gave a median 2D error of 8.7 training-crop px against 1.8 in the toolbox crop).
+What the network does show is its confidence: the mean peak of the joints is highest
+when the crop is centred on the root. So each image's crop centre is searched
+(``center_search``, a fraction of the crop side): the crops moved by +-that fraction in
+x and in y are run with the centred one in one batch and a parabola through the mean
+peaks on each axis moves the centre (at most one step); the first image, or one after
+the person was lost, searches a coarse 7 x 5 grid first. Tracking over the frames of a
+video carries the centre on. ``center_search=0`` keeps the joints' box centre.
+
 A network trained only on synthetic renders (its checkpoint's ``trained_on``, see
 :func:`imupose.models.checkpoint.training_domain`) is out of its domain on real video:
 ``domain_warning`` says so, and the video pipeline prints it (on the Pose2Sim demo such a
-model gave a 208 px median reprojection error and 0.9-1.0 m shanks).
+model gave a 208 px median reprojection error and 0.9-1.0 m shanks), except on videos
+that a manifest declares imupose renders (:mod:`imupose.formats.rendered`, written by
+``imupose synth --session``): those are its domain.
 
 The heatmaps are the network's ``(J, H/4, W/4)`` output clamped at 0 (a bundle's
 heatmaps are non-negative), with ``heatmap_from_image = scale_affine(crop affine,
@@ -48,13 +64,16 @@ class ImuposeBackend(Backend):
         min_confidence: joints below this heatmap peak do not shape the box.
         initial_box: ``(x0, y0, x1, y1)`` image px of the person in the first image.
         model: an already loaded network (instead of ``checkpoint``), e.g. in tests.
+        center_search: step of the crop-centre search, fraction of the crop side (module
+            doc); 0 = the centre of the joints' box.
     """
 
     name = "imupose"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, device: str = "cpu",
                  margin: float = 1.25, min_confidence: float = 0.2,
-                 initial_box: np.ndarray | None = None, model=None) -> None:
+                 initial_box: np.ndarray | None = None, model=None,
+                 center_search: float = 0.05) -> None:
         if model is None:
             if checkpoint is None:
                 raise BackendUnavailable(
@@ -71,6 +90,10 @@ class ImuposeBackend(Backend):
         self.image_size = (int(cfg.image_size[0]), int(cfg.image_size[1]))
         self.heatmap_size = (int(cfg.heatmap_size[0]), int(cfg.heatmap_size[1]))
         self.margin, self.min_confidence = float(margin), float(min_confidence)
+        if not 0.0 <= float(center_search) < 0.5:
+            raise ValueError(f"ImuposeBackend: center_search must be in [0, 0.5), got "
+                             f"{center_search!r}")
+        self.center_search = float(center_search)
         self._initial = None if initial_box is None else np.asarray(initial_box, np.float64)
         self._box = self._initial
         self.trained_on = getattr(model, "trained_on", {"source": "unknown",
@@ -83,33 +106,104 @@ class ImuposeBackend(Backend):
                 "its 2D joints are unreliable: use --backend mediapipe-heatmaps or "
                 "mediapipe, or a model trained on real images")
 
-    def _run(self, image: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
+    def _affine(self, box, image_shape) -> np.ndarray:
+        H, W = image_shape[:2]
+        return box_affine(box if box is not None else np.full(4, np.nan), self.image_size,
+                          self.margin, (W, H))  # (2, 3) image -> crop
+
+    def _run_many(self, image: np.ndarray, affines: list[np.ndarray]) -> np.ndarray:
+        """``(K, J, h/4, w/4)`` heatmaps of the ``K`` crops of ``image`` (one batch)."""
         import cv2
 
-        H, W = image.shape[:2]
-        A = box_affine(box if box is not None else np.full(4, np.nan), self.image_size,
-                       self.margin, (W, H))  # (2, 3) image -> crop
-        crop = cv2.warpAffine(image, A, self.image_size, flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-        rgb = np.ascontiguousarray(crop[..., ::-1])[None, None]  # (1, 1, h, w, 3) uint8
-        hm = crops_to_heatmaps(self.model, rgb, 1, self.device)[0, 0]  # (J, h/4, w/4)
-        return hm, scale_affine(A, self.image_size, self.heatmap_size)
+        crops = np.stack([cv2.warpAffine(image, A, self.image_size, flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+                          for A in affines])  # (K, h, w, 3) BGR
+        rgb = np.ascontiguousarray(crops[..., ::-1])[None]  # (1, K, h, w, 3) uint8
+        return crops_to_heatmaps(self.model, rgb, len(affines), self.device)[0]
 
-    def _box_of(self, hm: np.ndarray, A: np.ndarray) -> np.ndarray:
+    def _run(self, image: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
+        A = self._affine(box, image.shape)
+        return self._run_many(image, [A])[0], scale_affine(A, self.image_size,
+                                                            self.heatmap_size)
+
+    def _box_of(self, hm: np.ndarray, A: np.ndarray, min_joints: int = 1) -> np.ndarray:
+        """The box of the joints above ``min_confidence`` (NaN: fewer than ``min_joints``)."""
         coords, conf = decode_heatmaps(torch.from_numpy(hm))  # (J, 2), (J,)
         pixels = heatmap_to_image(coords.double(), torch.from_numpy(A)).numpy()
-        return points_box(pixels, conf.double().numpy(), self.min_confidence)
+        conf = conf.double().numpy()
+        if int(np.sum(conf > self.min_confidence)) < min_joints:
+            return np.full(4, np.nan)
+        return points_box(pixels, conf, self.min_confidence)
+
+    def _scores(self, image, box, offsets) -> np.ndarray:
+        """Mean joint peak of the crops of ``box`` moved by ``offsets`` ``(K, 2)`` (fractions
+        of the crop side): ``(K,)``."""
+        side = self._side(box, image.shape)
+        hm = self._run_many(image, [self._affine(_moved(box, o * side), image.shape)
+                                    for o in offsets])  # (K, J, h, w)
+        return hm.reshape(len(offsets), hm.shape[1], -1).max(-1).mean(-1)
+
+    def _side(self, box, image_shape) -> float:
+        A = self._affine(box, image_shape)
+        return self.image_size[0] / float(np.hypot(A[0, 0], A[1, 0]))  # image px
+
+    def _search(self, image: np.ndarray, box: np.ndarray, coarse: bool) -> np.ndarray:
+        """``box`` moved to the centre where the network is most confident (module doc)."""
+        step = self.center_search
+        if coarse:
+            grid = np.array([(x, y) for y in np.arange(-3, 4) for x in np.arange(-2, 3)],
+                            dtype=np.float64) * step  # (35, 2)
+            box = _moved(box, grid[np.argmax(self._scores(image, box, grid))]
+                         * self._side(box, image.shape))
+        offsets = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], np.float64) * step
+        m = self._scores(image, box, offsets)
+        move = np.zeros(2)
+        for axis in range(2):
+            lo, hi = m[1 + 2 * axis], m[2 + 2 * axis]
+            curv = lo - 2 * m[0] + hi
+            # the parabola's vertex where it is concave, else a whole step to the better side
+            d = 0.5 * (lo - hi) / curv if curv < 0 else np.sign(hi - lo)
+            move[axis] = float(np.clip(d, -1.0, 1.0)) * step
+        return _moved(box, move * self._side(box, image.shape))
+
+    def _tracked_box(self, joints_box: np.ndarray, centred: np.ndarray,
+                     previous: np.ndarray | None) -> np.ndarray:
+        """The next image's box: the searched centre, the joints' size (module doc)."""
+        mid = (centred[:2] + centred[2:]) / 2
+        side = float(np.max(joints_box[2:] - joints_box[:2]))  # NaN: too few joints
+        if previous is not None:
+            # The box of the confident joints shrinks when joints fade (a crouch, a turn)
+            # while the training box is a fixed 2000 mm at the root: the person's distance,
+            # and with it the crop side, changes by at most 10 % a frame.
+            prev = float(np.max(previous[2:] - previous[:2]))
+            side = float(np.clip(side, prev / 1.1, prev * 1.1)) if np.isfinite(side) else prev
+        return np.concatenate((mid - side / 2, mid + side / 2))
 
     def detect(self, image: np.ndarray) -> Detection:
         image = check_image(image)
         had_box = self._box is not None
-        hm, A = self._run(image, self._box)
-        box = self._box_of(hm, A)
-        if not had_box and np.isfinite(box).all():
-            hm, A = self._run(image, box)  # second pass at the training scale
+        box = self._box
+        if not had_box:
+            hm, A = self._run(image, None)  # the whole image: where is the person?
             box = self._box_of(hm, A)
+        if np.isfinite(box).all():
+            centred = None
+            if self.center_search > 0:
+                centred = self._search(image, box, coarse=not had_box)
+                box = centred
+            hm, A = self._run(image, box)  # the crop at the training scale (and centre)
+            if centred is not None:
+                found = self._box_of(hm, A, min_joints=(self.skeleton.num_joints + 1) // 2)
+                box = self._tracked_box(found, centred, self._box)
+            else:
+                box = self._box_of(hm, A)
         self._box = box if np.isfinite(box).all() else None
         return Detection(hm, A, box)
 
     def reset(self) -> None:
         self._box = self._initial
+
+
+def _moved(box: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``box`` ``(4,)`` moved by ``shift`` ``(2,)`` image px."""
+    return np.asarray(box, np.float64) + np.tile(np.asarray(shift, np.float64), 2)

@@ -20,6 +20,7 @@ r"""A synthetic capture *session*: what a real recording with cameras and an IMU
 :func:`write_session` writes it the way a session folder looks::
 
     DIR/videos/<camera>.mp4     rendered views, full frames
+    DIR/videos/rendered.json    says they are imupose renders (imupose.formats.rendered)
     DIR/calibration.json        the rig (imupose-rig JSON, read by read_calibration)
     DIR/imu/<file(s)>           the recording in any format of imupose.formats.imu
                                 (default the plain CSV ``time,sensor,w,x,y,z``)
@@ -320,6 +321,7 @@ def write_session(out_dir: str | os.PathLike, session: Session,
     """Write ``session`` into ``out_dir`` (module doc); returns the written paths by kind."""
     from imupose.formats.bundle import write_npz
     from imupose.formats.calibration.rig_json import save_rig
+    from imupose.formats.rendered import write_rendered_manifest
     from imupose.io_safety import ensure_output_dir, write_text
 
     out = ensure_output_dir(out_dir)
@@ -330,6 +332,8 @@ def write_session(out_dir: str | os.PathLike, session: Session,
             path = vdir / f"{cam.name}.mp4"
             _write_video(path, frames, session.fps)
             written["videos"].append(path)
+        # says these videos are imupose renders (no "out of domain" warning on them)
+        write_rendered_manifest(vdir, written["videos"])
     save_rig(out / "calibration.json", session.cameras)
     written["calibration"] = [out / "calibration.json"]
     written["imu"] = write_recording(out / "imu", session.recording, imu_format)

@@ -459,7 +459,8 @@ def run_command(args, config) -> int:
 
 
 def write_imu_outputs(run: ImuRawRun, out_dir) -> dict[str, str]:
-    """``OUT/imu.npz`` (clock, readings at the instants, limb directions, weights) and
+    """``OUT/imu.npz`` (clock, readings at the instants, limb directions, weights, the
+    vision-only poses) and
     ``OUT/imu_summary.txt``, atomically."""
     from pathlib import Path
 
@@ -474,6 +475,7 @@ def write_imu_outputs(run: ImuRawRun, out_dir) -> dict[str, str]:
         "sensors": np.array(["" if n is None else n for n in imu.sensors]),
         "sensor_quats": imu.sensor_quats, "limb_dirs": imu.limb_dirs,
         "world_from_global": imu.world_from_global, "residual_deg": imu.residual_deg,
+        "vision_poses_3d": run.vision.poses_3d,  # (N, J, 3) the vision-only pass (PSM)
     }
     if run.weights is not None:
         arrays["limb_weights"] = run.weights

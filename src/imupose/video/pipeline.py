@@ -39,6 +39,7 @@ from imupose.errors import ImuposeError
 from imupose.formats.bundle import Bundle, save_bundle
 from imupose.formats.calibration.readers import read_calibration
 from imupose.formats.estimate_file import Estimate, save_estimate
+from imupose.formats.rendered import rendered_videos
 from imupose.geometry.camera import Camera
 from imupose.geometry.rig import Rig
 from imupose.io_safety import ensure_output_dir, write_text
@@ -214,7 +215,10 @@ def run_video(
         def backend_factory():
             return make_backend(config.backend, **config.backend_options)
     backend = backend_factory()  # first, so a missing optional extra fails at once
-    notes = [backend.domain_warning] if getattr(backend, "domain_warning", None) else []
+    warning = getattr(backend, "domain_warning", None)
+    if warning and all(rendered_videos(videos)):
+        warning = None  # imupose's own renders (their manifest): the network's own domain
+    notes = [warning] if warning else []
     if notes:  # at once (stderr), and again in the summary
         warnings.warn(notes[0], stacklevel=2)
     try:

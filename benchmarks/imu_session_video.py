@@ -1,0 +1,222 @@
+"""Raw IMU sessions through the real commands: rendered videos -> ``imupose video --imu-raw``.
+
+Where ``benchmarks/imu_session.py`` feeds the IMU stages simulated heatmaps, this one runs
+what a user runs, as subprocesses:
+
+1. ``imupose synth --session DIR/<format>`` (held-out test clip ``002_07``, a ring of 4
+   cameras at 320x240 px, focal 370 px, 4.5 m: the person's 2000 mm training box is about
+   160 px, more than the network's 128 px input; IMU at 100 Hz with offset 2.345 s and
+   drift +80 ppm, unknown mountings and per-sensor headings, the realistic noise model)
+   renders the videos once; the other formats are the same session (same seed) written
+   with ``--no-render`` and the first session's videos copied in (their truth is checked
+   equal);
+2. ``imupose video DIR/calibration.json DIR/videos/*.mp4 --backend imupose --imu-raw ...
+   --imu-map DIR/sensor_map.yaml --truth DIR/truth.npz --imu-calibration OUT/suit.json
+   --sync none --keep-swaps`` (the rendered views are synchronous, as a hardware-
+   synchronised rig's; the left/right swap fixer, fed this network's poor arm detections,
+   made the vision pass worse: 111.9 against 94.4 mm MPJPE on a 120-frame session), with
+   reliability (the default) and again with ``--no-reliability``;
+3. from ``OUT/imu.npz``, ``OUT/suit.json``, ``OUT/poses.npz`` and ``DIR/truth.npz``: the
+   clock offset error (ms; goal a quarter frame, 4.2 ms at 60 fps), the drift error, the
+   largest clock error over the clip, the IMU-global-to-world heading error (median over
+   the instants of the tracked heading) and the limb-axis-in-sensor error (the observable
+   part of the sensor-to-bone rotation) per sensor (deg; goal <= 3 at 500 frames), and the
+   MPJPE (mm) of the vision-only pass (PSM), ORPSM and ORPSM + reliability.
+
+    python benchmarks/imu_session_video.py [--quick] [--frames 500] [--formats csv,mvnx,sto]
+        [--cache DIR] [--jobs 2]
+
+``--quick`` (16 frames, csv, the clock given with ``--imu-offset``: 16 frames do not fix
+it) checks that the path runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from imupose.imu import rotation_angle_deg, vector_angle_deg
+from imupose.metrics import mpjpe
+
+REPO = Path(__file__).resolve().parents[1]
+CHECKPOINT = REPO / "src" / "imupose" / "assets" / "models" / "orn_small.pt"
+OFFSET_S, DRIFT_PPM = 2.345, 80.0
+
+
+def _imupose(args: list[str], log: Path) -> float:
+    """Run ``python -m imupose ARGS`` with this checkout's sources; seconds taken."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(REPO / "src")] + ([os.environ["PYTHONPATH"]] if "PYTHONPATH" in os.environ
+                               else [])))
+    t0 = time.perf_counter()
+    with open(log, "w") as fh:
+        r = subprocess.run([sys.executable, "-m", "imupose", *args], stdout=fh,
+                           stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    if r.returncode != 0:
+        raise SystemExit(f"imupose {' '.join(args[:2])} failed (exit {r.returncode}); its "
+                         f"output: {log}\n" + log.read_text()[-2000:])
+    return time.perf_counter() - t0
+
+
+def make_sessions(root: Path, formats: list[str], frames: int, seed: int, logs: Path
+                  ) -> dict[str, Path]:
+    """One rendered session written in each of ``formats`` (module doc, step 1)."""
+    sessions = {}
+    common = ["--frames", str(frames), "--imu-offset", str(OFFSET_S), "--imu-drift-ppm",
+              str(DRIFT_PPM), "--seed", str(seed)]
+    for i, fmt in enumerate(formats):
+        d = root / fmt
+        sessions[fmt] = d
+        if (d / "truth.npz").exists() and (d / "videos").exists():
+            continue  # cached
+        if d.exists():
+            shutil.rmtree(d)
+        extra = [] if i == 0 else ["--no-render"]
+        secs = _imupose(["synth", "--session", str(d), "--imu-format", fmt, *common, *extra],
+                        logs / f"synth_{fmt}.log")
+        print(f"synth --session {fmt}: {secs:.0f} s" + (" (rendered)" if i == 0 else ""),
+              flush=True)
+        if i > 0:
+            shutil.copytree(sessions[formats[0]] / "videos", d / "videos")
+            _check_same_truth(sessions[formats[0]] / "truth.npz", d / "truth.npz")
+    return sessions
+
+
+def _check_same_truth(a: Path, b: Path) -> None:
+    with np.load(a, allow_pickle=False) as za, np.load(b, allow_pickle=False) as zb:
+        for k in za.files:
+            if not np.array_equal(za[k], zb[k]):
+                raise SystemExit(f"{b}: {k} differs from {a}: not the same session")
+
+
+def _imu_files(session: Path) -> list[str]:
+    files = sorted(p for p in (session / "imu").iterdir() if p.is_file())
+    return [str(p) for p in files]
+
+
+def run_video(session: Path, out: Path, reliability: bool, offset: float | None,
+              logs: Path, threads: int) -> float:
+    """``imupose video ... --imu-raw`` on ``session`` into ``out`` (module doc, step 2)."""
+    if out.exists():
+        shutil.rmtree(out)
+    videos = sorted(str(p) for p in (session / "videos").glob("*.mp4"))
+    args = ["video", str(session / "calibration.json"), *videos, "--backend", "imupose",
+            "--checkpoint", str(CHECKPOINT), "--imu-raw", *_imu_files(session),
+            "--imu-map", str(session / "sensor_map.yaml"), "--truth",
+            str(session / "truth.npz"), "--imu-calibration", str(out / "suit.json"),
+            "--sync", "none", "--keep-swaps", "--no-overlay", "--no-progress", "--threads", str(threads),
+            "-o", str(out)]
+    if not reliability:
+        args.append("--no-reliability")
+    if offset is not None:
+        args += ["--imu-offset", str(offset)]
+    out.mkdir(parents=True)
+    return _imupose(args, logs / f"video_{session.name}_{out.name}.log")
+
+
+def scores(session: Path, out: Path) -> dict:
+    """The figures of one run against the truth (module doc, step 3)."""
+    with np.load(session / "truth.npz", allow_pickle=False) as z:
+        truth = {k: z[k] for k in z.files}
+    with np.load(out / "imu.npz", allow_pickle=False) as z:
+        imu = {k: z[k] for k in z.files}
+    with np.load(out / "poses.npz", allow_pickle=False) as z:
+        poses, frames = z["poses_3d"], z["frames"][:, 0]
+    suit = json.loads((out / "suit.json").read_text())
+    names = [str(s) for s in truth["sensors"]]
+    healthy = [i for i, m in enumerate(truth["failure_mode"]) if not str(m)]
+    sensors = [str(s) for s in imu["sensors"]]  # per IMU limb ("" = none)
+    axes = {e["name"]: np.asarray(e["limb_axis_in_sensor"]) for e in suit["sensors"]}
+    heading, axis = [], []
+    for i in healthy:
+        L = sensors.index(names[i])
+        heading.append(np.nanmedian(rotation_angle_deg(
+            imu["world_from_global"][:, L], truth["world_from_global"][i][None])))
+        axis.append(float(vector_angle_deg(axes[names[i]], truth["limb_axis_in_sensor"][i])))
+    t = imu["frame_times_s"]
+    true_tau = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * t
+    tau = float(imu["offset_s"]) + (1 + float(imu["drift"])) * t
+    joints = truth["joints_3d"][frames]
+    return {
+        "offset_ms": 1e3 * (float(imu["offset_s"]) - float(truth["imu_offset_s"])),
+        "drift_ppm": 1e6 * (float(imu["drift"]) - float(truth["imu_drift"])),
+        "clock_max_ms": float(1e3 * np.max(np.abs(tau - true_tau))),
+        "estimated": bool(imu["clock_estimated"]),
+        "heading": np.array(heading), "axis": np.array(axis),
+        "psm": mpjpe(imu["vision_poses_3d"], joints), "result": mpjpe(poses, joints),
+        "frame_ms": 1e3 / float(truth["fps"]), "frames": len(frames),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="16 frames, csv, clock given")
+    ap.add_argument("--frames", type=int, default=500)
+    ap.add_argument("--formats", default="csv,mvnx,sto")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--cache", default=None, help="keep the sessions and outputs here "
+                    "(reused when present)")
+    ap.add_argument("--jobs", type=int, default=1, help="imupose video runs at once")
+    ap.add_argument("--threads", type=int, default=1, help="--threads of each run")
+    args = ap.parse_args()
+    frames = 16 if args.quick else args.frames
+    formats = ["csv"] if args.quick else args.formats.split(",")
+    offset = OFFSET_S if args.quick else None
+    tmp = None
+    if args.cache:
+        root = Path(args.cache)
+        root.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = tempfile.TemporaryDirectory()
+        root = Path(tmp.name)
+    logs = root / "logs"
+    logs.mkdir(exist_ok=True)
+    t0 = time.perf_counter()
+    sessions = make_sessions(root / "sessions", formats, frames, args.seed, logs)
+    jobs = [(fmt, rel) for fmt in formats for rel in (True, False)]
+
+    def one(job):
+        fmt, rel = job
+        out = root / "out" / fmt / ("rel" if rel else "norel")
+        secs = run_video(sessions[fmt], out, rel, offset, logs, args.threads)
+        print(f"imupose video --imu-raw ({fmt}, {'reliability' if rel else 'no reliability'})"
+              f": {secs:.0f} s", flush=True)
+        return job, scores(sessions[fmt], out)
+
+    with ThreadPoolExecutor(max(1, args.jobs)) as pool:
+        results = dict(pool.map(one, jobs))
+    r0 = results[(formats[0], True)]
+    print(f"\nsession: clip 002_07, {r0['frames']} frames at {1e3 / r0['frame_ms']:.0f} fps "
+          f"(a quarter frame is {r0['frame_ms'] / 4:.1f} ms), 4 rendered views 320x240, IMU "
+          f"100 Hz, offset {OFFSET_S} s, drift {DRIFT_PPM:+g} ppm; backend imupose "
+          f"(shipped orn_small.pt)" + ("; clock GIVEN (--imu-offset)" if offset else ""))
+    print(f"{'format':<8} {'offset ms':>9} {'drift ppm':>9} {'clock max ms':>12} "
+          f"{'global deg med/max':>18} {'axis deg med/max':>16} {'PSM':>6} {'ORPSM':>6} "
+          f"{'ORPSM+rel':>9}")
+    for fmt in formats:
+        r, n = results[(fmt, True)], results[(fmt, False)]
+        print(f"{fmt:<8} {r['offset_ms']:+9.2f} {r['drift_ppm']:+9.1f} {r['clock_max_ms']:12.2f} "
+              f"{np.median(r['heading']):8.2f} / {np.max(r['heading']):6.2f} "
+              f"{np.median(r['axis']):7.2f} / {np.max(r['axis']):5.2f} {r['psm']:6.1f} "
+              f"{n['result']:6.1f} {r['result']:9.1f}")
+    print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
+          "axis deg", np.round(r0["axis"], 1).tolist())
+    beat = all(results[(f, True)]["result"] < results[(f, True)]["psm"] for f in formats)
+    print(f"ORPSM + reliability beats PSM in every format: {'yes' if beat else 'NO'}; "
+          f"total {time.perf_counter() - t0:.0f} s")
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
