@@ -71,8 +71,12 @@ def test_synth_session_command_writes_a_session(tmp_path):
                  "--ring-image-size", "64", "48", "--ring-focal", "80", "--imu-offset", "0.5",
                  "--imu-flip", "L_UpArm"]) == 0
     cams = read_calibration(out / "calibration.json")
-    assert sorted(p.name for p in (out / "videos").iterdir()) == \
+    assert sorted(p.name for p in (out / "videos").glob("*.mp4")) == \
         sorted(f"{name}.mp4" for name in cams.names)
+    from imupose.formats.rendered import rendered_videos
+
+    # the manifest says these are imupose renders (no out-of-domain warning on them)
+    assert rendered_videos(sorted((out / "videos").glob("*.mp4"))) == [True] * len(cams.names)
     truth = np.load(out / "truth.npz", allow_pickle=False)
     assert truth["joints_3d"].shape == (8, 16, 3) and float(truth["imu_offset_s"]) == 0.5
     rec = read_imu(out / "imu" / "recording.csv")

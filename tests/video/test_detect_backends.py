@@ -152,7 +152,7 @@ def test_imupose_backend_crop_chain_and_tracking():
     image = np.zeros((120, 200, 3), dtype=np.uint8)
     image[38:42, 148:152] = 255  # a bright spot centred at (149.5, 39.5)
     net = _SpotNet()
-    backend = make_backend("imupose", model=net, margin=1.25)
+    backend = make_backend("imupose", model=net, margin=1.25, center_search=0.0)
     d = backend.detect(image)
     assert d.heatmaps.shape == (16, 24, 16) and d.found
     assert len(net.calls) == 2  # no previous box: whole image, then the box it found
@@ -170,6 +170,83 @@ def test_imupose_backend_crop_chain_and_tracking():
     backend.reset()
     backend.detect(image)
     assert len(net.calls) == 5  # forgot the box: two passes again
+
+
+class _CentredNet(torch.nn.Module):
+    """Stands in for the trained SN as it behaves on crops: its joints sit at fixed places
+    about the crop's centre whatever the crop shows (it learnt that the root is at the
+    centre), and its confidence is highest when the bright spot (the person) is centred."""
+
+    def __init__(self, fade=False):
+        super().__init__()
+        from imupose.models.config import ModelConfig
+
+        self.skeleton = TOTALCAPTURE16
+        self.config = ModelConfig(image_size=(64, 64), heatmap_size=(16, 16))
+        self.fade = fade  # all but 4 joints below min_confidence
+        self.calls = 0
+
+    def pose_net(self, x):  # (B, 3, 64, 64) uint8
+        from imupose.heatmaps import gaussian_heatmaps
+
+        self.calls += 1
+        out = []
+        offsets = torch.linspace(-6.4, 6.4, 16, dtype=torch.float64)[:, None] * torch.tensor(
+            [[0.5, 1.0]], dtype=torch.float64)  # heatmap px about the centre, 0.8 of it tall
+        centre = torch.tensor([7.5, 7.5], dtype=torch.float64)
+        for crop in x:
+            g = crop.double().mean(0)
+            if g.sum() > 0:  # the spot's brightness centroid, crop px
+                ys, xs = torch.meshgrid(torch.arange(64.0), torch.arange(64.0), indexing="ij")
+                d = float(np.hypot(((g * xs).sum() / g.sum()).item() - 31.5,
+                                   ((g * ys).sum() / g.sum()).item() - 31.5))
+            else:
+                d = 99.0
+            amp = torch.full((16, 1, 1), float(np.exp(-(d / 12.0) ** 2)))
+            if self.fade:
+                amp[4:] *= 0.1
+            out.append(gaussian_heatmaps(centre + offsets, (16, 16), 1.0).float() * amp)
+        return torch.stack(out)  # (B, 16, 16, 16)
+
+
+def _crop_centre(d):
+    """Image point at the centre of the detection's crop."""
+    return apply_affine(np.array([[7.5, 7.5]]), invert_affine(d.heatmap_from_image))[0]
+
+
+def test_imupose_backend_searches_the_crop_centre():
+    image = np.zeros((200, 300, 3), dtype=np.uint8)
+    image[119:123, 99:103] = 255  # the "person" centred at (100.5, 120.5)
+    spot = np.array([100.5, 120.5])
+    start = np.array([82.0, 92.0, 122.0, 132.0])  # 8.5 px too high, 1.5 px to the right
+    fixed = make_backend("imupose", model=_CentredNet(), initial_box=start,
+                         center_search=0.0)
+    for _ in range(12):
+        d = fixed.detect(image)
+    # the joints' box never moves: the pinned network cannot re-centre its own crop
+    assert np.linalg.norm(_crop_centre(d) - spot) > 8
+    net = _CentredNet()
+    search = make_backend("imupose", model=net, initial_box=start, center_search=0.05)
+    for _ in range(12):
+        d = search.detect(image)
+    assert net.calls == 24  # per image: the 5 probe crops in one batch, then the crop
+    assert np.linalg.norm(_crop_centre(d) - spot) < 0.5
+    side = d.box[2] - d.box[0]
+    assert side == pytest.approx(40.0, rel=0.01)  # the joints' scale (0.8 of the crop)
+    with pytest.raises(ValueError, match="center_search"):
+        make_backend("imupose", model=_CentredNet(), center_search=0.6)
+
+
+def test_imupose_backend_box_does_not_collapse_when_joints_fade():
+    image = np.zeros((200, 300, 3), dtype=np.uint8)
+    image[98:102, 148:152] = 255
+    start = np.array([130.0, 80.0, 170.0, 120.0])
+    backend = make_backend("imupose", model=_CentredNet(fade=True), initial_box=start)
+    for _ in range(5):
+        d = backend.detect(image)
+    # 4 confident joints (< half) shape no box: the previous size is kept
+    assert d.box[2] - d.box[0] == pytest.approx(40.0) and d.box[3] - d.box[1] == \
+        pytest.approx(40.0)
 
 
 def test_imupose_backend_from_checkpoint(tiny_checkpoint):

@@ -188,3 +188,25 @@ def test_checkpoint_training_domain():
            "config": {"data": {"source": "synthetic"}}}
     assert training_domain(rec) == {"source": "h36m", "domain": "real"}
     assert training_domain({"config": {"data": {"source": "other"}}})["domain"] == "unknown"
+
+
+def test_domain_warning_only_on_videos_not_declared_renders(tmp_path):
+    from imupose.formats.rendered import write_rendered_manifest
+
+    cams, videos, factory, _ = _setup(tmp_path, [0, 0], num_frames=8)
+    warning = "trained only on synthetic renders: out of its domain on real video"
+
+    def warned():
+        b = factory()
+        b.domain_warning = warning
+        return b
+
+    cfg = VideoConfig(progress=False, overlay=False, sync="none")
+    with pytest.warns(UserWarning, match="synthetic renders"):
+        res = run_video(cams, videos, cfg, backend_factory=warned)
+    assert warning in res.notes
+    write_rendered_manifest(tmp_path, videos[:1])  # one video declared: still warned
+    with pytest.warns(UserWarning, match="synthetic renders"):
+        assert warning in run_video(cams, videos, cfg, backend_factory=warned).notes
+    write_rendered_manifest(tmp_path, videos)  # imupose's own renders: its domain
+    assert warning not in run_video(cams, videos, cfg, backend_factory=warned).notes
