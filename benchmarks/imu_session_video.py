@@ -114,8 +114,8 @@ def run_video(session: Path, out: Path, reliability: bool, offset: float | None,
             "--checkpoint", str(CHECKPOINT), "--imu-raw", *_imu_files(session),
             "--imu-map", str(session / "sensor_map.yaml"), "--truth",
             str(session / "truth.npz"), "--imu-calibration", str(out / "suit.json"),
-            "--sync", "none", "--keep-swaps", "--no-overlay", "--no-progress", "--threads", str(threads),
-            "-o", str(out)]
+            "--sync", "none", "--keep-swaps", "--no-overlay", "--no-progress",
+            "--threads", str(threads), "-o", str(out)]
     if not reliability:
         args.append("--no-reliability")
     if offset is not None:
