@@ -167,6 +167,8 @@ def main() -> None:
     ap.add_argument("--cache", default=None, help="keep the sessions and outputs here "
                     "(reused when present)")
     ap.add_argument("--jobs", type=int, default=1, help="imupose video runs at once")
+    ap.add_argument("--norel-formats", default=None, help="formats also run with "
+                    "--no-reliability (default: all; the ORPSM column is '-' for the others)")
     ap.add_argument("--threads", type=int, default=1, help="--threads of each run")
     args = ap.parse_args()
     frames = 16 if args.quick else args.frames
@@ -183,7 +185,8 @@ def main() -> None:
     logs.mkdir(exist_ok=True)
     t0 = time.perf_counter()
     sessions = make_sessions(root / "sessions", formats, frames, args.seed, logs)
-    jobs = [(fmt, rel) for fmt in formats for rel in (True, False)]
+    norel = formats if args.norel_formats is None else args.norel_formats.split(",")
+    jobs = [(fmt, True) for fmt in formats] + [(fmt, False) for fmt in formats if fmt in norel]
 
     def one(job):
         fmt, rel = job
@@ -204,11 +207,13 @@ def main() -> None:
           f"{'global deg med/max':>18} {'axis deg med/max':>16} {'PSM':>6} {'ORPSM':>6} "
           f"{'ORPSM+rel':>9}")
     for fmt in formats:
-        r, n = results[(fmt, True)], results[(fmt, False)]
+        r = results[(fmt, True)]
+        orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
+            f"{'-':>6}"
         print(f"{fmt:<8} {r['offset_ms']:+9.2f} {r['drift_ppm']:+9.1f} {r['clock_max_ms']:12.2f} "
               f"{np.median(r['heading']):8.2f} / {np.max(r['heading']):6.2f} "
               f"{np.median(r['axis']):7.2f} / {np.max(r['axis']):5.2f} {r['psm']:6.1f} "
-              f"{n['result']:6.1f} {r['result']:9.1f}")
+              f"{orpsm} {r['result']:9.1f}")
     print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
           "axis deg", np.round(r0["axis"], 1).tolist())
     beat = all(results[(f, True)]["result"] < results[(f, True)]["psm"] for f in formats)

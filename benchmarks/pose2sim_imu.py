@@ -26,7 +26,7 @@ pass: mean joint displacement, the median reprojection error of both, the limb-l
 spread of both. The IMU data are simulated FROM the vision pass, so an "error" of ORPSM
 against the smoothed vision poses is circular (printed as such, not as accuracy).
 
-    python benchmarks/pose2sim_imu.py [--formats mvnx,csv,sto] [--cache DIR]
+    python benchmarks/pose2sim_imu.py [--quick] [--formats mvnx,csv,sto] [--cache DIR]
 
 Needs the ``mediapipe`` extra (docs/video.md); the first run takes minutes on a CPU.
 """
@@ -82,10 +82,36 @@ def _imupose(args: list[str], log: Path) -> tuple[int, float]:
     return r.returncode, time.perf_counter() - t0
 
 
+VIDEOS = sorted(str(p) for p in (DATA / "videos").glob("cam*.mp4"))
+
+
 def _video_args(out: Path) -> list[str]:
-    videos = sorted(str(p) for p in (DATA / "videos").glob("cam*.mp4"))
-    return ["video", str(DATA / "Calib.qca.txt"), *videos, "--backend", "mediapipe",
+    return ["video", str(DATA / "Calib.qca.txt"), *VIDEOS, "--backend", "mediapipe",
             "--no-overlay", "--no-progress", "--threads", "1", "-o", str(out)]
+
+
+def _first_frames(videos: list[str], n: int, folder: Path) -> list[str]:
+    """The first ``n`` frames of each video, re-encoded into ``folder`` (``--quick``)."""
+    import cv2
+
+    out = []
+    for v in videos:
+        cap = cv2.VideoCapture(v)
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        path = folder / Path(v).name
+        writer = None
+        for _ in range(n):
+            ok, img = cap.read()
+            if not ok:
+                break
+            if writer is None:
+                h, w = img.shape[:2]
+                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+            writer.write(img)
+        cap.release()
+        writer.release()
+        out.append(str(path))
+    return out
 
 
 def _fill(x: np.ndarray) -> np.ndarray:
@@ -177,6 +203,8 @@ def scores(out: Path, truth: dict, smooth: np.ndarray, frames0: np.ndarray) -> d
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="the first 20 frames, csv, the "
+                    "clock given only: checks that the path runs")
     ap.add_argument("--formats", default="mvnx,csv,sto")
     ap.add_argument("--imu-offset", type=float, default=1.234)
     ap.add_argument("--smooth-frames", type=float, default=2.0)
@@ -192,6 +220,12 @@ def main() -> None:
         tmp = tempfile.TemporaryDirectory()
         root = Path(tmp.name)
     t_start = time.perf_counter()
+    global VIDEOS
+    clocks = (("estimated", []), ("given", ["--imu-offset", str(args.imu_offset)]))
+    if args.quick:
+        (root / "videos").mkdir(exist_ok=True)
+        VIDEOS = _first_frames(VIDEOS, 20, root / "videos")
+        args.formats, clocks = "csv", clocks[1:]
 
     # 1. the vision-only pass on the real videos
     v0 = root / "vision"
@@ -228,7 +262,7 @@ def main() -> None:
         files = [str(p) for p in write_recording(d / "imu", rec, fmt)]
         (d / "sensor_map.yaml").write_text(sensor_map_yaml(
             {n: tuple(limb) for n, limb in zip(rec.sensors, SKELETON.imu_limbs, strict=True)}))
-        for how, extra in (("estimated", []), ("given", ["--imu-offset", str(args.imu_offset)])):
+        for how, extra in clocks:
             out = d / f"out_{how}"
             out.mkdir()
             rc, secs = _imupose(_video_args(out) + [

@@ -169,7 +169,8 @@ def test_shipped_training_configs_run(tmp_path):
 
 
 # Benchmarks that need an optional extra: skipped without it.
-NEEDS = {"pose2sim_demo": "mediapipe", "batch_sessions": "distributed"}
+NEEDS = {"pose2sim_demo": "mediapipe", "pose2sim_imu": "mediapipe",
+         "batch_sessions": "distributed"}
 
 
 @pytest.mark.parametrize("name", _benchmarks_in_readme())

@@ -49,6 +49,8 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
     paths = write_imu_outputs(run, tmp_path)
     with np.load(paths["imu"], allow_pickle=False) as z:
         assert z["limb_dirs"].shape == (len(joints), 8, 3) and float(z["offset_s"]) == 1.25
+        # the vision-only pass is kept, so PSM can be scored against ORPSM from the files
+        np.testing.assert_array_equal(z["vision_poses_3d"], run.vision.poses_3d)
     made.clear()
     again = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
                               raw, str(calib), backend_factory=factory)

@@ -53,6 +53,9 @@ from imupose.geometry.camera import scale_affine
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 from imupose.models.inference import crops_to_heatmaps
 
+# the scale probes of the crop search: crops 8 % larger and smaller (log scale)
+SCALE_STEP = 0.08
+
 
 class ImuposeBackend(Backend):
     """imupose's SimpleBaseline network from a checkpoint (:func:`imupose.models.load_model`).
@@ -135,49 +138,39 @@ class ImuposeBackend(Backend):
             return np.full(4, np.nan)
         return points_box(pixels, conf, self.min_confidence)
 
-    def _scores(self, image, box, offsets) -> np.ndarray:
-        """Mean joint peak of the crops of ``box`` moved by ``offsets`` ``(K, 2)`` (fractions
-        of the crop side): ``(K,)``."""
+    def _scores(self, image, box, probes) -> np.ndarray:
+        """Mean joint peak of the crops of ``box`` moved by ``probes[:, :2]`` (fractions of
+        the crop side) and scaled by ``exp(probes[:, 2])``: ``(K,)``."""
         side = self._side(box, image.shape)
-        hm = self._run_many(image, [self._affine(_moved(box, o * side), image.shape)
-                                    for o in offsets])  # (K, J, h, w)
-        return hm.reshape(len(offsets), hm.shape[1], -1).max(-1).mean(-1)
+        hm = self._run_many(image, [self._affine(_moved(box, p[:2] * side, p[2]), image.shape)
+                                    for p in probes])  # (K, J, h, w)
+        return hm.reshape(len(probes), hm.shape[1], -1).max(-1).mean(-1)
 
     def _side(self, box, image_shape) -> float:
         A = self._affine(box, image_shape)
         return self.image_size[0] / float(np.hypot(A[0, 0], A[1, 0]))  # image px
 
     def _search(self, image: np.ndarray, box: np.ndarray, coarse: bool) -> np.ndarray:
-        """``box`` moved to the centre where the network is most confident (module doc)."""
-        step = self.center_search
+        """``box`` moved and scaled to where the network is most confident (module doc)."""
+        step, zoom = self.center_search, SCALE_STEP
         if coarse:
-            grid = np.array([(x, y) for y in np.arange(-3, 4) for x in np.arange(-2, 3)],
-                            dtype=np.float64) * step  # (35, 2)
-            box = _moved(box, grid[np.argmax(self._scores(image, box, grid))]
-                         * self._side(box, image.shape))
-        offsets = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], np.float64) * step
-        m = self._scores(image, box, offsets)
-        move = np.zeros(2)
-        for axis in range(2):
+            grid = np.array([(x, y, 0.0) for y in np.arange(-3, 4) for x in np.arange(-2, 3)],
+                            dtype=np.float64) * step  # (35, 3)
+            best = grid[np.argmax(self._scores(image, box, grid))]
+            box = _moved(box, best[:2] * self._side(box, image.shape))
+            scales = np.array([(0.0, 0.0, k * zoom) for k in range(-3, 4)])  # (7, 3)
+            box = _moved(box, np.zeros(2), scales[np.argmax(self._scores(image, box, scales)), 2])
+        probes = np.array([[0, 0, 0], [-step, 0, 0], [step, 0, 0], [0, -step, 0], [0, step, 0],
+                           [0, 0, -zoom], [0, 0, zoom]], np.float64)
+        m = self._scores(image, box, probes)
+        move = np.zeros(3)
+        for axis, size in ((0, step), (1, step), (2, zoom)):
             lo, hi = m[1 + 2 * axis], m[2 + 2 * axis]
             curv = lo - 2 * m[0] + hi
             # the parabola's vertex where it is concave, else a whole step to the better side
             d = 0.5 * (lo - hi) / curv if curv < 0 else np.sign(hi - lo)
-            move[axis] = float(np.clip(d, -1.0, 1.0)) * step
-        return _moved(box, move * self._side(box, image.shape))
-
-    def _tracked_box(self, joints_box: np.ndarray, centred: np.ndarray,
-                     previous: np.ndarray | None) -> np.ndarray:
-        """The next image's box: the searched centre, the joints' size (module doc)."""
-        mid = (centred[:2] + centred[2:]) / 2
-        side = float(np.max(joints_box[2:] - joints_box[:2]))  # NaN: too few joints
-        if previous is not None:
-            # The box of the confident joints shrinks when joints fade (a crouch, a turn)
-            # while the training box is a fixed 2000 mm at the root: the person's distance,
-            # and with it the crop side, changes by at most 10 % a frame.
-            prev = float(np.max(previous[2:] - previous[:2]))
-            side = float(np.clip(side, prev / 1.1, prev * 1.1)) if np.isfinite(side) else prev
-        return np.concatenate((mid - side / 2, mid + side / 2))
+            move[axis] = float(np.clip(d, -1.0, 1.0)) * size
+        return _moved(box, move[:2] * self._side(box, image.shape), move[2])
 
     def detect(self, image: np.ndarray) -> Detection:
         image = check_image(image)
@@ -187,16 +180,12 @@ class ImuposeBackend(Backend):
             hm, A = self._run(image, None)  # the whole image: where is the person?
             box = self._box_of(hm, A)
         if np.isfinite(box).all():
-            centred = None
             if self.center_search > 0:
-                centred = self._search(image, box, coarse=not had_box)
-                box = centred
-            hm, A = self._run(image, box)  # the crop at the training scale (and centre)
-            if centred is not None:
-                found = self._box_of(hm, A, min_joints=(self.skeleton.num_joints + 1) // 2)
-                box = self._tracked_box(found, centred, self._box)
-            else:
-                box = self._box_of(hm, A)
+                box = self._search(image, box, coarse=not had_box)
+            hm, A = self._run(image, box)  # the crop at the training framing
+            found = self._box_of(hm, A, min_joints=(self.skeleton.num_joints + 1) // 2)
+            if self.center_search == 0 or not np.isfinite(found).all():
+                box = found  # (NaN when the person is lost: the next image starts afresh)
         self._box = box if np.isfinite(box).all() else None
         return Detection(hm, A, box)
 
@@ -204,6 +193,10 @@ class ImuposeBackend(Backend):
         self._box = self._initial
 
 
-def _moved(box: np.ndarray, shift: np.ndarray) -> np.ndarray:
-    """``box`` ``(4,)`` moved by ``shift`` ``(2,)`` image px."""
-    return np.asarray(box, np.float64) + np.tile(np.asarray(shift, np.float64), 2)
+def _moved(box: np.ndarray, shift: np.ndarray, log_scale: float = 0.0) -> np.ndarray:
+    """``box`` ``(4,)`` moved by ``shift`` ``(2,)`` image px and scaled by
+    ``exp(log_scale)`` about its centre."""
+    box = np.asarray(box, np.float64)
+    mid = (box[:2] + box[2:]) / 2 + np.asarray(shift, np.float64)
+    half = (box[2:] - box[:2]) / 2 * np.exp(log_scale)
+    return np.concatenate((mid - half, mid + half))
