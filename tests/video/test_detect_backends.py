@@ -175,7 +175,8 @@ def test_imupose_backend_crop_chain_and_tracking():
 class _CentredNet(torch.nn.Module):
     """Stands in for the trained SN as it behaves on crops: its joints sit at fixed places
     about the crop's centre whatever the crop shows (it learnt that the root is at the
-    centre), and its confidence is highest when the bright spot (the person) is centred."""
+    centre and the person's size), and its confidence is highest when the bright square
+    (the person) is centred and a quarter of the crop wide."""
 
     def __init__(self, fade=False):
         super().__init__()
@@ -192,61 +193,70 @@ class _CentredNet(torch.nn.Module):
         self.calls += 1
         out = []
         offsets = torch.linspace(-6.4, 6.4, 16, dtype=torch.float64)[:, None] * torch.tensor(
-            [[0.5, 1.0]], dtype=torch.float64)  # heatmap px about the centre, 0.8 of it tall
+            [[0.5, 1.0]], dtype=torch.float64)  # heatmap px about the centre
         centre = torch.tensor([7.5, 7.5], dtype=torch.float64)
+        ys, xs = torch.meshgrid(torch.arange(64.0), torch.arange(64.0), indexing="ij")
         for crop in x:
-            g = crop.double().mean(0)
-            if g.sum() > 0:  # the spot's brightness centroid, crop px
-                ys, xs = torch.meshgrid(torch.arange(64.0), torch.arange(64.0), indexing="ij")
+            g = crop.double().mean(0) / 255.0
+            if g.sum() > 0:  # the square's brightness centroid and width, crop px
                 d = float(np.hypot(((g * xs).sum() / g.sum()).item() - 31.5,
                                    ((g * ys).sum() / g.sum()).item() - 31.5))
+                width = float(np.sqrt(g.sum().item()))
+                amp = np.exp(-(d / 12.0) ** 2 - (np.log(width / 16.0) / 0.4) ** 2)
             else:
-                d = 99.0
-            amp = torch.full((16, 1, 1), float(np.exp(-(d / 12.0) ** 2)))
+                amp = 0.0
+            a = torch.full((16, 1, 1), float(amp))
             if self.fade:
-                amp[4:] *= 0.1
-            out.append(gaussian_heatmaps(centre + offsets, (16, 16), 1.0).float() * amp)
+                a[4:] *= 0.1
+            out.append(gaussian_heatmaps(centre + offsets, (16, 16), 1.0).float() * a)
         return torch.stack(out)  # (B, 16, 16, 16)
 
 
-def _crop_centre(d):
-    """Image point at the centre of the detection's crop."""
-    return apply_affine(np.array([[7.5, 7.5]]), invert_affine(d.heatmap_from_image))[0]
+def _crop_centre_and_side(d):
+    """Image point at the centre of the detection's crop, and the crop's side (image px)."""
+    inv = invert_affine(d.heatmap_from_image)
+    return apply_affine(np.array([[7.5, 7.5]]), inv)[0], 16 * float(np.hypot(*inv[:, 0]))
 
 
-def test_imupose_backend_searches_the_crop_centre():
+def _person_image():
     image = np.zeros((200, 300, 3), dtype=np.uint8)
-    image[119:123, 99:103] = 255  # the "person" centred at (100.5, 120.5)
-    spot = np.array([100.5, 120.5])
-    start = np.array([82.0, 92.0, 122.0, 132.0])  # 8.5 px too high, 1.5 px to the right
+    image[110:130, 90:110] = 255  # the "person": 20 px wide, centred at (99.5, 119.5)
+    return image, np.array([99.5, 119.5])
+
+
+def test_imupose_backend_searches_the_crop_centre_and_scale():
+    image, spot = _person_image()
+    # 9 px too high, 2.5 px to the right, and a crop 30 % too large (80 px is right)
+    start = np.array([69.6, 78.4, 134.6, 143.4])
     fixed = make_backend("imupose", model=_CentredNet(), initial_box=start,
                          center_search=0.0)
-    for _ in range(12):
+    for _ in range(15):
         d = fixed.detect(image)
-    # the joints' box never moves: the pinned network cannot re-centre its own crop
-    assert np.linalg.norm(_crop_centre(d) - spot) > 8
+    # the joints' box never reaches the person: the network cannot re-centre its own crop
+    assert np.linalg.norm(_crop_centre_and_side(d)[0] - spot) > 8
     net = _CentredNet()
     search = make_backend("imupose", model=net, initial_box=start, center_search=0.05)
-    for _ in range(12):
+    for _ in range(15):
         d = search.detect(image)
-    assert net.calls == 24  # per image: the 5 probe crops in one batch, then the crop
-    assert np.linalg.norm(_crop_centre(d) - spot) < 0.5
-    side = d.box[2] - d.box[0]
-    assert side == pytest.approx(40.0, rel=0.01)  # the joints' scale (0.8 of the crop)
+    assert net.calls == 30  # per image: the 7 probe crops in one batch, then the crop
+    centre, side = _crop_centre_and_side(d)
+    assert np.linalg.norm(centre - spot) < 0.5
+    assert side == pytest.approx(80.0, rel=0.03)
     with pytest.raises(ValueError, match="center_search"):
         make_backend("imupose", model=_CentredNet(), center_search=0.6)
 
 
-def test_imupose_backend_box_does_not_collapse_when_joints_fade():
-    image = np.zeros((200, 300, 3), dtype=np.uint8)
-    image[98:102, 148:152] = 255
-    start = np.array([130.0, 80.0, 170.0, 120.0])
-    backend = make_backend("imupose", model=_CentredNet(fade=True), initial_box=start)
-    for _ in range(5):
-        d = backend.detect(image)
-    # 4 confident joints (< half) shape no box: the previous size is kept
-    assert d.box[2] - d.box[0] == pytest.approx(40.0) and d.box[3] - d.box[1] == \
-        pytest.approx(40.0)
+def test_imupose_backend_loses_the_person_under_half_the_joints():
+    image, _ = _person_image()
+    # under half the joints confident: the person is lost, the next image starts afresh
+    faded = make_backend("imupose", model=_CentredNet(fade=True),
+                         initial_box=np.array([80.0, 100.0, 120.0, 140.0]))
+    d = faded.detect(image)
+    assert faded._box is None and not np.isfinite(d.box).all()
+    kept = make_backend("imupose", model=_CentredNet(),
+                        initial_box=np.array([80.0, 100.0, 120.0, 140.0]))
+    kept.detect(image)
+    assert kept._box is not None
 
 
 def test_imupose_backend_from_checkpoint(tiny_checkpoint):
