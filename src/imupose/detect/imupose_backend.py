@@ -1,26 +1,29 @@
 r"""imupose's own trained 2D network (SN / the 2D part of ORN) as a backend.
 
-The person crop follows the person: each image is cropped around the box found in the
-previous image (the decoded joints with confidence above ``min_confidence``, grown by
-``margin``), resized to the network's ``data.image_size`` with :func:`cv2.warpAffine`
-(whose ``dst(p) = src(A^-1 p)`` is the crop affine's convention, pixel centres at
-integers). Without a previous box (first frame, or the person was lost) the whole image
-is the crop, and the network runs a second time in the box that first pass found, so
-every frame is seen at the training scale. ``initial_box`` seeds the first frame.
+The person crop follows the person: each image is cropped around the box tracked from the
+previous image (grown by ``margin``), resized to the network's ``data.image_size`` with
+:func:`cv2.warpAffine` (whose ``dst(p) = src(A^-1 p)`` is the crop affine's convention,
+pixel centres at integers). Without a previous box (first frame, or the person was lost)
+the whole image is the crop first, and the box of its decoded joints with confidence
+above ``min_confidence`` starts the search below. ``initial_box`` seeds the first frame.
 
 The network was trained on crops centred on the root (a 2000 mm square about it, the
-Total Capture toolbox crop) and has learnt that the root lies at the crop's centre: on a
-crop moved by 8 % of its side it still puts the root (and the hips) at the centre, and
-the other joints move half as far, so its own joints cannot re-centre the crop (on
-320x240 session renders a crop centred on the joints' box, 7 % of its side off the
-root, gave a median 2D error of 8.7 training-crop px against 1.8 in the toolbox crop).
-What the network does show is its confidence: the mean peak of the joints is highest
-when the crop is centred on the root. So each image's crop centre is searched
-(``center_search``, a fraction of the crop side): the crops moved by +-that fraction in
-x and in y are run with the centred one in one batch and a parabola through the mean
-peaks on each axis moves the centre (at most one step); the first image, or one after
-the person was lost, searches a coarse 7 x 5 grid first. Tracking over the frames of a
-video carries the centre on. ``center_search=0`` keeps the joints' box centre.
+Total Capture toolbox crop) and has learnt that the root lies at the crop's centre and
+the person has the training size: on a crop moved by 8 % of its side it still puts the
+root (and the hips) at the centre, and on a smaller crop it draws the skeleton at the
+same crop size, so its own joints can neither re-centre nor size the crop (on 320x240
+session renders a crop centred on the joints' box sat 7 % of its side off the root and
+gave a median 2D error of 8.7 training-crop px against 1.8 in the toolbox crop, and a
+crop sized by the joints' box shrank onto one joint within 50 frames). What the network
+does show is its confidence: the mean peak of the joints is highest when the crop frames
+the person as in training. So each image's crop is searched (``center_search``, a
+fraction of the crop side, and ``SCALE_STEP``): the crops moved by +-that fraction in x
+and in y and scaled by +-8 % run with the current one in one batch and a parabola
+through the mean peaks on each axis moves and scales the crop (at most one step); the
+first image, or one after the person was lost (fewer than half the joints confident),
+searches a coarse 7 x 5 grid and 7 scales about the joints' box of a whole-image pass
+first. Tracking over the frames of a video carries the crop on. ``center_search=0``
+keeps the joints' box of the previous image as the crop.
 
 A network trained only on synthetic renders (its checkpoint's ``trained_on``, see
 :func:`imupose.models.checkpoint.training_domain`) is out of its domain on real video:
@@ -67,8 +70,8 @@ class ImuposeBackend(Backend):
         min_confidence: joints below this heatmap peak do not shape the box.
         initial_box: ``(x0, y0, x1, y1)`` image px of the person in the first image.
         model: an already loaded network (instead of ``checkpoint``), e.g. in tests.
-        center_search: step of the crop-centre search, fraction of the crop side (module
-            doc); 0 = the centre of the joints' box.
+        center_search: step of the crop search, fraction of the crop side (module doc);
+            0 = the joints' box of the previous image.
     """
 
     name = "imupose"
