@@ -167,13 +167,15 @@ def main() -> None:
     ap.add_argument("--cache", default=None, help="keep the sessions and outputs here "
                     "(reused when present)")
     ap.add_argument("--jobs", type=int, default=1, help="imupose video runs at once")
+    ap.add_argument("--clock-given", action="store_true", help="give the true offset "
+                    "(--imu-offset) instead of estimating it")
     ap.add_argument("--norel-formats", default=None, help="formats also run with "
                     "--no-reliability (default: all; the ORPSM column is '-' for the others)")
     ap.add_argument("--threads", type=int, default=1, help="--threads of each run")
     args = ap.parse_args()
     frames = 16 if args.quick else args.frames
     formats = ["csv"] if args.quick else args.formats.split(",")
-    offset = OFFSET_S if args.quick else None
+    offset = OFFSET_S if args.quick or args.clock_given else None
     tmp = None
     if args.cache:
         root = Path(args.cache)
