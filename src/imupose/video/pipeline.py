@@ -61,6 +61,7 @@ from imupose.formats.bundle import Bundle
 from imupose.formats.calibration.readers import read_calibration
 from imupose.formats.estimate_file import Estimate
 from imupose.formats.npz_stream import FrameArraysWriter
+from imupose.formats.rendered import rendered_videos
 from imupose.geometry.camera import Camera
 from imupose.geometry.rig import Rig
 from imupose.io_safety import atomic_output, check_output, ensure_output_dir, write_text
@@ -318,7 +319,10 @@ def detect_videos(
         def backend_factory():
             return make_backend(config.backend, **config.backend_options)
     backend = backend_factory()  # first, so a missing optional extra fails at once
-    notes = [backend.domain_warning] if getattr(backend, "domain_warning", None) else []
+    warning = getattr(backend, "domain_warning", None)
+    if warning and all(rendered_videos(videos)):
+        warning = None  # imupose's own renders (their manifest): the network's own domain
+    notes = [warning] if warning else []
     if notes:  # at once (stderr), and again in the summary
         warnings.warn(notes[0], stacklevel=2)
     timings = {}
