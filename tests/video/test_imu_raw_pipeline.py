@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from _video_scene import TrackBackend, projected, write_video
 
@@ -63,3 +65,58 @@ def test_imu_raw_flags_need_imu_raw(tmp_path, capsys):
     assert "go with --imu-raw" in capsys.readouterr().err
     assert main(args + ["--imu-raw", "x.csv", "--imu", "d.npz"]) == 2
     assert "not both" in capsys.readouterr().err
+
+
+def test_imu_raw_fuse_passes_the_reliability_weights_to_the_fuser(tmp_path, monkeypatch):
+    import functools
+
+    import imupose.pipelines.estimate as est_mod
+    from imupose.video.imu_raw import imu_summary_text
+
+    s = build_session(SessionConfig(clip="002_07", frames=10, render=False, rig="ring:3",
+                                    imu_offset_s=0.5, seed=2), progress=False)
+    cams, joints = s.cameras, s.truth["joints_3d"]
+    tracks = projected(cams, joints)
+    videos = [write_video(tmp_path / f"{c.name}.avi", len(joints), c.image_size, seed=v)
+              for v, c in enumerate(cams)]
+    made = []
+
+    def factory():
+        b = TrackBackend(tracks[len(made) % len(tracks)])
+        made.append(b)
+        return b
+
+    seen = {}
+    orn = est_mod.FUSERS["orn"]
+
+    @functools.wraps(orn)
+    def spy(bundle, *args, **kwargs):
+        seen["limb_dirs"] = bundle.limb_dirs
+        seen["limb_weights"] = kwargs.get("limb_weights")
+        return orn(bundle, *args, **kwargs)
+
+    monkeypatch.setitem(est_mod.FUSERS, "orn", spy)
+    rec = write_recording(tmp_path / "imu", s.recording, "csv")
+    (tmp_path / "map.yaml").write_text(sensor_map_yaml(s.sensor_map))
+    cfg = VideoConfig(method="orpsm", method_options={}, offsets=(0, 0, 0), overlay=False,
+                      progress=False, fuse=True)
+    run = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
+                            ImuRawConfig(offset_s=0.5), backend_factory=factory)
+    assert run.result.method == "orpsm+fuse+reliability"
+    assert run.result.fused_heatmaps is not None
+    assert run.result.fused_heatmaps.shape == run.result.bundle.heatmaps.shape
+    # The fuser saw the calibrated directions of the IMU stages and their weights.
+    np.testing.assert_array_equal(seen["limb_dirs"], run.imu.limb_dirs)
+    np.testing.assert_array_equal(seen["limb_weights"], run.weights)
+    # Fusion with IMUs changes the heatmaps.
+    assert not np.allclose(run.result.fused_heatmaps, run.result.bundle.heatmaps)
+    text = imu_summary_text(run)
+    assert "ORN fusion" in text and "reliability-weighted" in text
+
+    made.clear()
+    off = run_video_imu_raw(cams, videos, replace(cfg, reliability=False), [str(rec[0])], None,
+                            str(tmp_path / "map.yaml"), ImuRawConfig(offset_s=0.5),
+                            backend_factory=factory)
+    assert off.result.method == "orpsm+fuse" and off.weights is None
+    assert seen["limb_weights"] is None
+    assert "unweighted (--no-reliability)" in imu_summary_text(off)

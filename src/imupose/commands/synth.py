@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="output folder (of the dataset)")
     parser.add_argument("--session", metavar="DIR", help="write a capture session (videos, "
                         "calibration, raw IMU recording, sensor map, truth) into DIR instead")
+    parser.add_argument("--loop", action="store_true",
+                        help="--session: play the clip forward and back until --frames "
+                        "(sessions longer than the clip)")
     parser.add_argument("--imu-rate", type=float, default=100.0,
                         help="--session: IMU sample rate on its own clock, Hz (100)")
     parser.add_argument("--imu-offset", type=float, default=0.0,
@@ -175,7 +178,7 @@ def _run_session(args: argparse.Namespace) -> int:
         imu_drift_ppm=args.imu_drift_ppm, noise=noise, dropout=args.imu_dropout,
         flip_sensor=_sensor_index(args.imu_flip, "--imu-flip"),
         stuck_sensor=_sensor_index(args.imu_stuck, "--imu-stuck"),
-        render=not args.no_render, seed=args.seed,
+        render=not args.no_render, loop=args.loop, seed=args.seed,
     )
     check_output_dir(args.session, SESSION_NAMES)  # before rendering
     session = build_session(config, progress=True)

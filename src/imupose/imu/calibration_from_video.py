@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imupose.errors import ImuposeError, ShapeError, check_shape
+from imupose.imu.heading_smoother import HeadingSmoothing, smooth_headings
 from imupose.imu.quaternion import quat_wxyz_to_matrix
 
 ROBUST_LOSSES = ("cauchy", "huber", "none")
@@ -395,6 +396,24 @@ def calibrate_from_video(
 # --------------------------------------------------------------------------- heading drift
 
 
+def _smoothed_delta(phi, h, u, d, valid, config, smoothing, frame_time_s):
+    """``(F, L)`` headings of :func:`smooth_headings` per sensor (or one shared)."""
+    if frame_time_s is None:
+        raise ImuposeError("track_heading: frame_time_s is required with smoothing")
+    r = np.radians(vector_angle_deg(u, d))  # (F, L) current residual angles
+    # Direction noise per sensor: the median of a 2D isotropic error's angle is 1.177 sigma.
+    sigma = np.array([np.median(r[valid[:, s], s]) / 1.1774 if valid[:, s].any() else 1.0
+                      for s in range(r.shape[1])])
+    W = np.where(valid, h / np.maximum(sigma, np.radians(0.1)) ** 2, 0.0)  # (F, L)
+    phi = np.where(valid, phi, 0.0)
+    if config.shared_global:
+        tot = W.sum(1, keepdims=True)
+        mean = np.sum(W * phi, 1, keepdims=True) / np.where(tot > 0, tot, 1.0)
+        delta = smooth_headings(mean, tot, frame_time_s, smoothing)
+        return np.repeat(delta, r.shape[1], 1)
+    return smooth_headings(phi, W, frame_time_s, smoothing)
+
+
 def track_heading(
     calibration: VideoCalibration,
     sensor_quats: np.ndarray,
@@ -402,6 +421,8 @@ def track_heading(
     window: int = 61,
     config: VideoCalibrationConfig | None = None,
     iters: int = 3,
+    smoothing: HeadingSmoothing | None = None,
+    frame_time_s: float | None = None,
 ) -> np.ndarray:
     """Per-frame global rotations that follow heading drift.
 
@@ -414,9 +435,19 @@ def track_heading(
     globals drift independently, a shared global as one. Frames whose window holds no
     evidence take ``delta`` of the nearest frame that has some (0 if none).
 
+    With ``smoothing`` (and ``frame_time_s``), ``delta`` is instead the MAP estimate of a
+    heading random walk with a slowly varying drift rate
+    (:func:`imupose.imu.heading_smoother.smooth_headings`), each frame weighted by its
+    Cauchy weight times ``|u_h| |d_h| / sigma_d^2`` (``sigma_d``: the sensor's direction
+    noise, from the median residual): the smoothing adapts to how well each sensor's
+    heading is observed, where a window of fixed length either chases the noise of a
+    near-vertical limb or lags a well-observed drift. ``window`` is then unused.
+
     Args:
         sensor_quats: ``(F, L, 4)``; vision_dirs: ``(F, L, 3)`` as in
             :func:`calibrate_from_video`. window: frames per window.
+        smoothing: the state-space priors (None: the sliding window).
+        frame_time_s: seconds between frames (required with ``smoothing``).
     Returns:
         ``(F, L, 3, 3)`` world_from_global per frame.
     """
@@ -446,6 +477,12 @@ def track_heading(
         c_t = np.sum(u * d, -1) - (u @ up) * (d @ up)
         phi = delta + np.arctan2(s_t, c_t)  # (F, L) heading residual of each frame
         h = w * np.hypot(s_t, c_t)
+        if smoothing is not None:
+            delta = _smoothed_delta(phi, h, u, d, valid, config, smoothing, frame_time_s)
+            pred = np.einsum("flij,flj->fli", rotation_about(up, delta), u0)
+            r = np.radians(vector_angle_deg(pred, d))
+            w = np.where(valid, _robust_weight(r, c_final, config.robust), 0.0)
+            continue
         sums = [h, h * tau, h * tau**2, h * phi, h * tau * phi]
         if config.shared_global:
             sums = [np.repeat(x.sum(1, keepdims=True), L, 1) for x in sums]
@@ -478,6 +515,8 @@ def calibrate_with_heading_drift(
     config: VideoCalibrationConfig | None = None,
     rounds: int = 60,
     tol_deg: float = 1e-4,
+    smoothing: HeadingSmoothing | None = None,
+    frame_time_s: float | None = None,
 ) -> tuple[VideoCalibration, np.ndarray]:
     """:func:`calibrate_from_video`, then alternate heading tracking and the axis step.
 
@@ -493,7 +532,8 @@ def calibrate_with_heading_drift(
     cal = calibrate_from_video(sensor_quats, vision_dirs, config)
     Rs, d, valid = _check_inputs(sensor_quats, vision_dirs)
     c = np.radians(config.robust_scale_deg)
-    G_t = track_heading(cal, sensor_quats, vision_dirs, window, config)
+    G_t = track_heading(cal, sensor_quats, vision_dirs, window, config,
+                        smoothing=smoothing, frame_time_s=frame_time_s)
     for _ in range(rounds):
         GR = G_t @ Rs  # (F, L, 3, 3) sensor -> world
         v = np.einsum("flji,flj->fli", GR, d)  # (F, L, 3) sensor frame
@@ -503,7 +543,8 @@ def calibrate_with_heading_drift(
         a_new = _unit(np.sum(w[..., None] * v, axis=0) + 1e-300)
         moved = vector_angle_deg(a_new, cal.limb_axis_in_sensor).max()
         cal.limb_axis_in_sensor = a_new
-        G_t = track_heading(cal, sensor_quats, vision_dirs, window, config)
+        G_t = track_heading(cal, sensor_quats, vision_dirs, window, config,
+                        smoothing=smoothing, frame_time_s=frame_time_s)
         if moved < tol_deg:
             break
     pred = np.einsum("flij,lj->fli", G_t @ Rs, cal.limb_axis_in_sensor)

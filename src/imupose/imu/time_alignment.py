@@ -63,9 +63,11 @@ class AlignmentConfig:
         outlier_frames: a sensor whose peak is further than this (video frames) from the
             median of the sensors' peaks is not used.
         fit_drift: estimate the drift (else it is 0).
-        drift_min_span_s: the drift is estimated only on videos at least this long: a
-            clock drift of 100 ppm moves a 30 s clip's ends by 1.5 ms, which the
-            correlation cannot tell from noise (it would only trade against the offset).
+        drift_min_span_s: this stage (speeds) fits a drift only on videos at least this
+            long: 100 ppm moves a 30 s clip's ends by 1.5 ms, a tenth of a frame, which
+            the speed correlation (peaks a frame or more wide) cannot tell from noise.
+            The direction-based refinement (:func:`refine_clock_with_calibration`)
+            measures the drift on shorter clips too, and keeps it when significant.
         max_drift_ppm: the drift is bounded by this.
     """
 
@@ -102,6 +104,8 @@ class ClockAlignment:
         limb_axis_in_sensor: ``(S, 3)`` the swing axes used (NaN where unknown).
         correlation: mean correlation of the used sensors at the solution.
         notes: what was dropped and why.
+        drift_std: standard error of ``drift`` from the segment offsets'
+            scatter (:func:`refine_clock_with_calibration`; NaN: not measured).
     """
 
     offset_s: float
@@ -112,6 +116,7 @@ class ClockAlignment:
     limb_axis_in_sensor: np.ndarray
     correlation: float
     notes: list[str] = field(default_factory=list)
+    drift_std: float = np.nan
 
     @property
     def drift_ppm(self) -> float:
@@ -525,4 +530,147 @@ def refine_offset_with_calibration(
     best = minimize_scalar(cost, bounds=(-span, span), method="bounded",
                            options={"xatol": 1e-3 * dt})
     out = replace(clock, offset_s=float(clock.offset_s + best.x), notes=list(clock.notes))
+    return out
+
+
+@dataclass(frozen=True)
+class DriftConfig:
+    """Settings of :func:`refine_clock_with_calibration`.
+
+    Attributes:
+        segment_s: the clip is cut into segments of about this length; each gets its own
+            direction-based offset.
+        min_segments: the drift is fitted only with at least this many segments (a line
+            through fewer has no scatter to judge it by).
+        significance: the drift is kept when ``|drift| > significance * drift_std``;
+            otherwise the data cannot tell it from 0 and the previous drift stays.
+        search_frames: each segment's offset is searched within this many video frames.
+        robust_scale_deg: Cauchy scale of the direction residuals.
+    """
+
+    segment_s: float = 2.5
+    min_segments: int = 3
+    significance: float = 3.0
+    search_frames: float = 2.0
+    robust_scale_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (self.segment_s > 0 and self.min_segments >= 3 and self.significance >= 0
+                and self.search_frames > 0 and self.robust_scale_deg > 0):
+            raise ImuposeError("DriftConfig: segment_s > 0, min_segments >= 3, "
+                               "significance >= 0, search_frames > 0, robust_scale_deg > 0")
+
+
+def _direction_cost(ti, q, tau, G, a, d, c, max_gap_s):
+    """Mean Cauchy cost and count of the direction residuals at IMU times ``tau``."""
+    qs = resample_quats(ti, q, tau, max_gap_s)
+    u = quat_rotate(qs, np.broadcast_to(a, qs.shape[:-1] + (3,)))  # (F, L, 3) global
+    pred = (G @ u[..., None])[..., 0]
+    r = _angle(pred, d)
+    ok = np.isfinite(r)
+    if not ok.any():
+        return np.inf, 0
+    return float(np.mean(np.log1p((r[ok] / c) ** 2))), int(ok.sum())
+
+
+def refine_clock_with_calibration(
+    clock: ClockAlignment,
+    video_times_s: np.ndarray,
+    vision_dirs: np.ndarray,
+    imu_times_s: np.ndarray,
+    imu_quats: np.ndarray,
+    world_from_global: np.ndarray,
+    limb_axis_in_sensor: np.ndarray,
+    config: DriftConfig | None = None,
+    max_gap_s: float | None = None,
+) -> ClockAlignment:
+    """Offset and drift from the directions, segment by segment.
+
+    As :func:`refine_offset_with_calibration`, but the clip is cut into segments of
+    ``segment_s``: each gets its own offset correction ``delta_k`` (Brent on the Cauchy
+    cost of the angles between ``G(t) R(tau(t) + delta_k) a`` and the vision directions)
+    and its weight, the cost's curvature at the minimum times its residual count (the
+    inverse variance of ``delta_k`` for a locally quadratic cost). A weighted line
+    ``delta_k = delta_0 + e (t_k - t_mid)`` through them corrects the offset
+    (``delta_0``) and the drift (``e``), the standard error of ``e`` from the scatter
+    of the segments about the line.
+
+    Why not a fixed minimum duration: the drift shows only as the difference between the
+    offsets at the two ends, ``drift x duration``, to be compared with how precisely an
+    offset is measured. A 2.5 s segment's offset is good to about 0.1 ms on the swings of
+    a person moving; 80 ppm moves the ends of an 8 s clip by 0.65 ms, of a 40 s clip by
+    3.2 ms. The scatter of the segments measures that precision on the data at hand, so
+    the drift is kept exactly when it is ``significance`` standard errors from 0, and
+    its error is reported either way.
+
+    Returns:
+        a copy of ``clock`` with ``offset_s``, ``drift`` (kept unless significant) and
+        ``drift_std``; unchanged when its offset is NaN.
+    """
+    from scipy.optimize import minimize_scalar
+
+    config = config or DriftConfig()
+    if not np.isfinite(clock.offset_s):
+        return clock
+    t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
+    dt = float(np.median(np.diff(t)))
+    G = np.asarray(world_from_global, dtype=np.float64)
+    a = np.asarray(limb_axis_in_sensor, dtype=np.float64)
+    c = np.radians(config.robust_scale_deg)
+    tau0 = clock.imu_time(t)
+    span = t[-1] - t[0]
+    n_seg = max(1, int(span // config.segment_s))
+    edges = np.linspace(0, len(t), n_seg + 1).round().astype(int)
+    mids, deltas, weights = [], [], []
+    lim = config.search_frames * dt
+    h = 0.05 * dt
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        Gs = G[lo:hi] if G.ndim == 4 else G
+        seg = (ti, q)
+
+        def cost(delta, lo=lo, hi=hi, Gs=Gs, seg=seg):
+            return _direction_cost(*seg, tau0[lo:hi] + delta, Gs, a, d[lo:hi], c, max_gap_s)[0]
+
+        best = minimize_scalar(cost, bounds=(-lim, lim), method="bounded",
+                               options={"xatol": 1e-4 * dt})
+        x = float(best.x)
+        n = _direction_cost(ti, q, tau0[lo:hi] + x, Gs, a, d[lo:hi], c, max_gap_s)[1]
+        curv = (cost(x + h) - 2 * cost(x) + cost(x - h)) / h**2
+        if not (np.isfinite(curv) and curv > 0 and n > 0) or abs(x) > 0.98 * lim:
+            continue  # flat (no motion) or at the search's edge: no evidence here
+        mids.append(0.5 * (t[lo] + t[hi - 1]))
+        deltas.append(x)
+        weights.append(curv * n)
+    out = replace(clock, notes=list(clock.notes))
+    if not deltas:
+        out.notes.append("clock refinement: no segment constrains the offset")
+        return out
+    x_k = np.array(mids) - 0.5 * (t[0] + t[-1])
+    y_k, w_k = np.array(deltas), np.array(weights)
+    if len(y_k) >= config.min_segments:
+        X = np.stack((np.ones_like(x_k), x_k), -1)
+        XtW = X.T * w_k
+        beta = np.linalg.solve(XtW @ X, XtW @ y_k)
+        res = y_k - X @ beta
+        s2 = float(np.sum(w_k * res**2) / (len(y_k) - 2))
+        cov = s2 * np.linalg.inv(XtW @ X)
+        # tau = tau0 + delta_0 + e (t - t_mid): offset and drift of the corrected clock.
+        e, e_std = float(beta[1]), float(np.sqrt(max(cov[1, 1], 0.0)))
+        t_mid = 0.5 * (t[0] + t[-1])
+        total = clock.drift + e
+        if abs(total) > config.significance * e_std:
+            out.drift = total
+            out.offset_s = float(clock.offset_s + beta[0] - e * t_mid)
+        else:
+            # The same clock at the clip's middle, without a drift.
+            out.drift = 0.0
+            out.offset_s = float(clock.offset_s + clock.drift * t_mid + beta[0])
+            out.notes.append(f"drift {1e6 * total:+.1f} +- {1e6 * e_std:.1f} ppm is within "
+                             f"{config.significance:g} standard errors of 0 on this "
+                             f"{span:.1f} s clip: taken as 0")
+        out.drift_std = e_std
+    else:
+        out.offset_s = float(clock.offset_s + np.sum(w_k * y_k) / np.sum(w_k))
+        out.notes.append(f"drift not measured: {len(y_k)} segment(s) of {config.segment_s:g} s "
+                         f"with motion, {config.min_segments} needed")
     return out

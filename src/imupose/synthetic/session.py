@@ -87,6 +87,9 @@ class SessionConfig:
             ``failure_at`` (fraction of the video's duration) on; None = healthy.
         render: render the videos (False: only the IMU recording and the truth).
         render_config: renderer options (the body shape is drawn per session).
+        loop: play the clip forward and back (ping-pong) as often as ``frames`` and the
+            lead need: sessions longer than the clip (e.g. 40 s of a 19 s clip, for the
+            clock drift); poses stay continuous, the motion reverses at each end.
         seed: the one random seed.
     """
 
@@ -107,6 +110,7 @@ class SessionConfig:
     failure_at: float = 0.4
     render: bool = True
     render_config: RenderConfig = field(default_factory=RenderConfig)
+    loop: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -161,6 +165,13 @@ def _interp_rows(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return (1 - u) * x[i0] + u * x[i0 + 1]
 
 
+def _ping_pong(rows: np.ndarray, n: int) -> np.ndarray:
+    """Fractional rows of an endless forward-and-back play of ``n`` rows, in ``[0, n-1]``."""
+    period = 2.0 * (n - 1)
+    y = np.mod(rows, period)
+    return np.where(y <= n - 1, y, period - y)
+
+
 def build_session(config: SessionConfig, progress: bool = True) -> Session:
     """Simulate the session of ``config`` (module doc)."""
     rng = np.random.default_rng(config.seed)
@@ -174,7 +185,11 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     n_mocap = len(placed.joints)
     lead = int(round(config.lead_s * mocap_fps))
     first = min(lead, max(n_mocap - config.step * 8, 0))
-    video_rows = np.arange(first, n_mocap, config.step)[: config.frames]
+    if config.loop:
+        video_rows = _ping_pong(first + config.step * np.arange(config.frames),
+                                n_mocap).astype(int)
+    else:
+        video_rows = np.arange(first, n_mocap, config.step)[: config.frames]
     if len(video_rows) < 8:
         raise ImuposeError(f"clip {config.clip!r} has {n_mocap} frames: too short for a session")
     fps = mocap_fps / config.step
@@ -184,7 +199,9 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     # IMU samples on the IMU clock over the motion the clip has within +-lead of the video.
     drift = config.imu_drift_ppm * 1e-6
     t_lo = max(-config.lead_s, -first / mocap_fps)
-    t_hi = min(video_t[-1] + config.lead_s, (n_mocap - 1 - first) / mocap_fps)
+    t_hi = video_t[-1] + config.lead_s
+    if not config.loop:
+        t_hi = min(t_hi, (n_mocap - 1 - first) / mocap_fps)
     tau_lo = config.imu_offset_s + (1 + drift) * t_lo
     tau_hi = config.imu_offset_s + (1 + drift) * t_hi
     # The IMU clock starts at 0 (power on) and samples on its grid n / rate.
@@ -195,7 +212,8 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
                            "its clock): give a larger --imu-offset")
     tau = np.arange(n0, n1 + 1) / config.imu_rate_hz
     t_true = (tau - config.imu_offset_s) / (1 + drift)  # video time of each sample
-    rows = np.clip(first + t_true * mocap_fps, 0, n_mocap - 1)  # fractional mocap rows
+    rows = first + t_true * mocap_fps  # fractional mocap rows
+    rows = _ping_pong(rows, n_mocap) if config.loop else np.clip(rows, 0, n_mocap - 1)
 
     mocap_t = np.arange(n_mocap, dtype=np.float64)
     bone_q = matrix_to_quat_wxyz(placed.bone_rotations)  # (N, L, 4) bone -> world

@@ -42,12 +42,14 @@ from imupose.imu.calibration_from_video import (
     track_heading,
     vector_angle_deg,
 )
+from imupose.imu.heading_smoother import HeadingSmoothing
 from imupose.imu.resample import default_max_gap_s, resample_quats
 from imupose.imu.time_alignment import (
     AlignmentConfig,
     ClockAlignment,
+    DriftConfig,
     align_imu_clock,
-    refine_offset_with_calibration,
+    refine_clock_with_calibration,
 )
 from imupose.metrics import mpjpe
 
@@ -65,20 +67,27 @@ class ImuRawConfig:
         drift_ppm: the drift used with a given ``offset_s``.
         alignment: clock estimation settings.
         calibration: calibration-from-video settings.
-        heading_window: frames of the heading tracking's window.
+        heading_smoothing: the heading tracking's state-space priors
+            (:mod:`imupose.imu.heading_smoother`); None: a sliding window of
+            ``heading_window`` frames instead.
+        heading_window: frames of the sliding window (only without ``heading_smoothing``).
         max_missing: a gap of more missing samples than this becomes NaN.
-        refine_rounds: rounds of offset refinement against the calibration (alternating
-            with the calibration; :func:`~imupose.imu.time_alignment.
-            refine_offset_with_calibration`) after the speed-based estimate.
+        refine_rounds: rounds of clock refinement against the calibration (offset and
+            drift from the directions, segment by segment, alternating with the
+            calibration; :func:`~imupose.imu.time_alignment.
+            refine_clock_with_calibration`) after the speed-based estimate.
+        drift: the segments and the significance test of that refinement.
     """
 
     offset_s: float | None = None
     drift_ppm: float = 0.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     calibration: VideoCalibrationConfig = DEFAULT_CALIBRATION
+    heading_smoothing: HeadingSmoothing | None = field(default_factory=HeadingSmoothing)
     heading_window: int = 61
     max_missing: int = 3
     refine_rounds: int = 2
+    drift: DriftConfig = field(default_factory=DriftConfig)
 
 
 @dataclass
@@ -220,16 +229,24 @@ def imu_from_raw(
     gap = default_max_gap_s(recording.times_s, config.max_missing)
     q = resample_quats(recording.times_s, q_raw, tau, max_gap_s=gap)  # (N, L', 4)
 
+    dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+    heading = {"smoothing": config.heading_smoothing, "frame_time_s": dt}
     if calibration is None:
         cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
-                                                config.calibration)
+                                                config.calibration, **heading)
+        speed_notes = list(clock.notes)
+        if config.refine_rounds > 0 and config.offset_s is None:
+            # The refinement measures the drift on any length: the speed stage's
+            # "not estimated" no longer holds.
+            notes = [n for n in notes if not n.startswith("drift not estimated")]
         for _ in range(config.refine_rounds if config.offset_s is None else 0):
-            clock = refine_offset_with_calibration(
-                clock, times, vision[:, has], recording.times_s, q_raw, G_t,
-                cal.limb_axis_in_sensor, max_gap_s=gap)
+            clock = refine_clock_with_calibration(
+                replace(clock, notes=speed_notes), times, vision[:, has], recording.times_s,
+                q_raw, G_t, cal.limb_axis_in_sensor, config.drift, max_gap_s=gap)
             q = resample_quats(recording.times_s, q_raw, clock.imu_time(times), max_gap_s=gap)
             cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
-                                                    config.calibration)
+                                                    config.calibration, **heading)
+        notes += [n for n in clock.notes if n not in speed_notes]
         # The heading at the clip's middle: the tracking's window is centred there
         # (its ends extrapolate), and that is the rotation a later session starts from.
         cal.world_from_global = G_t[len(times) // 2].copy()
@@ -244,7 +261,8 @@ def imu_from_raw(
         cal = VideoCalibration(world_from_global=G, limb_axis_in_sensor=a,
                                residual_deg=np.zeros((len(times), len(has))),
                                weight=np.ones((len(times), len(has))), cost=np.nan)
-        G_t = track_heading(cal, q, vision[:, has], config.heading_window, config.calibration)
+        G_t = track_heading(cal, q, vision[:, has], config.heading_window, config.calibration,
+                            **heading)
         source = "file"
     dirs = np.full((len(times), L, 3), np.nan)
     dirs[:, has] = cal.limb_dirs(q, G_t)
@@ -417,6 +435,12 @@ def imu_summary_text(run: ImuRawRun) -> str:
         w = np.nanmean(run.weights[:, i]) if run.weights is not None else np.nan
         lines.append(f"{imu.sensors[i]:<12} {limb:<20} {used:>6} {imu.residual_deg[i]:9.2f} "
                      f"{w:7.2f}")
+    if run.result.fused_heatmaps is not None:
+        n_dirs = int(np.isfinite(imu.limb_dirs).all(-1).any(0).sum())
+        how = (f"reliability-weighted (mean weight {np.nanmean(run.weights[:, has]):.2f})"
+               if run.weights is not None else "unweighted (--no-reliability)")
+        lines.append(f"ORN fusion: the heatmaps of {len(imu.limb_dirs)} instants fused with "
+                     f"the calibrated, resampled directions of {n_dirs} IMU sensors, {how}")
     if run.truth:
         t = run.truth
         lines.append(f"truth: clock offset error {t['offset_error_ms']:+.2f} ms (at most "
