@@ -51,7 +51,9 @@ from imupose.synthetic import (
     simulate_heatmaps,
     write_recording,
 )
-from imupose.video import imu_from_raw
+from imupose.video import ImuRawConfig, imu_from_raw
+
+FORMATS = ("csv", "mvnx", "sto", "dot-csv", "mt-txt", "totalcapture")
 
 IMAGE = (256, 256)
 HEATMAP = (64, 64)
@@ -82,8 +84,35 @@ def simulated_bundle(session, rng: np.random.Generator) -> Bundle:
                                joints_3d=joints, frame_ids=np.arange(len(joints)))
 
 
+def _errors(imu, truth) -> dict:
+    """Clock and calibration errors of one :func:`imu_from_raw` result against the truth."""
+    from imupose.imu import rotation_angle_deg
+
+    t = truth["video_times_s"]
+    tau_true = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * t
+    clock_err = imu.clock.imu_time(t) - tau_true
+    g_err = np.nanmedian(rotation_angle_deg(imu.world_from_global,
+                                            truth["world_from_global"][None]), 0)  # (L,)
+    a_err = vector_angle_deg(imu.calibration.limb_axis_in_sensor, truth["limb_axis_in_sensor"])
+    healthy = truth["failure_mode"] == ""
+    return {
+        "offset_err_ms": 1e3 * (imu.clock.offset_s - float(truth["imu_offset_s"])),
+        "drift_err_ppm": imu.clock.drift_ppm - 1e6 * float(truth["imu_drift"]),
+        "drift_std_ppm": 1e6 * imu.clock.drift_std,
+        "clock_max_err_ms": 1e3 * np.max(np.abs(clock_err)),
+        "clock_end_err_ms": 1e3 * clock_err[-1],
+        "global_sensor_deg": g_err, "healthy": healthy,
+        "global_deg": float(np.median(g_err[healthy])),
+        "global_max_deg": float(np.max(g_err[healthy])),
+        "axis_deg": float(np.median(a_err[healthy])),
+        "axis_max_deg": float(np.max(a_err[healthy])),
+        "sensors_used": int(imu.clock.used.sum()),
+    }
+
+
 def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: int,
-             device: str, cache: str | None = None) -> list[dict]:
+             device: str, cache: str | None = None, compare_window: bool = False
+             ) -> list[dict]:
     t0 = time.time()
     session = build_session(config, progress=False)
     bundle = simulated_bundle(session, np.random.default_rng(config.seed + 100))
@@ -93,7 +122,7 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
           f"({time.time() - t0:.0f} s); vision-only PSM on every frame ...", flush=True)
     t0 = time.time()
     # The vision pass does not depend on the IMU: one per motion (clip, frames, seed).
-    key = Path(cache or ".") / f"psm_{config.clip}_{F}_{config.seed}.npy"
+    key = Path(cache or ".") / f"psm_{config.clip}_{F}_{config.seed}_{int(config.loop)}.npy"
     if cache and key.exists():
         psm = np.load(key, allow_pickle=False)
     else:
@@ -103,6 +132,8 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
             np.save(key, psm)
     print(f"[{name}] PSM {time.time() - t0:.0f} s", flush=True)
     limbs = bundle.skeleton.imu_limb_indices
+    sub = np.arange(0, F, psm_every)
+    gt = truth["joints_3d"][sub]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         map_path = Path(tmp) / "sensor_map.yaml"
@@ -114,49 +145,62 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
             rec = read_imu(paths[0] if len(paths) == 1 else paths)
             cols = limb_sensors(rec, sensor_map, bundle.skeleton).index
             imu = imu_from_raw(rec, cols, psm, truth["video_times_s"], limbs)
-            tau_true = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) \
-                * truth["video_times_s"]
-            from imupose.imu import rotation_angle_deg
-
-            g_err = np.nanmedian(rotation_angle_deg(imu.world_from_global,
-                                                    truth["world_from_global"][None]), 0)
-            a_err = vector_angle_deg(imu.calibration.limb_axis_in_sensor,
-                                     truth["limb_axis_in_sensor"])
-            healthy = truth["failure_mode"] == ""
-            row = {
-                "case": name, "format": fmt,
-                "offset_err_ms": 1e3 * (imu.clock.offset_s - float(truth["imu_offset_s"])),
-                "drift_err_ppm": imu.clock.drift_ppm - 1e6 * float(truth["imu_drift"]),
-                "clock_max_err_ms": 1e3 * np.max(np.abs(imu.clock.imu_time(
-                    truth["video_times_s"]) - tau_true)),
-                "global_deg": float(np.median(g_err[healthy])),
-                "global_max_deg": float(np.max(g_err[healthy])),
-                "axis_deg": float(np.median(a_err[healthy])),
-                "axis_max_deg": float(np.max(a_err[healthy])),
-                "sensors_used": int(imu.clock.used.sum()), "seconds": time.time() - t0,
-            }
-            if fi == 0:
-                sub = np.arange(0, F, psm_every)
-                b = replace(bundle.subset(sub), imu_limbs=np.array(bundle.skeleton.imu_limbs),
-                            limb_dirs=imu.limb_dirs[sub])
-                w = reliability_from_poses(imu.limb_dirs, psm, limbs)[sub]
-                gt = truth["joints_3d"][sub]
-                row["mpjpe_psm"] = mpjpe(psm[sub], gt)
-                row["mpjpe_orpsm"] = mpjpe(estimate(b, "orpsm", device=device)["poses_3d"],
-                                              gt)
-                row["mpjpe_orpsm_rel"] = mpjpe(estimate(
-                    b, "orpsm", device=device, reliability=True, limb_weights=w)["poses_3d"], gt)
+            row = {"case": name, "format": fmt, "frames": F, **_errors(imu, truth),
+                   "sensors": [rec.sensors[c] for c in cols], "notes": imu.notes}
+            row["seconds"] = time.time() - t0
+            if fi == 0 and compare_window:
+                # The previous heading tracking (a 61-frame sliding window), same clock stages.
+                old = imu_from_raw(rec, cols, psm, truth["video_times_s"], limbs,
+                                   ImuRawConfig(heading_smoothing=None))
+                row["global_sensor_window_deg"] = _errors(old, truth)["global_sensor_deg"]
+            b = replace(bundle.subset(sub), imu_limbs=np.array(bundle.skeleton.imu_limbs),
+                        limb_dirs=imu.limb_dirs[sub])
+            w = reliability_from_poses(imu.limb_dirs, psm, limbs)[sub]
+            row["mpjpe_psm"] = mpjpe(psm[sub], gt)
+            row["mpjpe_orpsm"] = mpjpe(estimate(b, "orpsm", device=device)["poses_3d"], gt)
+            row["mpjpe_orpsm_rel"] = mpjpe(estimate(
+                b, "orpsm", device=device, reliability=True, limb_weights=w)["poses_3d"], gt)
             rows.append(row)
-            print(f"[{name}] {fmt}: offset {row['offset_err_ms']:+.2f} ms, "
-                  f"{row['seconds']:.0f} s", flush=True)
+            print(f"[{name}] {fmt}: offset {row['offset_err_ms']:+.2f} ms, drift "
+                  f"{row['drift_err_ppm']:+.1f} ppm, {row['seconds']:.0f} s", flush=True)
     return rows
+
+
+def print_tables(rows: list[dict], psm_every: int) -> None:
+    head = (f"{'case':<22} {'format':<12} {'offset ms':>9} {'drift ppm':>9} {'+-ppm':>6} "
+            f"{'clock max ms':>12} {'end ms':>7} {'global deg':>13} {'axis deg':>11} {'used':>4}")
+    print(head)
+    for r in rows:
+        print(f"{r['case']:<22} {r['format']:<12} {r['offset_err_ms']:+9.2f} "
+              f"{r['drift_err_ppm']:+9.1f} {r['drift_std_ppm']:6.1f} {r['clock_max_err_ms']:12.2f} "
+              f"{r['clock_end_err_ms']:+7.2f} {r['global_deg']:5.2f} / {r['global_max_deg']:5.2f} "
+              f"{r['axis_deg']:4.2f} / {r['axis_max_deg']:4.2f} {r['sensors_used']:>4}")
+    print(f"\nMPJPE (mm) on every {psm_every}th frame; 'rel - PSM': ORPSM + reliability "
+          "minus vision-only")
+    print(f"{'case':<22} {'format':<12} {'PSM':>7} {'ORPSM':>7} {'ORPSM+rel':>9} {'rel - PSM':>9}")
+    for r in rows:
+        print(f"{r['case']:<22} {r['format']:<12} {r['mpjpe_psm']:7.1f} {r['mpjpe_orpsm']:7.1f} "
+              f"{r['mpjpe_orpsm_rel']:9.1f} {r['mpjpe_orpsm_rel'] - r['mpjpe_psm']:+9.1f}")
+    for r in rows:
+        if "global_sensor_window_deg" not in r:
+            continue
+        print(f"\nheading (IMU-global-to-world) error per sensor, median over the instants, "
+              f"{r['case']} ({r['frames']} frames, {r['format']}): before = 61-frame sliding "
+              "window, after = state-space smoother (degrees)")
+        print(f"{'sensor':<10} {'before':>7} {'after':>7}")
+        for n, b, a, h in zip(r["sensors"], r["global_sensor_window_deg"],
+                              r["global_sensor_deg"], r["healthy"], strict=True):
+            print(f"{n:<10} {b:7.2f} {a:7.2f}" + ("" if h else "  (failing sensor)"))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="150 frames, two formats")
+    ap.add_argument("--quick", action="store_true", help="150 frames, two formats, no long case")
     ap.add_argument("--frames", type=int, default=500)
-    ap.add_argument("--formats", default="csv,mvnx,sto,dot-csv,mt-txt")
+    ap.add_argument("--long-frames", type=int, default=2400,
+                    help="frames of the long session (drift; the clip plays forward and back; "
+                    "0: none)")
+    ap.add_argument("--formats", default=",".join(FORMATS))
     ap.add_argument("--psm-every", type=int, default=4, help="MPJPE on every N-th frame")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=5)
@@ -166,31 +210,27 @@ def main() -> None:
     formats = ["csv", "mvnx"] if args.quick else args.formats.split(",")
     base = SessionConfig(clip="002_07", frames=frames, render=False, imu_rate_hz=100.0,
                          imu_offset_s=2.345, imu_drift_ppm=80.0, seed=args.seed)
-    cases = [("healthy", base),
-             ("flip+stuck+20% drop", replace(base, flip_sensor=4, stuck_sensor=1,
-                                             dropout=0.2))]
+    faulty = {"flip_sensor": 4, "stuck_sensor": 1, "dropout": 0.2}
+    cases = [("healthy", base, True),
+             ("flip+stuck+20% drop", replace(base, **faulty), False)]
+    if args.long_frames and not args.quick:
+        long = replace(base, frames=args.long_frames, loop=True)
+        cases += [(f"long {args.long_frames} healthy", long, True),
+                  (f"long {args.long_frames} faulty", replace(long, **faulty), False)]
     rows = []
-    for name, cfg in cases:
-        rows += run_case(name, cfg, formats, args.psm_every, args.device, args.cache)
+    for name, cfg, compare in cases:
+        rows += run_case(name, cfg, formats, args.psm_every, args.device, args.cache, compare)
     fps = 60.0
-    print(f"\nclip 002_07, {frames} frames at {fps:g} fps (quarter frame = "
-          f"{250 / fps:.1f} ms), IMU 100 Hz, offset 2.345 s, drift +80 ppm; calibration "
-          "errors over the healthy sensors (median / max)")
-    head = (f"{'case':<20} {'format':<8} {'offset ms':>9} {'drift ppm':>9} {'clock max ms':>12} "
-            f"{'global deg':>12} {'axis deg':>11} {'used':>4}")
-    print(head)
+    print(f"\nclip 002_07 at {fps:g} fps (quarter frame = {250 / fps:.1f} ms; the long "
+          "sessions play it forward and back), IMU 100 Hz, offset 2.345 s, drift +80 ppm. "
+          "'drift ppm': error of the estimate (-80 = not estimated); '+-ppm': its standard "
+          "error; 'end ms': clock error at the last frame; calibration errors over the "
+          "healthy sensors (median / max over sensors of the per-sensor median)")
+    print_tables(rows, args.psm_every)
     for r in rows:
-        print(f"{r['case']:<20} {r['format']:<8} {r['offset_err_ms']:+9.2f} "
-              f"{r['drift_err_ppm']:+9.1f} {r['clock_max_err_ms']:12.2f} "
-              f"{r['global_deg']:5.2f} / {r['global_max_deg']:5.2f} "
-              f"{r['axis_deg']:4.2f} / {r['axis_max_deg']:4.2f} {r['sensors_used']:>4}")
-    print(f"\nMPJPE (mm) on every {args.psm_every}th frame, IMU directions from the "
-          f"{formats[0]} recording")
-    print(f"{'case':<20} {'PSM':>7} {'ORPSM':>7} {'ORPSM+rel':>9}")
-    for r in rows:
-        if "mpjpe_psm" in r:
-            print(f"{r['case']:<20} {r['mpjpe_psm']:7.1f} {r['mpjpe_orpsm']:7.1f} "
-                  f"{r['mpjpe_orpsm_rel']:9.1f}")
+        drift = [n for n in r["notes"] if "drift" in n]
+        if drift and r["format"] == formats[0]:
+            print(f"[{r['case']}] {drift[0]}")
 
 
 if __name__ == "__main__":

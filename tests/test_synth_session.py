@@ -49,12 +49,15 @@ def test_failures_and_dropout():
     assert ang[4] > 20 and np.all(np.delete(ang, [1, 4]) < 5)
 
 
-@pytest.mark.parametrize("fmt", ["csv", "mvnx", "sto", "dot-csv", "mt-txt"])
+@pytest.mark.parametrize("fmt", ["csv", "mvnx", "sto", "dot-csv", "mt-txt", "totalcapture"])
 def test_recording_round_trips_through_every_writer(tmp_path, fmt):
     from imupose.synthetic.session import write_recording
 
     s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.1,
                                     imu_offset_s=1.0), progress=False)
+    if fmt == "totalcapture":  # 60 Hz frames: the session's own rate
+        s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.1,
+                                        imu_offset_s=1.0, imu_rate_hz=60.0), progress=False)
     paths = write_recording(tmp_path / "imu", s.recording, fmt)
     back = read_imu(paths[0] if len(paths) == 1 else paths)
     assert back.sensors == s.recording.sensors
@@ -84,3 +87,25 @@ def test_synth_session_command_writes_a_session(tmp_path):
 
     info = probe_video(out / "videos" / f"{cams.names[0]}.mp4")
     assert info.num_frames == 8 and info.size == (64, 48)
+
+
+def test_totalcapture_writer_resamples_another_rate_onto_its_60_hz_grid(tmp_path):
+    from imupose.imu import quat_angle_between
+    from imupose.imu.resample import resample_quats
+    from imupose.synthetic.session import write_recording
+
+    s = build_session(SessionConfig(clip="006_03", frames=30, render=False, dropout=0.1,
+                                    imu_offset_s=1.0, imu_rate_hz=100.0), progress=False)
+    rec = s.recording
+    paths = write_recording(tmp_path / "imu", rec, "totalcapture")
+    back = read_imu(paths[0])
+    assert back.rate_hz == 60.0 and back.sensors == rec.sensors
+    assert back.times_s[0] >= rec.times_s[0] and back.times_s[-1] <= rec.times_s[-1]
+    np.testing.assert_allclose(np.diff(back.times_s), 1 / 60, atol=1e-9)
+    # Where both neighbouring 100 Hz samples exist the 60 Hz reading is their slerp ...
+    ok = back.valid()
+    want = resample_quats(rec.times_s, rec.quat_wxyz, back.times_s)
+    err = np.degrees(quat_angle_between(back.quat_wxyz[ok], want[ok]))
+    assert err.max() < 1e-3
+    # ... and next to a dropped reading it stays missing: more gaps than none, none invented.
+    assert 0 < (~ok).mean() < 0.5

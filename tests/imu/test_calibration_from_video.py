@@ -89,6 +89,45 @@ def test_track_heading_follows_drift():
     assert tracked.max() < 0.5 < fixed.max()
 
 
+def test_track_heading_smoothing_follows_drift():
+    from imupose.imu.heading_smoother import HeadingSmoothing
+
+    q, d, G, axis, _ = _scene(F=300, L=4, shared=False, dof="heading", seed=3)
+    # 20 deg over 300 s (frames 1 s apart): 4 deg/min, a plausible heading drift.
+    drift = np.radians(np.linspace(0, 20, 300))[:, None] * np.array([1, -1, 0.5, 0])  # (F, L)
+    q_drift = matrix_to_quat_wxyz(rotation_about(UP, drift) @ quat_wxyz_to_matrix(q))
+    cfg = VideoCalibrationConfig(shared_global=False, global_dof="heading")
+    cal, G_t = calibrate_with_heading_drift(q_drift, d, config=cfg,
+                                            smoothing=HeadingSmoothing(), frame_time_s=1.0)
+    truth = G[None] @ np.swapaxes(rotation_about(UP, drift), -1, -2)
+    assert rotation_angle_deg(G_t, truth).max() < 0.5
+    with pytest.raises(ImuposeError, match="frame_time_s"):
+        track_heading(cal, q_drift, d, config=cfg, smoothing=HeadingSmoothing())
+
+
+def test_smoothing_keeps_a_near_vertical_limb_heading_where_a_window_chases_noise():
+    from imupose.imu.heading_smoother import HeadingSmoothing
+
+    rng = np.random.default_rng(7)
+    F, L = 600, 2
+    # Limbs that hang within ~5 deg of vertical: their heading is barely observable.
+    rv = np.cumsum(rng.normal(0, 0.02, (F, L, 3)), 0)
+    rv[..., :2] = 0.08 * np.sin(np.arange(F)[:, None, None] / 25 + rng.uniform(0, 6, (L, 2)))
+    bone = quat_wxyz_to_matrix(rotvec_to_quat_wxyz(rv))
+    mount = quat_wxyz_to_matrix(random_rotations(L, rng))
+    G = rotation_about(UP, rng.uniform(-np.pi, np.pi, L))
+    Rs = np.swapaxes(G, -1, -2)[None] @ bone @ mount[None]
+    d = bone @ DOWN_BONE + rng.normal(0, 0.05, (F, L, 3))  # ~3 deg direction noise
+    q = matrix_to_quat_wxyz(Rs)
+    cfg = VideoCalibrationConfig(shared_global=False, global_dof="heading")
+    _, G_win = calibrate_with_heading_drift(q, d, window=61, config=cfg)
+    _, G_smooth = calibrate_with_heading_drift(q, d, config=cfg, smoothing=HeadingSmoothing(),
+                                               frame_time_s=1 / 60)
+    err_win = np.median(rotation_angle_deg(G_win, G[None]), 0)
+    err_smooth = np.median(rotation_angle_deg(G_smooth, G[None]), 0)
+    assert (err_smooth < err_win).all()
+
+
 def test_hinge_axis_and_full_sensor_to_bone():
     rng = np.random.default_rng(4)
     F = 200

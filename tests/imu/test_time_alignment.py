@@ -164,3 +164,48 @@ def test_refinement_against_a_calibration_reaches_a_small_fraction_of_a_frame():
     off = replace(r, offset_s=0.9 + 1.0 / FPS)  # one frame off
     refined = refine_offset_with_calibration(off, t, d, ti, q, G, a)
     assert abs(refined.offset_s - 0.9) < 0.05 / FPS
+
+
+def _calibration_of(seed):
+    """The true heading (as matrices) and sensor limb axes of ``_session(seed=seed)``."""
+    from imupose.imu.quaternion import quat_wxyz_to_matrix
+
+    rng = np.random.default_rng(seed)
+    mount = rotvec_to_quat_wxyz(rng.normal(0, 1.5, (L, 3)))
+    heading = axis_angle_to_quat_wxyz(np.broadcast_to([0, 0, 1.0], (L, 3)),
+                                      rng.uniform(-3, 3, L))
+    return quat_wxyz_to_matrix(heading), quat_rotate(quat_conjugate(mount), DIR_IN_BONE)
+
+
+def test_segment_refinement_measures_the_drift_of_a_long_clip():
+    from dataclasses import replace
+
+    from imupose.imu.time_alignment import refine_clock_with_calibration
+
+    offset, drift = 0.7, 150e-6
+    t, d, ti, q, _ = _session(offset, drift, frames=2000, seed=3)  # 40 s
+    G, a = _calibration_of(3)
+    r = align_imu_clock(t, d, ti, q, AlignmentConfig(fit_drift=False))
+    start = replace(r, offset_s=offset + 0.5 / FPS, drift=0.0)  # half a frame off, no drift
+    refined = refine_clock_with_calibration(start, t, d, ti, q, G, a)
+    assert abs(refined.drift - drift) < 10e-6
+    assert np.isfinite(refined.drift_std) and refined.drift_std < 10e-6
+    true_tau = offset + (1 + drift) * t
+    assert np.abs(refined.imu_time(t) - true_tau).max() < 0.05 / FPS
+
+
+def test_segment_refinement_keeps_an_insignificant_drift_at_zero():
+    from dataclasses import replace
+
+    from imupose.imu.time_alignment import DriftConfig, refine_clock_with_calibration
+
+    t, d, ti, q, _ = _session(0.7, 0.0, frames=400, seed=3)  # 8 s, no drift
+    G, a = _calibration_of(3)
+    r = align_imu_clock(t, d, ti, q)
+    refined = refine_clock_with_calibration(replace(r, drift=0.0), t, d, ti, q, G, a)
+    assert refined.drift == 0.0 and any("taken as 0" in n for n in refined.notes)
+    assert abs(refined.offset_s - 0.7) < 0.05 / FPS
+    short = refine_clock_with_calibration(replace(r, drift=0.0), t[:100], d[:100], ti, q, G, a)
+    assert any("segment" in n for n in short.notes) and np.isnan(short.drift_std)
+    with pytest.raises(ImuposeError):
+        DriftConfig(min_segments=2)

@@ -289,15 +289,38 @@ RECORDING_FILES = {"csv": "recording.csv", "mvnx": "recording.mvnx",
                    "sto": "recording_orientations.sto", "totalcapture": "s1_acting1_Xsens.sensors"}
 
 
+def totalcapture_grid(recording: ImuRecording) -> ImuRecording:
+    """The recording as a Total Capture suit stores it: on the 60 Hz frame grid ``n / 60``
+    of its clock (a ``.sensors`` file has frame indices, no time stamps). Readings are
+    slerped between *adjacent* samples only: a grid instant next to a dropped reading
+    stays missing (NaN), nothing is invented across a gap."""
+    from imupose.formats.imu.totalcapture import RATE_HZ
+
+    t = recording.times_s
+    grid = np.arange(np.ceil(t[0] * RATE_HZ - 1e-9), np.floor(t[-1] * RATE_HZ + 1e-9) + 1)
+    grid = grid[grid >= 0] / RATE_HZ
+    if len(grid) < 2:
+        raise ImuposeError("the recording is shorter than two 60 Hz frames")
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    q = resample_quats(t, recording.quat_wxyz, grid, max_gap_s=1.5 * step)
+    return replace(recording, times_s=grid, quat_wxyz=q, rate_hz=RATE_HZ)
+
+
 def write_recording(folder: Path, recording: ImuRecording, imu_format: str) -> list[Path]:
     """Write the recording in ``imu_format`` (:func:`imupose.formats.imu.write_imu`): one
-    file in ``folder``, or one file per sensor there (``dot-csv``, ``mt-txt``)."""
+    file in ``folder``, or one file per sensor there (``dot-csv``, ``mt-txt``). Total
+    Capture's ``.sensors`` holds 60 Hz frames: another rate is resampled onto that grid
+    first (:func:`totalcapture_grid`)."""
     from imupose.formats.imu import IMU_FORMATS, write_imu
+    from imupose.formats.imu.totalcapture import RATE_HZ
     from imupose.io_safety import ensure_output_dir
 
     if imu_format not in IMU_FORMATS:
         raise ImuposeError(f"--imu-format: expected one of {', '.join(IMU_FORMATS)}, got "
                            f"{imu_format!r}")
+    if imu_format == "totalcapture" and np.abs(
+            recording.times_s * RATE_HZ - np.round(recording.times_s * RATE_HZ)).max() > 1e-6:
+        recording = totalcapture_grid(recording)
     ensure_output_dir(folder)
     if imu_format in RECORDING_FILES:
         path = folder / RECORDING_FILES[imu_format]

@@ -8,7 +8,7 @@
 from imupose.video.flips import apply_swaps, find_swaps
 from imupose.video.fusion_frame import write_fusion_frame
 from imupose.video.imu_file import read_imu_file
-from imupose.video.imu_raw import imu_from_raw
+from imupose.video.imu_raw import ImuRawConfig, imu_from_raw
 from imupose.video.io import check_videos, match_videos, probe_video, read_frames
 from imupose.video.overlay import overlay_frame
 from imupose.video.pipeline import (
@@ -24,6 +24,7 @@ from imupose.video.stats import format_table, reprojection_errors
 from imupose.video.sync import aligned_frames, estimate_offsets
 
 __all__ = [
+    "ImuRawConfig",
     "VideoConfig",
     "VideoResult",
     "ViewDetections",
