@@ -14,16 +14,23 @@ stages of ``imupose video --imu-raw`` (:func:`imupose.video.imu_raw.imu_from_raw
   video frame; rendering and a 2D network are left out here because they cost minutes per
   hundred frames on a CPU (``imupose video --backend imupose`` on a rendered session runs
   the same stages, see docs);
-- clock: error of the recovered offset (ms) and drift (ppm), and the largest clock error
-  over the clip (ms); goal: a quarter of a video frame (4.2 ms at 60 fps);
+- clock: error of the recovered offset (ms) and drift (ppm, with its standard error),
+  the largest clock error over the clip and the error at its last frame (ms); goal: a
+  quarter of a video frame (4.2 ms at 60 fps);
 - calibration: per-sensor IMU-global-to-world heading error (median over the instants of
-  the tracked heading) and limb-axis-in-sensor error (the observable part of the
-  sensor-to-bone rotation), degrees;
+  the tracked heading against each instant's true rotation, heading drift and bias walk
+  included) and limb-axis-in-sensor error (the observable part of the sensor-to-bone
+  rotation), degrees; per sensor before (61-frame sliding window) and after (the
+  state-space smoother) for the healthy sessions;
 - MPJPE (mm) of PSM, ORPSM and ORPSM + reliability against the truth, on every
-  ``--psm-every``-th frame (ORPSM with the first format's IMU directions: the formats
-  differ only by their number precision).
+  ``--psm-every``-th frame, with each format's IMU directions;
+- a long session (``--long-frames``, the clip played forward and back: 60 s by
+  default) where the drift is observable, healthy and faulty, in ``--long-formats``.
+  Total Capture's ``.sensors`` holds 60 Hz frames: its recording is the 100 Hz one
+  slerped onto that grid (a 60 Hz instant next to a dropped reading stays missing).
 
-    python benchmarks/imu_session.py [--quick] [--frames 500] [--formats csv,mvnx,sto,dot-csv]
+    python benchmarks/imu_session.py [--quick] [--frames 500] [--long-frames 3600]
+        [--formats csv,mvnx,sto,dot-csv,mt-txt,totalcapture] [--long-formats csv]
 """
 
 from __future__ import annotations
@@ -91,8 +98,9 @@ def _errors(imu, truth) -> dict:
     t = truth["video_times_s"]
     tau_true = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * t
     clock_err = imu.clock.imu_time(t) - tau_true
+    # Against each frame's true rotation (heading drift and bias walk included).
     g_err = np.nanmedian(rotation_angle_deg(imu.world_from_global,
-                                            truth["world_from_global"][None]), 0)  # (L,)
+                                            truth["world_from_global_t"]), 0)  # (L,)
     a_err = vector_angle_deg(imu.calibration.limb_axis_in_sensor, truth["limb_axis_in_sensor"])
     healthy = truth["failure_mode"] == ""
     return {
@@ -197,10 +205,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="150 frames, two formats, no long case")
     ap.add_argument("--frames", type=int, default=500)
-    ap.add_argument("--long-frames", type=int, default=2400,
+    ap.add_argument("--long-frames", type=int, default=3600,
                     help="frames of the long session (drift; the clip plays forward and back; "
                     "0: none)")
     ap.add_argument("--formats", default=",".join(FORMATS))
+    ap.add_argument("--long-formats", default="csv",
+                    help="formats of the long session (they differ only by number precision)")
     ap.add_argument("--psm-every", type=int, default=4, help="MPJPE on every N-th frame")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=5)
@@ -211,15 +221,16 @@ def main() -> None:
     base = SessionConfig(clip="002_07", frames=frames, render=False, imu_rate_hz=100.0,
                          imu_offset_s=2.345, imu_drift_ppm=80.0, seed=args.seed)
     faulty = {"flip_sensor": 4, "stuck_sensor": 1, "dropout": 0.2}
-    cases = [("healthy", base, True),
-             ("flip+stuck+20% drop", replace(base, **faulty), False)]
+    cases = [("healthy", base, True, formats),
+             ("flip+stuck+20% drop", replace(base, **faulty), False, formats)]
     if args.long_frames and not args.quick:
         long = replace(base, frames=args.long_frames, loop=True)
-        cases += [(f"long {args.long_frames} healthy", long, True),
-                  (f"long {args.long_frames} faulty", replace(long, **faulty), False)]
+        lf = args.long_formats.split(",")
+        cases += [(f"long {args.long_frames} healthy", long, True, lf),
+                  (f"long {args.long_frames} faulty", replace(long, **faulty), False, lf)]
     rows = []
-    for name, cfg, compare in cases:
-        rows += run_case(name, cfg, formats, args.psm_every, args.device, args.cache, compare)
+    for name, cfg, compare, fmts in cases:
+        rows += run_case(name, cfg, fmts, args.psm_every, args.device, args.cache, compare)
     fps = 60.0
     print(f"\nclip 002_07 at {fps:g} fps (quarter frame = {250 / fps:.1f} ms; the long "
           "sessions play it forward and back), IMU 100 Hz, offset 2.345 s, drift +80 ppm. "

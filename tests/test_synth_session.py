@@ -12,13 +12,17 @@ from imupose.skeleton import TOTALCAPTURE16
 from imupose.synthetic.session import SessionConfig, build_session
 
 
-def _truth_angles(session):
-    """Angle (deg) between the truth's limb directions and G R(tau(t)) a of the readings."""
+def _truth_angles(session, per_frame=False):
+    """Angle (deg) between the truth's limb directions and G R(tau(t)) a of the readings
+    (``G`` the calibration's, or with ``per_frame`` that of each frame)."""
     tr, rec = session.truth, session.recording
     tau = tr["imu_offset_s"] + (1 + tr["imu_drift"]) * tr["video_times_s"]
     q = resample_quats(rec.times_s, rec.quat_wxyz, tau)
     u = quat_rotate(q, tr["limb_axis_in_sensor"][None])
-    d = np.einsum("lij,flj->fli", tr["world_from_global"], u)
+    if per_frame:
+        d = np.einsum("flij,flj->fli", tr["world_from_global_t"], u)
+    else:
+        d = np.einsum("lij,flj->fli", tr["world_from_global"], u)
     idx = TOTALCAPTURE16.imu_limb_indices
     v = tr["joints_3d"][:, idx[:, 1]] - tr["joints_3d"][:, idx[:, 0]]
     v /= np.linalg.norm(v, axis=-1, keepdims=True)
@@ -37,6 +41,19 @@ def test_truth_clock_and_calibration_explain_the_readings():
     # a wrong clock does not explain them
     s.truth["imu_offset_s"] = np.float64(3.2 + 0.1)
     assert np.nanmedian(_truth_angles(s)) > 3.0
+
+
+def test_per_frame_truth_global_follows_the_heading_drift():
+    from imupose.imu.simulate import ImuNoiseConfig
+
+    # Only slow errors (a fast heading drift, a bias walk): the per-frame truth explains
+    # the readings, the start-of-recording one drifts away from them.
+    noise = ImuNoiseConfig(heading_drift_deg_per_min=60.0, bias_walk_deg_per_sqrt_s=0.5)
+    s = build_session(SessionConfig(clip="006_03", frames=240, render=False, noise=noise,
+                                    imu_offset_s=1.0, seed=1), progress=False)
+    assert s.truth["world_from_global_t"].shape == (len(s.truth["joints_3d"]), 8, 3, 3)
+    assert np.nanmax(_truth_angles(s, per_frame=True)) < 1.0
+    assert np.nanmax(_truth_angles(s)) > 3.0
 
 
 def test_failures_and_dropout():

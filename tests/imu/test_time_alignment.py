@@ -209,3 +209,18 @@ def test_segment_refinement_keeps_an_insignificant_drift_at_zero():
     assert any("segment" in n for n in short.notes) and np.isnan(short.drift_std)
     with pytest.raises(ImuposeError):
         DriftConfig(min_segments=2)
+
+
+def test_consensus_of_two_equal_groups_is_one_of_them_not_their_median():
+    from imupose.imu.time_alignment import _consensus
+
+    own = np.array([2.34, 5.30, 2.35, 5.33, np.nan])
+    peak = np.array([0.6, 0.5, 0.7, 0.5, np.nan])
+    used = np.isfinite(own)
+    tol = 2 / 60
+    # The stronger group wins the tie of sizes; the plain median (3.8 s) is nobody's.
+    assert abs(_consensus(own, peak, used, np.nan, tol) - 2.345) < 1e-9
+    # Equal strength: the group nearer the mean curve's peak.
+    flat = np.where(used, 0.5, np.nan)
+    assert abs(_consensus(own, flat, used, 5.2, tol) - 5.315) < 1e-9
+    assert abs(_consensus(own, flat, used, 2.0, tol) - 2.345) < 1e-9

@@ -96,3 +96,30 @@ def test_bad_calibration_file_names_the_field(tmp_path, change, field):
     path.write_text(json.dumps(doc))
     with pytest.raises(InputFileError, match=field):
         load_imu_calibration(path)
+
+
+def test_long_session_drift_estimated_and_heading_steady():
+    """40 s (the clip played forward and back): the drift is measured, not assumed 0."""
+    s = build_session(SessionConfig(clip="002_07", frames=2400, render=False, loop=True,
+                                    imu_offset_s=1.7, imu_drift_ppm=120, seed=3),
+                      progress=False)
+    tr = s.truth
+    r = imu_from_raw(s.recording, np.arange(8), _poses(s), tr["video_times_s"], LIMBS)
+    # 10 mm joint noise on every frame: a 2.5 s segment times the clock to a few ms, so
+    # the drift's standard error is some tens of ppm here; the estimate lies within it.
+    assert r.clock.drift != 0.0 and r.clock.drift_std < 60e-6
+    assert abs(r.clock.drift - 120e-6) < 3 * r.clock.drift_std
+    true_tau = 1.7 + (1 + 120e-6) * tr["video_times_s"]
+    assert np.abs(r.clock.imu_time(tr["video_times_s"]) - true_tau).max() < 0.25 / 60
+    assert not any("drift not estimated" in n or "taken as 0" in n for n in r.notes)
+    g = np.nanmedian(rotation_angle_deg(r.world_from_global, tr["world_from_global"][None]), 0)
+    assert g.max() < 3
+
+
+def test_short_session_says_the_drift_is_not_significant(session):
+    tr = session.truth
+    r = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                     LIMBS)
+    # 4 s at 50 ppm moves the ends by 0.1 ms: below what the data resolve, said so.
+    assert r.clock.drift == 0.0 and any("drift not measured" in n for n in r.notes)
+    assert not any("drift not estimated" in n for n in r.notes)

@@ -95,6 +95,9 @@ class ImuReadings:
         calibration: the true :class:`ImuCalibration` used to calibrate.
         dropped: ``(N, L)`` bool, reading missing. failed: ``(N, L)`` bool, sensor failed.
         failure_mode: ``(L,)`` str, ``""`` for healthy sensors.
+        drift_quats: ``(N, L, 4)`` the slow errors ``H(t) ⊗ B(t)`` (heading drift and bias
+            walk, global frame; white noise left out): the readings' IMU-global-to-world
+            rotation at ``t`` is the calibration's times its inverse.
     """
 
     quats: np.ndarray
@@ -103,6 +106,7 @@ class ImuReadings:
     dropped: np.ndarray
     failed: np.ndarray
     failure_mode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U8"))
+    drift_quats: np.ndarray | None = None
 
 
 def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -155,18 +159,23 @@ def simulate_imus(
     q = sensor_quats_from_bones(matrix_to_quat_wxyz(bone_rotations), calib)  # (N, L, 4)
     t = np.arange(N) * float(frame_time)  # (N,) seconds
 
+    slow = np.zeros((N, L, 4))
+    slow[..., 0] = 1.0  # H(t) B(t), identity when neither is simulated
     if noise.bias_walk_deg_per_sqrt_s > 0:
         step = np.deg2rad(noise.bias_walk_deg_per_sqrt_s) / np.sqrt(3) * np.sqrt(frame_time)
         b = np.cumsum(rng.normal(0.0, step, size=(N, L, 3)), axis=0)
         b -= b[:1]  # b(0) = 0: the calibration is exact at the start
         q = quat_multiply(rotvec_to_quat_wxyz(b), q)
+        slow = rotvec_to_quat_wxyz(b)
     if noise.white_noise_deg > 0:
         s = np.deg2rad(noise.white_noise_deg) / np.sqrt(3)
         q = quat_multiply(rotvec_to_quat_wxyz(rng.normal(0.0, s, size=(N, L, 3))), q)
     if noise.heading_drift_deg_per_min > 0:
         rate = np.deg2rad(noise.heading_drift_deg_per_min) / 60 * rng.choice([-1.0, 1.0], L)
         angle = t[:, None] * rate[None, :]  # (N, L)
-        q = quat_multiply(axis_angle_to_quat_wxyz(np.broadcast_to(up, (N, L, 3)), angle), q)
+        h = axis_angle_to_quat_wxyz(np.broadcast_to(up, (N, L, 3)), angle)
+        q = quat_multiply(h, q)
+        slow = quat_multiply(h, slow)
 
     failed = np.zeros((N, L), dtype=bool)
     modes = np.full(L, "", dtype="<U8")
@@ -185,4 +194,4 @@ def simulate_imus(
     q[dropped] = np.nan
     dirs = limb_dirs_from_sensor_quats(q, calib)
     return ImuReadings(quats=q, limb_dirs=dirs, calibration=calib, dropped=dropped,
-                       failed=failed, failure_mode=modes)
+                       failed=failed, failure_mode=modes, drift_quats=slow)

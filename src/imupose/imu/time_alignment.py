@@ -342,6 +342,22 @@ def _peak_offsets(offsets, ncc, dt):
     return joint, own, peak
 
 
+def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray, joint: float,
+               tol: float) -> float:
+    """The offset most sensors agree on: the median of the largest group of own peaks
+    within ``tol`` of one of them (group size weighted by the peaks' correlation; a tie
+    goes to the group nearest the mean curve's peak ``joint``). A plain median of the
+    peaks falls *between* two groups of equal size (two sensors flipped or fooled by a
+    dropout-riddled stream), and then every sensor looks like an outlier."""
+    idx = np.flatnonzero(used)
+    close = np.abs(own[idx][:, None] - own[idx][None, :]) <= tol  # (U, U)
+    score = close @ np.clip(peak[idx], 0.0, None)
+    best = np.flatnonzero(score >= score.max() - 1e-12)
+    if len(best) > 1 and np.isfinite(joint):
+        best = best[[int(np.argmin(np.abs(own[idx][best] - joint)))]]
+    return float(np.median(own[idx][close[best[0]]]))
+
+
 def align_imu_clock(
     video_times_s: np.ndarray,
     vision_dirs: np.ndarray,
@@ -410,7 +426,7 @@ def align_imu_clock(
         notes.append(f"sensor {s}: correlation peak {peak[s]:.2f} < {config.min_corr} "
                      "(stuck, missing or not moving): not used for the clock")
     if used.any():
-        centre = np.median(own[used])
+        centre = _consensus(own, peak, used, joint, config.outlier_frames * dt)
         far = used & (np.abs(own - centre) > config.outlier_frames * dt)
         for s in np.flatnonzero(far):
             notes.append(f"sensor {s}: its offset {own[s]:+.3f} s disagrees with the others' "
@@ -540,8 +556,10 @@ class DriftConfig:
     Attributes:
         segment_s: the clip is cut into segments of about this length; each gets its own
             direction-based offset.
-        min_segments: the drift is fitted only with at least this many segments (a line
-            through fewer has no scatter to judge it by).
+        min_segments: the drift is fitted only with at least this many segments (the
+            robust line needs points to spare: through fewer, its scatter says nothing);
+            a clip shorter than ``min_segments * segment_s`` is cut into
+            ``min_segments`` shorter ones, down to ``min_segment_s`` each.
         significance: the drift is kept when ``|drift| > significance * drift_std``;
             otherwise the data cannot tell it from 0 and the previous drift stays.
         search_frames: each segment's offset is searched within this many video frames.
@@ -549,16 +567,19 @@ class DriftConfig:
     """
 
     segment_s: float = 2.5
-    min_segments: int = 3
+    min_segments: int = 6
+    min_segment_s: float = 1.0
     significance: float = 3.0
     search_frames: float = 2.0
     robust_scale_deg: float = 10.0
 
     def __post_init__(self) -> None:
         if not (self.segment_s > 0 and self.min_segments >= 3 and self.significance >= 0
+                and 0 < self.min_segment_s <= self.segment_s
                 and self.search_frames > 0 and self.robust_scale_deg > 0):
             raise ImuposeError("DriftConfig: segment_s > 0, min_segments >= 3, "
-                               "significance >= 0, search_frames > 0, robust_scale_deg > 0")
+                               "significance >= 0, 0 < min_segment_s <= segment_s, "
+                               "search_frames > 0, robust_scale_deg > 0")
 
 
 def _direction_cost(ti, q, tau, G, a, d, c, max_gap_s):
@@ -571,6 +592,28 @@ def _direction_cost(ti, q, tau, G, a, d, c, max_gap_s):
     if not ok.any():
         return np.inf, 0
     return float(np.mean(np.log1p((r[ok] / c) ** 2))), int(ok.sum())
+
+
+def _robust_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, iters: int = 10):
+    """Weighted line ``y = b0 + b1 x`` with Cauchy re-weighting of the standardised
+    residuals (a segment with little motion, or a local minimum, is an outlier there):
+    ``beta (2,)`` and its covariance ``(2, 2)`` from the robust scale (MAD)."""
+    X = np.stack((np.ones_like(x), x), -1)
+    r_w = np.ones_like(y)
+    for _ in range(iters):
+        ww = w * r_w
+        XtW = X.T * ww
+        beta = np.linalg.solve(XtW @ X, XtW @ y)
+        z = (y - X @ beta) * np.sqrt(w)  # residuals in units of each one's own precision
+        scale = 1.4826 * np.median(np.abs(z)) + 1e-300
+        r_w = 1.0 / (1.0 + (z / (2.385 * scale)) ** 2)
+    ww = w * r_w
+    XtW = X.T * ww
+    dof = max(float(np.sum(r_w)) - 2.0, 1.0)
+    # The larger of the robust scale and the re-weighted residuals' own: a line that the
+    # re-weighting lets pass exactly through the remaining points has not become exact.
+    s2 = max(float(np.sum(ww * (y - X @ beta) ** 2) / dof), scale**2)
+    return beta, s2 * np.linalg.inv(XtW @ X)
 
 
 def refine_clock_with_calibration(
@@ -619,11 +662,12 @@ def refine_clock_with_calibration(
     c = np.radians(config.robust_scale_deg)
     tau0 = clock.imu_time(t)
     span = t[-1] - t[0]
-    n_seg = max(1, int(span // config.segment_s))
+    n_seg = max(1, int(span // config.segment_s),
+                min(config.min_segments, int(span // config.min_segment_s)))
     edges = np.linspace(0, len(t), n_seg + 1).round().astype(int)
     mids, deltas, weights = [], [], []
     lim = config.search_frames * dt
-    h = 0.05 * dt
+    h = 0.25 * dt
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         Gs = G[lo:hi] if G.ndim == 4 else G
         seg = (ti, q)
@@ -648,12 +692,7 @@ def refine_clock_with_calibration(
     x_k = np.array(mids) - 0.5 * (t[0] + t[-1])
     y_k, w_k = np.array(deltas), np.array(weights)
     if len(y_k) >= config.min_segments:
-        X = np.stack((np.ones_like(x_k), x_k), -1)
-        XtW = X.T * w_k
-        beta = np.linalg.solve(XtW @ X, XtW @ y_k)
-        res = y_k - X @ beta
-        s2 = float(np.sum(w_k * res**2) / (len(y_k) - 2))
-        cov = s2 * np.linalg.inv(XtW @ X)
+        beta, cov = _robust_line(x_k, y_k, w_k)
         # tau = tau0 + delta_0 + e (t - t_mid): offset and drift of the corrected clock.
         e, e_std = float(beta[1]), float(np.sqrt(max(cov[1, 1], 0.0)))
         t_mid = 0.5 * (t[0] + t[-1])
@@ -671,6 +710,6 @@ def refine_clock_with_calibration(
         out.drift_std = e_std
     else:
         out.offset_s = float(clock.offset_s + np.sum(w_k * y_k) / np.sum(w_k))
-        out.notes.append(f"drift not measured: {len(y_k)} segment(s) of {config.segment_s:g} s "
+        out.notes.append(f"drift not measured: {len(y_k)} segment(s) of {span / n_seg:.1f} s "
                          f"with motion, {config.min_segments} needed")
     return out

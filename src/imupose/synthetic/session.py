@@ -25,7 +25,10 @@ r"""A synthetic capture *session*: what a real recording with cameras and an IMU
                                 (default the plain CSV ``time,sensor,w,x,y,z``)
     DIR/sensor_map.yaml         skeleton + sensors: {sensor: [parent_joint, child_joint]}
     DIR/truth.npz               joints_3d (F, J, 3) mm, video_times_s (F,), fps,
-                                imu_offset_s, imu_drift, world_from_global (L, 3, 3),
+                                imu_offset_s, imu_drift, world_from_global (L, 3, 3)
+                                (at the recording's start), world_from_global_t
+                                (F, L, 3, 3) (at each frame: heading drift and bias
+                                walk included),
                                 limb_axis_in_sensor (L, 3), sensor_to_bone (L, 4),
                                 heading (L,), limb_in_bone (L, 3), bone_quats (F, L, 4),
                                 imu_limbs (L, 2), sensors (L,), failure_mode (L,)
@@ -265,6 +268,11 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
 
     calib: ImuCalibration = imu.calibration
     world_from_global = rotation_about(WORLD_UP, calib.heading)  # (L, 3, 3)
+    # The readings' own IMU-global-to-world rotation at each video frame: the calibration
+    # times the inverse of the slow errors (heading drift, bias walk) at that instant.
+    slow_at = resample_quats(t_true, imu.drift_quats, video_t, max_gap_s=1.0)  # (F, L, 4)
+    world_from_global_t = world_from_global[None] @ np.swapaxes(
+        quat_wxyz_to_matrix(slow_at), -1, -2)  # (F, L, 3, 3)
     limb_axis = quat_rotate(
         np.concatenate((calib.sensor_to_bone[:, :1], -calib.sensor_to_bone[:, 1:]), -1),
         calib.limb_in_bone)  # R_bone_sensor^T d_bone: the limb axis in sensor coordinates
@@ -272,6 +280,7 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
         "joints_3d": placed.joints[video_rows], "video_times_s": video_t,
         "fps": np.float64(fps), "imu_offset_s": np.float64(config.imu_offset_s),
         "imu_drift": np.float64(drift), "world_from_global": world_from_global,
+        "world_from_global_t": world_from_global_t,
         "limb_axis_in_sensor": limb_axis, "sensor_to_bone": calib.sensor_to_bone,
         "heading": calib.heading, "limb_in_bone": calib.limb_in_bone, "up": WORLD_UP.copy(),
         "bone_quats": bone_q[video_rows], "imu_limbs": np.array(skeleton.imu_limbs),

@@ -408,8 +408,10 @@ def compare_truth(run: ImuRawRun, truth_file: str) -> dict[str, float]:
     k = [list(np.flatnonzero([n is not None for n in run.imu.sensors])).index(i) for i in has]
     # The tracked heading of every instant against the truth's, median over instants.
     tracked = run.imu.world_from_global[:, has]  # (N, L', 3, 3)
-    out["global_deg"] = np.nanmedian(rotation_angle_deg(
-        tracked, truth["world_from_global"][idx][None]), axis=0)
+    # Each frame's true rotation (heading drift included) where the truth has it.
+    true_g = (truth["world_from_global_t"][frames][:, idx] if "world_from_global_t" in truth
+              else truth["world_from_global"][idx][None])
+    out["global_deg"] = np.nanmedian(rotation_angle_deg(tracked, true_g), axis=0)
     true_tau = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * run.imu_times
     out["clock_max_error_ms"] = float(1e3 * np.max(np.abs(
         clock.imu_time(run.imu_times) - true_tau)))
