@@ -345,17 +345,21 @@ def _peak_offsets(offsets, ncc, dt):
 def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray, joint: float,
                tol: float) -> float:
     """The offset most sensors agree on: the median of the largest group of own peaks
-    within ``tol`` of one of them (group size weighted by the peaks' correlation; a tie
-    goes to the group nearest the mean curve's peak ``joint``). A plain median of the
-    peaks falls *between* two groups of equal size (two sensors flipped or fooled by a
-    dropout-riddled stream), and then every sensor looks like an outlier."""
+    within ``tol`` of one of them; a tie goes to the group nearest the mean curve's peak
+    ``joint`` (the sensors' joint evidence), or without it to the group of the larger
+    summed correlation. When no two sensors agree, the own peak nearest ``joint``. A
+    plain median falls *between* two groups of equal size (two sensors flipped, or
+    fooled by a stream full of gaps), and then every sensor looks like an outlier."""
     idx = np.flatnonzero(used)
-    close = np.abs(own[idx][:, None] - own[idx][None, :]) <= tol  # (U, U)
-    score = close @ np.clip(peak[idx], 0.0, None)
-    best = np.flatnonzero(score >= score.max() - 1e-12)
+    o = own[idx]
+    close = np.abs(o[:, None] - o[None, :]) <= tol  # (U, U)
+    size = close.sum(1)
+    best = np.flatnonzero(size == size.max())
     if len(best) > 1 and np.isfinite(joint):
-        best = best[[int(np.argmin(np.abs(own[idx][best] - joint)))]]
-    return float(np.median(own[idx][close[best[0]]]))
+        best = best[[int(np.argmin(np.abs(o[best] - joint)))]]
+    elif len(best) > 1:
+        best = best[[int(np.argmax(close[best] @ np.clip(np.nan_to_num(peak[idx]), 0, None)))]]
+    return float(np.median(o[close[best[0]]]))
 
 
 def align_imu_clock(
