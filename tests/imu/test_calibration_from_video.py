@@ -105,6 +105,21 @@ def test_track_heading_smoothing_follows_drift():
         track_heading(cal, q_drift, d, config=cfg, smoothing=HeadingSmoothing())
 
 
+def test_track_heading_smoothing_shared_global_drifts_as_one():
+    from imupose.imu.heading_smoother import HeadingSmoothing
+
+    q, d, G, axis, _ = _scene(F=240, L=4, shared=True, dof="heading", seed=5)
+    drift = np.radians(np.linspace(0, 12, 240))[:, None] * np.ones(4)  # one suit, one drift
+    q_drift = matrix_to_quat_wxyz(rotation_about(UP, drift) @ quat_wxyz_to_matrix(q))
+    cfg = VideoCalibrationConfig(shared_global=True, global_dof="heading")
+    _, G_t = calibrate_with_heading_drift(q_drift, d, config=cfg, smoothing=HeadingSmoothing(),
+                                          frame_time_s=1.0)
+    truth = G[None] @ np.swapaxes(rotation_about(UP, drift), -1, -2)
+    assert rotation_angle_deg(G_t, truth).max() < 0.5
+    np.testing.assert_allclose(G_t[:, 1:], np.broadcast_to(G_t[:, :1], G_t[:, 1:].shape),
+                               atol=1e-12)
+
+
 def test_smoothing_keeps_a_near_vertical_limb_heading_where_a_window_chases_noise():
     from imupose.imu.heading_smoother import HeadingSmoothing
 

@@ -644,11 +644,15 @@ def refine_clock_with_calibration(
 
     Why not a fixed minimum duration: the drift shows only as the difference between the
     offsets at the two ends, ``drift x duration``, to be compared with how precisely an
-    offset is measured. A 2.5 s segment's offset is good to about 0.1 ms on the swings of
-    a person moving; 80 ppm moves the ends of an 8 s clip by 0.65 ms, of a 40 s clip by
-    3.2 ms. The scatter of the segments measures that precision on the data at hand, so
-    the drift is kept exactly when it is ``significance`` standard errors from 0, and
-    its error is reported either way.
+    offset is measured. With a PSM vision pass a 2.5 s segment's offset scatters by a
+    few ms (the vision errors persist over frames and mimic small time shifts); the
+    line's slope then has a standard error ``sigma_seg sqrt(12 segment_s) / T^1.5``:
+    hundreds of ppm on an 8 s clip, tens on a minute, under one on ten minutes, while
+    80 ppm moves the ends of an 8 s clip by 0.65 ms and of a 10 min one by 48 ms. The
+    scatter of the segments measures that precision on the data at hand, so the drift
+    is kept exactly when it is ``significance`` standard errors from 0 (robust line: a
+    segment with little motion is an outlier, not a vote), and its error is reported
+    either way.
 
     Returns:
         a copy of ``clock`` with ``offset_s``, ``drift`` (kept unless significant) and

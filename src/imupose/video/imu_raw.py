@@ -4,13 +4,16 @@ r"""Raw IMU recordings in the video pipeline: clock, calibration and reliability
 
 1. a vision-only pass (PSM) of the videos: the poses that every later step compares with;
 2. the IMU clock against the video clock (:func:`imupose.imu.time_alignment.
-   align_imu_clock`: offset and drift from the limbs' swing speeds), or the offset given
-   (``--imu-offset``, drift 0);
+   align_imu_clock`: offset from the limbs' swing speeds, then offset and drift from the
+   directions segment by segment, alternated with step 4:
+   :func:`~imupose.imu.time_alignment.refine_clock_with_calibration`, the drift kept
+   where it is significant), or the offset given (``--imu-offset``, drift 0);
 3. the readings slerped onto each synchronised video instant
    (:func:`imupose.imu.resample.resample_quats`; gaps of more than a few samples = NaN);
 4. the calibration from video (:func:`imupose.imu.calibration_from_video.
    calibrate_with_heading_drift`: one IMU-global-to-world heading per sensor and each
-   sensor's limb axis, with the heading tracked over the clip), or one read from
+   sensor's limb axis, with the heading tracked over the clip by the state-space
+   smoother of :mod:`imupose.imu.heading_smoother`), or one read from
    ``--imu-calibration FILE`` when that file exists (written there otherwise), whose
    heading is then tracked on this clip;
 5. the calibrated world limb directions and their reliability against the vision pass
