@@ -209,6 +209,7 @@ def main() -> None:
                     help="frames of the long session (drift; the clip plays forward and back; "
                     "0: none)")
     ap.add_argument("--formats", default=",".join(FORMATS))
+    ap.add_argument("--only-long", action="store_true", help="the long sessions only")
     ap.add_argument("--long-formats", default="csv",
                     help="formats of the long session (they differ only by number precision)")
     ap.add_argument("--psm-every", type=int, default=4, help="MPJPE on every N-th frame")
@@ -221,8 +222,9 @@ def main() -> None:
     base = SessionConfig(clip="002_07", frames=frames, render=False, imu_rate_hz=100.0,
                          imu_offset_s=2.345, imu_drift_ppm=80.0, seed=args.seed)
     faulty = {"flip_sensor": 4, "stuck_sensor": 1, "dropout": 0.2}
-    cases = [("healthy", base, True, formats),
-             ("flip+stuck+20% drop", replace(base, **faulty), False, formats)]
+    cases = [] if args.only_long else [
+        ("healthy", base, True, formats),
+        ("flip+stuck+20% drop", replace(base, **faulty), False, formats)]
     if args.long_frames and not args.quick:
         long = replace(base, frames=args.long_frames, loop=True)
         lf = args.long_formats.split(",")

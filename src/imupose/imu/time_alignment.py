@@ -345,9 +345,9 @@ def _peak_offsets(offsets, ncc, dt):
 def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray, joint: float,
                tol: float) -> float:
     """The offset most sensors agree on: the median of the largest group of own peaks
-    within ``tol`` of one of them; a tie goes to the group nearest the mean curve's peak
-    ``joint`` (the sensors' joint evidence), or without it to the group of the larger
-    summed correlation. When no two sensors agree, the own peak nearest ``joint``. A
+    within ``tol`` of one of them; a tie goes to the group of the larger summed
+    correlation. When no two sensors agree, the own peak nearest the mean curve's peak
+    ``joint`` (the sensors' joint evidence). A
     plain median falls *between* two groups of equal size (two sensors flipped, or
     fooled by a stream full of gaps), and then every sensor looks like an outlier."""
     idx = np.flatnonzero(used)
@@ -355,10 +355,11 @@ def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray, joint: float
     close = np.abs(o[:, None] - o[None, :]) <= tol  # (U, U)
     size = close.sum(1)
     best = np.flatnonzero(size == size.max())
-    if len(best) > 1 and np.isfinite(joint):
+    if size.max() < 2 and np.isfinite(joint):
         best = best[[int(np.argmin(np.abs(o[best] - joint)))]]
     elif len(best) > 1:
-        best = best[[int(np.argmax(close[best] @ np.clip(np.nan_to_num(peak[idx]), 0, None)))]]
+        strength = close[best] @ np.clip(np.nan_to_num(peak[idx]), 0, None)
+        best = best[[int(np.argmax(strength))]]
     return float(np.median(o[close[best[0]]]))
 
 
