@@ -12,13 +12,17 @@ from imupose.skeleton import TOTALCAPTURE16
 from imupose.synthetic.session import SessionConfig, build_session
 
 
-def _truth_angles(session):
-    """Angle (deg) between the truth's limb directions and G R(tau(t)) a of the readings."""
+def _truth_angles(session, per_frame=False):
+    """Angle (deg) between the truth's limb directions and G R(tau(t)) a of the readings
+    (``G`` the calibration's, or with ``per_frame`` that of each frame)."""
     tr, rec = session.truth, session.recording
     tau = tr["imu_offset_s"] + (1 + tr["imu_drift"]) * tr["video_times_s"]
     q = resample_quats(rec.times_s, rec.quat_wxyz, tau)
     u = quat_rotate(q, tr["limb_axis_in_sensor"][None])
-    d = np.einsum("lij,flj->fli", tr["world_from_global"], u)
+    if per_frame:
+        d = np.einsum("flij,flj->fli", tr["world_from_global_t"], u)
+    else:
+        d = np.einsum("lij,flj->fli", tr["world_from_global"], u)
     idx = TOTALCAPTURE16.imu_limb_indices
     v = tr["joints_3d"][:, idx[:, 1]] - tr["joints_3d"][:, idx[:, 0]]
     v /= np.linalg.norm(v, axis=-1, keepdims=True)
@@ -39,6 +43,19 @@ def test_truth_clock_and_calibration_explain_the_readings():
     assert np.nanmedian(_truth_angles(s)) > 3.0
 
 
+def test_per_frame_truth_global_follows_the_heading_drift():
+    from imupose.imu.simulate import ImuNoiseConfig
+
+    # Only slow errors (a fast heading drift, a bias walk): the per-frame truth explains
+    # the readings, the start-of-recording one drifts away from them.
+    noise = ImuNoiseConfig(heading_drift_deg_per_min=60.0, bias_walk_deg_per_sqrt_s=0.5)
+    s = build_session(SessionConfig(clip="006_03", frames=240, render=False, noise=noise,
+                                    imu_offset_s=1.0, seed=1), progress=False)
+    assert s.truth["world_from_global_t"].shape == (len(s.truth["joints_3d"]), 8, 3, 3)
+    assert np.nanmax(_truth_angles(s, per_frame=True)) < 1.0
+    assert np.nanmax(_truth_angles(s)) > 3.0
+
+
 def test_failures_and_dropout():
     s = build_session(SessionConfig(clip="006_03", frames=40, render=False, dropout=0.2,
                                     stuck_sensor=1, flip_sensor=4), progress=False)
@@ -49,12 +66,15 @@ def test_failures_and_dropout():
     assert ang[4] > 20 and np.all(np.delete(ang, [1, 4]) < 5)
 
 
-@pytest.mark.parametrize("fmt", ["csv", "mvnx", "sto", "dot-csv", "mt-txt"])
+@pytest.mark.parametrize("fmt", ["csv", "mvnx", "sto", "dot-csv", "mt-txt", "totalcapture"])
 def test_recording_round_trips_through_every_writer(tmp_path, fmt):
     from imupose.synthetic.session import write_recording
 
     s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.1,
                                     imu_offset_s=1.0), progress=False)
+    if fmt == "totalcapture":  # 60 Hz frames: the session's own rate
+        s = build_session(SessionConfig(clip="006_03", frames=10, render=False, dropout=0.1,
+                                        imu_offset_s=1.0, imu_rate_hz=60.0), progress=False)
     paths = write_recording(tmp_path / "imu", s.recording, fmt)
     back = read_imu(paths[0] if len(paths) == 1 else paths)
     assert back.sensors == s.recording.sensors
@@ -88,3 +108,25 @@ def test_synth_session_command_writes_a_session(tmp_path):
 
     info = probe_video(out / "videos" / f"{cams.names[0]}.mp4")
     assert info.num_frames == 8 and info.size == (64, 48)
+
+
+def test_totalcapture_writer_resamples_another_rate_onto_its_60_hz_grid(tmp_path):
+    from imupose.imu import quat_angle_between
+    from imupose.imu.resample import resample_quats
+    from imupose.synthetic.session import write_recording
+
+    s = build_session(SessionConfig(clip="006_03", frames=30, render=False, dropout=0.1,
+                                    imu_offset_s=1.0, imu_rate_hz=100.0), progress=False)
+    rec = s.recording
+    paths = write_recording(tmp_path / "imu", rec, "totalcapture")
+    back = read_imu(paths[0])
+    assert back.rate_hz == 60.0 and back.sensors == rec.sensors
+    assert back.times_s[0] >= rec.times_s[0] and back.times_s[-1] <= rec.times_s[-1]
+    np.testing.assert_allclose(np.diff(back.times_s), 1 / 60, atol=1e-9)
+    # Where both neighbouring 100 Hz samples exist the 60 Hz reading is their slerp ...
+    ok = back.valid()
+    want = resample_quats(rec.times_s, rec.quat_wxyz, back.times_s)
+    err = np.degrees(quat_angle_between(back.quat_wxyz[ok], want[ok]))
+    assert err.max() < 1e-3
+    # ... and next to a dropped reading it stays missing: more gaps than none, none invented.
+    assert 0 < (~ok).mean() < 0.5

@@ -63,9 +63,11 @@ class AlignmentConfig:
         outlier_frames: a sensor whose peak is further than this (video frames) from the
             median of the sensors' peaks is not used.
         fit_drift: estimate the drift (else it is 0).
-        drift_min_span_s: the drift is estimated only on videos at least this long: a
-            clock drift of 100 ppm moves a 30 s clip's ends by 1.5 ms, which the
-            correlation cannot tell from noise (it would only trade against the offset).
+        drift_min_span_s: this stage (speeds) fits a drift only on videos at least this
+            long: 100 ppm moves a 30 s clip's ends by 1.5 ms, a tenth of a frame, which
+            the speed correlation (peaks a frame or more wide) cannot tell from noise.
+            The direction-based refinement (:func:`refine_clock_with_calibration`)
+            measures the drift on shorter clips too, and keeps it when significant.
         max_drift_ppm: the drift is bounded by this.
     """
 
@@ -102,6 +104,8 @@ class ClockAlignment:
         limb_axis_in_sensor: ``(S, 3)`` the swing axes used (NaN where unknown).
         correlation: mean correlation of the used sensors at the solution.
         notes: what was dropped and why.
+        drift_std: standard error of ``drift`` from the segment offsets'
+            scatter (:func:`refine_clock_with_calibration`; NaN: not measured).
     """
 
     offset_s: float
@@ -112,6 +116,7 @@ class ClockAlignment:
     limb_axis_in_sensor: np.ndarray
     correlation: float
     notes: list[str] = field(default_factory=list)
+    drift_std: float = np.nan
 
     @property
     def drift_ppm(self) -> float:
@@ -337,6 +342,27 @@ def _peak_offsets(offsets, ncc, dt):
     return joint, own, peak
 
 
+def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray, joint: float,
+               tol: float) -> float:
+    """The offset most sensors agree on: the median of the largest group of own peaks
+    within ``tol`` of one of them; a tie goes to the group of the larger summed
+    correlation. When no two sensors agree, the own peak nearest the mean curve's peak
+    ``joint`` (the sensors' joint evidence). A
+    plain median falls *between* two groups of equal size (two sensors flipped, or
+    fooled by a stream full of gaps), and then every sensor looks like an outlier."""
+    idx = np.flatnonzero(used)
+    o = own[idx]
+    close = np.abs(o[:, None] - o[None, :]) <= tol  # (U, U)
+    size = close.sum(1)
+    best = np.flatnonzero(size == size.max())
+    if size.max() < 2 and np.isfinite(joint):
+        best = best[[int(np.argmin(np.abs(o[best] - joint)))]]
+    elif len(best) > 1:
+        strength = close[best] @ np.clip(np.nan_to_num(peak[idx]), 0, None)
+        best = best[[int(np.argmax(strength))]]
+    return float(np.median(o[close[best[0]]]))
+
+
 def align_imu_clock(
     video_times_s: np.ndarray,
     vision_dirs: np.ndarray,
@@ -405,7 +431,7 @@ def align_imu_clock(
         notes.append(f"sensor {s}: correlation peak {peak[s]:.2f} < {config.min_corr} "
                      "(stuck, missing or not moving): not used for the clock")
     if used.any():
-        centre = np.median(own[used])
+        centre = _consensus(own, peak, used, joint, config.outlier_frames * dt)
         far = used & (np.abs(own - centre) > config.outlier_frames * dt)
         for s in np.flatnonzero(far):
             notes.append(f"sensor {s}: its offset {own[s]:+.3f} s disagrees with the others' "
@@ -525,4 +551,174 @@ def refine_offset_with_calibration(
     best = minimize_scalar(cost, bounds=(-span, span), method="bounded",
                            options={"xatol": 1e-3 * dt})
     out = replace(clock, offset_s=float(clock.offset_s + best.x), notes=list(clock.notes))
+    return out
+
+
+@dataclass(frozen=True)
+class DriftConfig:
+    """Settings of :func:`refine_clock_with_calibration`.
+
+    Attributes:
+        segment_s: the clip is cut into segments of about this length; each gets its own
+            direction-based offset.
+        min_segments: the drift is fitted only with at least this many segments (the
+            robust line needs points to spare: through fewer, its scatter says nothing);
+            a clip shorter than ``min_segments * segment_s`` is cut into
+            ``min_segments`` shorter ones, down to ``min_segment_s`` each.
+        significance: the drift is kept when ``|drift| > significance * drift_std``;
+            otherwise the data cannot tell it from 0 and the previous drift stays.
+        search_frames: each segment's offset is searched within this many video frames.
+        robust_scale_deg: Cauchy scale of the direction residuals.
+    """
+
+    segment_s: float = 2.5
+    min_segments: int = 6
+    min_segment_s: float = 1.0
+    significance: float = 3.0
+    search_frames: float = 2.0
+    robust_scale_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (self.segment_s > 0 and self.min_segments >= 3 and self.significance >= 0
+                and 0 < self.min_segment_s <= self.segment_s
+                and self.search_frames > 0 and self.robust_scale_deg > 0):
+            raise ImuposeError("DriftConfig: segment_s > 0, min_segments >= 3, "
+                               "significance >= 0, 0 < min_segment_s <= segment_s, "
+                               "search_frames > 0, robust_scale_deg > 0")
+
+
+def _direction_cost(ti, q, tau, G, a, d, c, max_gap_s):
+    """Mean Cauchy cost and count of the direction residuals at IMU times ``tau``."""
+    qs = resample_quats(ti, q, tau, max_gap_s)
+    u = quat_rotate(qs, np.broadcast_to(a, qs.shape[:-1] + (3,)))  # (F, L, 3) global
+    pred = (G @ u[..., None])[..., 0]
+    r = _angle(pred, d)
+    ok = np.isfinite(r)
+    if not ok.any():
+        return np.inf, 0
+    return float(np.mean(np.log1p((r[ok] / c) ** 2))), int(ok.sum())
+
+
+def _robust_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, iters: int = 10):
+    """Weighted line ``y = b0 + b1 x`` with Cauchy re-weighting of the standardised
+    residuals (a segment with little motion, or a local minimum, is an outlier there):
+    ``beta (2,)`` and its covariance ``(2, 2)`` from the robust scale (MAD)."""
+    X = np.stack((np.ones_like(x), x), -1)
+    r_w = np.ones_like(y)
+    for _ in range(iters):
+        ww = w * r_w
+        XtW = X.T * ww
+        beta = np.linalg.solve(XtW @ X, XtW @ y)
+        z = (y - X @ beta) * np.sqrt(w)  # residuals in units of each one's own precision
+        scale = 1.4826 * np.median(np.abs(z)) + 1e-300
+        r_w = 1.0 / (1.0 + (z / (2.385 * scale)) ** 2)
+    ww = w * r_w
+    XtW = X.T * ww
+    dof = max(float(np.sum(r_w)) - 2.0, 1.0)
+    # The larger of the robust scale and the re-weighted residuals' own: a line that the
+    # re-weighting lets pass exactly through the remaining points has not become exact.
+    s2 = max(float(np.sum(ww * (y - X @ beta) ** 2) / dof), scale**2)
+    return beta, s2 * np.linalg.inv(XtW @ X)
+
+
+def refine_clock_with_calibration(
+    clock: ClockAlignment,
+    video_times_s: np.ndarray,
+    vision_dirs: np.ndarray,
+    imu_times_s: np.ndarray,
+    imu_quats: np.ndarray,
+    world_from_global: np.ndarray,
+    limb_axis_in_sensor: np.ndarray,
+    config: DriftConfig | None = None,
+    max_gap_s: float | None = None,
+) -> ClockAlignment:
+    """Offset and drift from the directions, segment by segment.
+
+    As :func:`refine_offset_with_calibration`, but the clip is cut into segments of
+    ``segment_s``: each gets its own offset correction ``delta_k`` (Brent on the Cauchy
+    cost of the angles between ``G(t) R(tau(t) + delta_k) a`` and the vision directions)
+    and its weight, the cost's curvature at the minimum times its residual count (the
+    inverse variance of ``delta_k`` for a locally quadratic cost). A weighted line
+    ``delta_k = delta_0 + e (t_k - t_mid)`` through them corrects the offset
+    (``delta_0``) and the drift (``e``), the standard error of ``e`` from the scatter
+    of the segments about the line.
+
+    Why not a fixed minimum duration: the drift shows only as the difference between the
+    offsets at the two ends, ``drift x duration``, to be compared with how precisely an
+    offset is measured. With a PSM vision pass a 2.5 s segment's offset scatters by a
+    few ms (the vision errors persist over frames and mimic small time shifts); the
+    line's slope then has a standard error ``sigma_seg sqrt(12 segment_s) / T^1.5``:
+    hundreds of ppm on an 8 s clip, tens on a minute, under one on ten minutes, while
+    80 ppm moves the ends of an 8 s clip by 0.65 ms and of a 10 min one by 48 ms. The
+    scatter of the segments measures that precision on the data at hand, so the drift
+    is kept exactly when it is ``significance`` standard errors from 0 (robust line: a
+    segment with little motion is an outlier, not a vote), and its error is reported
+    either way.
+
+    Returns:
+        a copy of ``clock`` with ``offset_s``, ``drift`` (kept unless significant) and
+        ``drift_std``; unchanged when its offset is NaN.
+    """
+    from scipy.optimize import minimize_scalar
+
+    config = config or DriftConfig()
+    if not np.isfinite(clock.offset_s):
+        return clock
+    t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
+    dt = float(np.median(np.diff(t)))
+    G = np.asarray(world_from_global, dtype=np.float64)
+    a = np.asarray(limb_axis_in_sensor, dtype=np.float64)
+    c = np.radians(config.robust_scale_deg)
+    tau0 = clock.imu_time(t)
+    span = t[-1] - t[0]
+    n_seg = max(1, int(span // config.segment_s),
+                min(config.min_segments, int(span // config.min_segment_s)))
+    edges = np.linspace(0, len(t), n_seg + 1).round().astype(int)
+    mids, deltas, weights = [], [], []
+    lim = config.search_frames * dt
+    h = 0.25 * dt
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        Gs = G[lo:hi] if G.ndim == 4 else G
+        seg = (ti, q)
+
+        def cost(delta, lo=lo, hi=hi, Gs=Gs, seg=seg):
+            return _direction_cost(*seg, tau0[lo:hi] + delta, Gs, a, d[lo:hi], c, max_gap_s)[0]
+
+        best = minimize_scalar(cost, bounds=(-lim, lim), method="bounded",
+                               options={"xatol": 1e-4 * dt})
+        x = float(best.x)
+        n = _direction_cost(ti, q, tau0[lo:hi] + x, Gs, a, d[lo:hi], c, max_gap_s)[1]
+        curv = (cost(x + h) - 2 * cost(x) + cost(x - h)) / h**2
+        if not (np.isfinite(curv) and curv > 0 and n > 0) or abs(x) > 0.98 * lim:
+            continue  # flat (no motion) or at the search's edge: no evidence here
+        mids.append(0.5 * (t[lo] + t[hi - 1]))
+        deltas.append(x)
+        weights.append(curv * n)
+    out = replace(clock, notes=list(clock.notes))
+    if not deltas:
+        out.notes.append("clock refinement: no segment constrains the offset")
+        return out
+    x_k = np.array(mids) - 0.5 * (t[0] + t[-1])
+    y_k, w_k = np.array(deltas), np.array(weights)
+    if len(y_k) >= config.min_segments:
+        beta, cov = _robust_line(x_k, y_k, w_k)
+        # tau = tau0 + delta_0 + e (t - t_mid): offset and drift of the corrected clock.
+        e, e_std = float(beta[1]), float(np.sqrt(max(cov[1, 1], 0.0)))
+        t_mid = 0.5 * (t[0] + t[-1])
+        total = clock.drift + e
+        if abs(total) > config.significance * e_std:
+            out.drift = total
+            out.offset_s = float(clock.offset_s + beta[0] - e * t_mid)
+        else:
+            # The same clock at the clip's middle, without a drift.
+            out.drift = 0.0
+            out.offset_s = float(clock.offset_s + clock.drift * t_mid + beta[0])
+            out.notes.append(f"drift {1e6 * total:+.1f} +- {1e6 * e_std:.1f} ppm is within "
+                             f"{config.significance:g} standard errors of 0 on this "
+                             f"{span:.1f} s clip: taken as 0")
+        out.drift_std = e_std
+    else:
+        out.offset_s = float(clock.offset_s + np.sum(w_k * y_k) / np.sum(w_k))
+        out.notes.append(f"drift not measured: {len(y_k)} segment(s) of {span / n_seg:.1f} s "
+                         f"with motion, {config.min_segments} needed")
     return out

@@ -26,7 +26,10 @@ r"""A synthetic capture *session*: what a real recording with cameras and an IMU
                                 (default the plain CSV ``time,sensor,w,x,y,z``)
     DIR/sensor_map.yaml         skeleton + sensors: {sensor: [parent_joint, child_joint]}
     DIR/truth.npz               joints_3d (F, J, 3) mm, video_times_s (F,), fps,
-                                imu_offset_s, imu_drift, world_from_global (L, 3, 3),
+                                imu_offset_s, imu_drift, world_from_global (L, 3, 3)
+                                (at the recording's start), world_from_global_t
+                                (F, L, 3, 3) (at each frame: heading drift and bias
+                                walk included),
                                 limb_axis_in_sensor (L, 3), sensor_to_bone (L, 4),
                                 heading (L,), limb_in_bone (L, 3), bone_quats (F, L, 4),
                                 imu_limbs (L, 2), sensors (L,), failure_mode (L,)
@@ -88,6 +91,9 @@ class SessionConfig:
             ``failure_at`` (fraction of the video's duration) on; None = healthy.
         render: render the videos (False: only the IMU recording and the truth).
         render_config: renderer options (the body shape is drawn per session).
+        loop: play the clip forward and back (ping-pong) as often as ``frames`` and the
+            lead need: sessions longer than the clip (e.g. 40 s of a 19 s clip, for the
+            clock drift); poses stay continuous, the motion reverses at each end.
         seed: the one random seed.
     """
 
@@ -108,6 +114,7 @@ class SessionConfig:
     failure_at: float = 0.4
     render: bool = True
     render_config: RenderConfig = field(default_factory=RenderConfig)
+    loop: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -162,6 +169,13 @@ def _interp_rows(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return (1 - u) * x[i0] + u * x[i0 + 1]
 
 
+def _ping_pong(rows: np.ndarray, n: int) -> np.ndarray:
+    """Fractional rows of an endless forward-and-back play of ``n`` rows, in ``[0, n-1]``."""
+    period = 2.0 * (n - 1)
+    y = np.mod(rows, period)
+    return np.where(y <= n - 1, y, period - y)
+
+
 def build_session(config: SessionConfig, progress: bool = True) -> Session:
     """Simulate the session of ``config`` (module doc)."""
     rng = np.random.default_rng(config.seed)
@@ -175,7 +189,11 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     n_mocap = len(placed.joints)
     lead = int(round(config.lead_s * mocap_fps))
     first = min(lead, max(n_mocap - config.step * 8, 0))
-    video_rows = np.arange(first, n_mocap, config.step)[: config.frames]
+    if config.loop:
+        video_rows = _ping_pong(first + config.step * np.arange(config.frames),
+                                n_mocap).astype(int)
+    else:
+        video_rows = np.arange(first, n_mocap, config.step)[: config.frames]
     if len(video_rows) < 8:
         raise ImuposeError(f"clip {config.clip!r} has {n_mocap} frames: too short for a session")
     fps = mocap_fps / config.step
@@ -185,7 +203,9 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     # IMU samples on the IMU clock over the motion the clip has within +-lead of the video.
     drift = config.imu_drift_ppm * 1e-6
     t_lo = max(-config.lead_s, -first / mocap_fps)
-    t_hi = min(video_t[-1] + config.lead_s, (n_mocap - 1 - first) / mocap_fps)
+    t_hi = video_t[-1] + config.lead_s
+    if not config.loop:
+        t_hi = min(t_hi, (n_mocap - 1 - first) / mocap_fps)
     tau_lo = config.imu_offset_s + (1 + drift) * t_lo
     tau_hi = config.imu_offset_s + (1 + drift) * t_hi
     # The IMU clock starts at 0 (power on) and samples on its grid n / rate.
@@ -196,7 +216,8 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
                            "its clock): give a larger --imu-offset")
     tau = np.arange(n0, n1 + 1) / config.imu_rate_hz
     t_true = (tau - config.imu_offset_s) / (1 + drift)  # video time of each sample
-    rows = np.clip(first + t_true * mocap_fps, 0, n_mocap - 1)  # fractional mocap rows
+    rows = first + t_true * mocap_fps  # fractional mocap rows
+    rows = _ping_pong(rows, n_mocap) if config.loop else np.clip(rows, 0, n_mocap - 1)
 
     mocap_t = np.arange(n_mocap, dtype=np.float64)
     bone_q = matrix_to_quat_wxyz(placed.bone_rotations)  # (N, L, 4) bone -> world
@@ -248,6 +269,11 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
 
     calib: ImuCalibration = imu.calibration
     world_from_global = rotation_about(WORLD_UP, calib.heading)  # (L, 3, 3)
+    # The readings' own IMU-global-to-world rotation at each video frame: the calibration
+    # times the inverse of the slow errors (heading drift, bias walk) at that instant.
+    slow_at = resample_quats(t_true, imu.drift_quats, video_t, max_gap_s=1.0)  # (F, L, 4)
+    world_from_global_t = world_from_global[None] @ np.swapaxes(
+        quat_wxyz_to_matrix(slow_at), -1, -2)  # (F, L, 3, 3)
     limb_axis = quat_rotate(
         np.concatenate((calib.sensor_to_bone[:, :1], -calib.sensor_to_bone[:, 1:]), -1),
         calib.limb_in_bone)  # R_bone_sensor^T d_bone: the limb axis in sensor coordinates
@@ -255,6 +281,7 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
         "joints_3d": placed.joints[video_rows], "video_times_s": video_t,
         "fps": np.float64(fps), "imu_offset_s": np.float64(config.imu_offset_s),
         "imu_drift": np.float64(drift), "world_from_global": world_from_global,
+        "world_from_global_t": world_from_global_t,
         "limb_axis_in_sensor": limb_axis, "sensor_to_bone": calib.sensor_to_bone,
         "heading": calib.heading, "limb_in_bone": calib.limb_in_bone, "up": WORLD_UP.copy(),
         "bone_quats": bone_q[video_rows], "imu_limbs": np.array(skeleton.imu_limbs),
@@ -272,15 +299,38 @@ RECORDING_FILES = {"csv": "recording.csv", "mvnx": "recording.mvnx",
                    "sto": "recording_orientations.sto", "totalcapture": "s1_acting1_Xsens.sensors"}
 
 
+def totalcapture_grid(recording: ImuRecording) -> ImuRecording:
+    """The recording as a Total Capture suit stores it: on the 60 Hz frame grid ``n / 60``
+    of its clock (a ``.sensors`` file has frame indices, no time stamps). Readings are
+    slerped between *adjacent* samples only: a grid instant next to a dropped reading
+    stays missing (NaN), nothing is invented across a gap."""
+    from imupose.formats.imu.totalcapture import RATE_HZ
+
+    t = recording.times_s
+    grid = np.arange(np.ceil(t[0] * RATE_HZ - 1e-9), np.floor(t[-1] * RATE_HZ + 1e-9) + 1)
+    grid = grid[grid >= 0] / RATE_HZ
+    if len(grid) < 2:
+        raise ImuposeError("the recording is shorter than two 60 Hz frames")
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    q = resample_quats(t, recording.quat_wxyz, grid, max_gap_s=1.5 * step)
+    return replace(recording, times_s=grid, quat_wxyz=q, rate_hz=RATE_HZ)
+
+
 def write_recording(folder: Path, recording: ImuRecording, imu_format: str) -> list[Path]:
     """Write the recording in ``imu_format`` (:func:`imupose.formats.imu.write_imu`): one
-    file in ``folder``, or one file per sensor there (``dot-csv``, ``mt-txt``)."""
+    file in ``folder``, or one file per sensor there (``dot-csv``, ``mt-txt``). Total
+    Capture's ``.sensors`` holds 60 Hz frames: another rate is resampled onto that grid
+    first (:func:`totalcapture_grid`)."""
     from imupose.formats.imu import IMU_FORMATS, write_imu
+    from imupose.formats.imu.totalcapture import RATE_HZ
     from imupose.io_safety import ensure_output_dir
 
     if imu_format not in IMU_FORMATS:
         raise ImuposeError(f"--imu-format: expected one of {', '.join(IMU_FORMATS)}, got "
                            f"{imu_format!r}")
+    if imu_format == "totalcapture" and np.abs(
+            recording.times_s * RATE_HZ - np.round(recording.times_s * RATE_HZ)).max() > 1e-6:
+        recording = totalcapture_grid(recording)
     ensure_output_dir(folder)
     if imu_format in RECORDING_FILES:
         path = folder / RECORDING_FILES[imu_format]
