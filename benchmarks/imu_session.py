@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from imupose import estimate
+from imupose import ImuposeError, estimate
 from imupose.formats import Bundle
 from imupose.formats.imu import limb_sensors, load_sensor_map, read_imu
 from imupose.geometry import cameras_to_arrays, crop_affine, project_points, root_box, scale_affine
@@ -152,7 +152,11 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
             paths = write_recording(Path(tmp) / fmt, session.recording, fmt)
             rec = read_imu(paths[0] if len(paths) == 1 else paths)
             cols = limb_sensors(rec, sensor_map, bundle.skeleton).index
-            imu = imu_from_raw(rec, cols, psm, truth["video_times_s"], limbs)
+            try:
+                imu = imu_from_raw(rec, cols, psm, truth["video_times_s"], limbs)
+            except ImuposeError as err:  # the honest outcome on too short a session
+                print(f"[{name}] {fmt}: NOT ALIGNED ({err})", flush=True)
+                continue
             row = {"case": name, "format": fmt, "frames": F, **_errors(imu, truth),
                    "sensors": [rec.sensors[c] for c in cols], "notes": imu.notes}
             row["seconds"] = time.time() - t0

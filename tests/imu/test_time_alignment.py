@@ -219,11 +219,13 @@ def test_consensus_of_two_equal_groups_is_one_of_them_not_their_median():
     used = np.isfinite(own)
     tol = 2 / 60
     # The stronger group wins the tie of sizes; the plain median (3.8 s) is nobody's.
-    assert abs(_consensus(own, peak, used, np.nan, tol) - 2.345) < 1e-9
-    assert abs(_consensus(own, peak, used, 5.3, tol) - 2.345) < 1e-9
+    assert abs(_consensus(own, peak, used, tol) - 2.345) < 1e-9
     # The larger group wins whatever the strengths.
     three = np.array([2.34, 5.30, 2.35, 5.33, 5.31])
-    assert abs(_consensus(three, np.r_[peak[:4], 0.4], np.ones(5, bool), 2.3, tol) - 5.31) < 1e-9
-    # No two agree: the one nearest the mean curve's peak.
+    assert abs(_consensus(three, np.r_[peak[:4], 0.4], np.ones(5, bool), tol) - 5.31) < 1e-9
+    # No two agree: the clock is unknown (NaN), not the guess of one sensor.
     lone = np.array([1.0, 2.0, 3.0])
-    assert _consensus(lone, np.array([0.9, 0.5, 0.4]), np.ones(3, bool), 2.9, tol) == 3.0
+    assert np.isnan(_consensus(lone, np.array([0.9, 0.5, 0.4]), np.ones(3, bool), tol))
+    # A lone sensor is taken as it is.
+    assert _consensus(lone, np.array([0.9, 0.5, 0.4]), np.array([False, True, False]),
+                      tol) == 2.0

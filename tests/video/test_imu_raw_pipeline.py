@@ -115,8 +115,9 @@ def test_imu_raw_fuse_passes_the_reliability_weights_to_the_fuser(tmp_path, monk
     monkeypatch.setitem(est_mod.FUSERS, "orn", spy)
     rec = write_recording(tmp_path / "imu", s.recording, "csv")
     (tmp_path / "map.yaml").write_text(sensor_map_yaml(s.sensor_map))
+    # chunk_frames=0 keeps the bundle and the fused heatmaps in the result to compare
     cfg = VideoConfig(method="orpsm", method_options={}, offsets=(0, 0, 0), overlay=False,
-                      progress=False, fuse=True)
+                      progress=False, fuse=True, chunk_frames=0)
     run = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
                             ImuRawConfig(offset_s=0.5), backend_factory=factory)
     assert run.result.method == "orpsm+fuse+reliability"

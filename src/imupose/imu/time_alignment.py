@@ -342,22 +342,23 @@ def _peak_offsets(offsets, ncc, dt):
     return joint, own, peak
 
 
-def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray, joint: float,
+def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray,
                tol: float) -> float:
     """The offset most sensors agree on: the median of the largest group of own peaks
     within ``tol`` of one of them; a tie goes to the group of the larger summed
-    correlation. When no two sensors agree, the own peak nearest the mean curve's peak
-    ``joint`` (the sensors' joint evidence). A
-    plain median falls *between* two groups of equal size (two sensors flipped, or
-    fooled by a stream full of gaps), and then every sensor looks like an outlier."""
+    correlation. When two or more sensors are used and no two agree, NaN: the evidence
+    contradicts itself, and picking one peak would be a guess (a lone sensor is taken as
+    it is). A plain median falls *between* two groups of equal size (two sensors
+    flipped, or fooled by a stream full of gaps), and then every sensor looks like an
+    outlier."""
     idx = np.flatnonzero(used)
     o = own[idx]
     close = np.abs(o[:, None] - o[None, :]) <= tol  # (U, U)
     size = close.sum(1)
     best = np.flatnonzero(size == size.max())
-    if size.max() < 2 and np.isfinite(joint):
-        best = best[[int(np.argmin(np.abs(o[best] - joint)))]]
-    elif len(best) > 1:
+    if size.max() < 2 and len(idx) >= 2:
+        return float("nan")
+    if len(best) > 1:
         strength = close[best] @ np.clip(np.nan_to_num(peak[idx]), 0, None)
         best = best[[int(np.argmax(strength))]]
     return float(np.median(o[close[best[0]]]))
@@ -431,7 +432,14 @@ def align_imu_clock(
         notes.append(f"sensor {s}: correlation peak {peak[s]:.2f} < {config.min_corr} "
                      "(stuck, missing or not moving): not used for the clock")
     if used.any():
-        centre = _consensus(own, peak, used, joint, config.outlier_frames * dt)
+        centre = _consensus(own, peak, used, config.outlier_frames * dt)
+        if not np.isfinite(centre):
+            notes.append(f"the {int(used.sum())} sensors' offsets all disagree (none within "
+                         f"{config.outlier_frames * dt * 1000:.0f} ms of another: "
+                         + ", ".join(f"{own[s]:+.3f} s" for s in np.flatnonzero(used))
+                         + "): clock unknown")
+            return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan),
+                                  np.zeros(L, bool), axes, np.nan, notes)
         far = used & (np.abs(own - centre) > config.outlier_frames * dt)
         for s in np.flatnonzero(far):
             notes.append(f"sensor {s}: its offset {own[s]:+.3f} s disagrees with the others' "
