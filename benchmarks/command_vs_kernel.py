@@ -14,7 +14,7 @@ and the issue-18 before/after (the default install of the issue's time vs this t
    The kernels' poses are compared with the command's (the same work, or the table means
    nothing).
 4. Before/after (``--before-frames``, 0 to skip): 'before' = the issue's default install,
-   the code of ``--main-src`` (default ``/work/main/src``; absent: skipped) with numba
+   the code of ``--main-src SRC`` (another checkout's ``src``, e.g. the commit before issue 18; not given: skipped) with numba
    hidden (the torch fallback) and its default threads, on the first ``--before-frames``
    frames (the torch path is slow on shared cores); 'after' = this tree's default (no
    ``--threads``) on the same prefix and on the whole bundle, run back to back.
@@ -201,8 +201,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--before-frames", type=int, default=8,
                     help="frames of the before/after runs' prefix (0: skip them)")
-    ap.add_argument("--main-src", default="/work/main/src",
-                    help="the 'before' code's src folder (skipped when absent)")
+    ap.add_argument("--main-src", default=None,
+                    help="the 'before' code's src folder, e.g. a checkout of the commit "
+                    "before issue 18 (not given or absent: the before/after is skipped)")
     ap.add_argument("--threads", type=int, default=None,
                     help="threads of the command and the kernels (default: imupose's)")
     ap.add_argument("--backend", choices=("auto", "torch"), default="auto",
@@ -232,8 +233,8 @@ def main() -> None:
               f"{threads} threads (kernel poses {'identical to' if same else 'differ from'} "
               f"the command's{'' if same else f', max {diff:.3g} mm'})")
         print(stage_table(cmd, kernel, n), flush=True)
-        main_src = Path(args.main_src)
-        if args.before_frames > 0 and (main_src / "imupose").is_dir():
+        main_src = Path(args.main_src or "")
+        if args.main_src and args.before_frames > 0 and (main_src / "imupose").is_dir():
             before_after(bundle, 2 if args.quick else args.before_frames, main_src, scratch,
                          ["num_depths=8"] if args.quick else [])
         elif args.before_frames > 0:

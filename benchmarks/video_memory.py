@@ -238,8 +238,10 @@ def main(argv=None) -> int:
                                         args.chunk_frames)
                 diff = float("nan")
                 if "before" in runs:
-                    with np.load(work / f"out-{backend}-{n}-before" / "poses.npz") as a, \
-                            np.load(work / f"out-{backend}-{n}-after" / "poses.npz") as b:
+                    with np.load(work / f"out-{backend}-{n}-before" / "poses.npz",
+                                 allow_pickle=False) as a, \
+                            np.load(work / f"out-{backend}-{n}-after" / "poses.npz",
+                                    allow_pickle=False) as b:
                         d = np.abs(a["poses_3d"] - b["poses_3d"])
                         diff = float(np.nanmax(d)) if np.isfinite(d).any() else 0.0
                 for which, r in runs.items():

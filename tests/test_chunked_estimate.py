@@ -308,3 +308,21 @@ def test_repeated_frame_ids_refused_before_work(paths, tmp_path, monkeypatch):
 def test_chunk_frames_must_be_positive(paths, tmp_path):
     with pytest.raises(ImuposeError, match="chunk-frames"):
         estimate_file(paths / "plain.npz", tmp_path / "o.npz", "triangulate", chunk_frames=-2)
+
+
+@pytest.mark.parametrize("skeleton", ["totalcapture16", None])
+def test_zero_dimensional_frame_key(paths, tmp_path, skeleton):
+    """A frame key stored as a 0-d array (found by the fuzzer: with a bad skeleton too)."""
+    arrays = _read(paths / "plain.npz")
+    arrays["frame_ids"] = np.array("not frames")
+    if skeleton is None:
+        arrays["skeleton"] = np.array([1, 2])
+    write_npz(tmp_path / "bad.npz", arrays)
+    with pytest.raises(InputFileError) as full:
+        load_bundle(tmp_path / "bad.npz")
+    with pytest.raises(InputFileError) as streamed:
+        with open_bundle(tmp_path / "bad.npz") as r:
+            for _ in r.chunks(3):
+                pass
+    assert full.value.path == streamed.value.path
+    assert full.value.field == streamed.value.field

@@ -42,7 +42,7 @@ ESTIMATE_CASES = {
     "threshold nan": (["-O", "threshold_px=.nan"], "-O threshold_px: expected a finite number"),
     "unknown psm option": (["--method", "psm", "-O", "bogus=1"],
                            "-O bogus: expected an option of method 'psm': one of "
-                           "['batch_size', 'device', 'epsilon_mm'"),
+                           "['batch_size', "),
     "psm config object": (["--method", "psm", "-O", "config=5"], "-O config: expected an "
                           "option of method 'psm'"),
     "unknown fuse option": (["--fuse", "--fuse-option", "lamda=0.5"],

@@ -86,7 +86,8 @@ class _Member:
             if self._whole is None:
                 with self._archive.open(self._info) as f:
                     self._whole = np.lib.format.read_array(f, allow_pickle=False)
-            return self._whole[start:stop]
+            # a 0-d member has no rows: handed on whole, for the Bundle's shape check to refuse
+            return self._whole if self._whole.ndim == 0 else self._whole[start:stop]
         if self._stream is None or start < self.row:
             if self._stream is not None:
                 self._stream.close()
