@@ -14,7 +14,8 @@ and the issue-18 before/after (the default install of the issue's time vs this t
    The kernels' poses are compared with the command's (the same work, or the table means
    nothing).
 4. Before/after (``--before-frames``, 0 to skip): 'before' = the issue's default install,
-   the code of ``--main-src SRC`` (another checkout's ``src``, e.g. the commit before issue 18; not given: skipped) with numba
+   the code of ``--main-src SRC`` (another checkout's ``src``, e.g. the commit before
+   issue 18; not given: skipped) with numba
    hidden (the torch fallback) and its default threads, on the first ``--before-frames``
    frames (the torch path is slow on shared cores); 'after' = this tree's default (no
    ``--threads``) on the same prefix and on the whole bundle, run back to back.
