@@ -438,6 +438,17 @@ def max_bundle_bytes() -> int:
     return int(min(gb, 2.0 ** 60 / 2 ** 30) * 2 ** 30)
 
 
+def bundle_keys(path: str | os.PathLike | None, names) -> list[str]:
+    """The bundle keys among an archive's member ``names``, sorted (unknown keys are left
+    out); a missing required key is an :class:`InputFileError` naming it."""
+    present = set(names)
+    for key in REQUIRED_KEYS:
+        if key not in present:
+            raise InputFileError(path, f"key {key!r}", "present (required bundle key)",
+                                 f"missing; keys are {sorted(present)}")
+    return sorted(present & (set(REQUIRED_KEYS) | set(OPTIONAL_KEYS)))
+
+
 def check_declared_sizes(path: str | os.PathLike, keys, max_bytes: int | None = None) -> int:
     """Read the ``.npy`` header of each member ``keys`` of the ``.npz`` at ``path``
     (shape, dtype; nothing else) and refuse, before any array is allocated, a member
@@ -495,15 +506,10 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise InputFileError(path, "file", "a .npz bundle (numpy.savez)", "a single .npy array")
     with archive:
-        known = set(REQUIRED_KEYS) | set(OPTIONAL_KEYS)
-        present = set(archive.files)
-        for key in REQUIRED_KEYS:
-            if key not in present:
-                raise InputFileError(path, f"key {key!r}", "present (required bundle key)",
-                                     f"missing; keys are {sorted(present)}")
-        check_declared_sizes(path, sorted(present & known))
+        keys = bundle_keys(path, archive.files)
+        check_declared_sizes(path, keys)
         arrays = {}
-        for key in sorted(present & known):
+        for key in keys:
             try:
                 arrays[key] = archive[key]
             except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:

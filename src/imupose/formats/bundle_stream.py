@@ -39,11 +39,10 @@ import numpy as np
 from imupose.errors import InputFileError
 from imupose.formats.bundle import (
     FRAME_KEYS,
-    OPTIONAL_KEYS,
-    REQUIRED_KEYS,
     Bundle,
     _shape,
     _with_path,
+    bundle_keys,
     check_declared_sizes,
 )
 from imupose.skeleton import SKELETONS, get_skeleton
@@ -153,13 +152,7 @@ class BundleReader:
 
     def _open(self, archive) -> None:
         path = self.path
-        known = set(REQUIRED_KEYS) | set(OPTIONAL_KEYS)
-        present = set(archive.files)
-        for key in REQUIRED_KEYS:
-            if key not in present:
-                raise InputFileError(path, f"key {key!r}", "present (required bundle key)",
-                                     f"missing; keys are {sorted(present)}")
-        keys = sorted(present & known)
+        keys = bundle_keys(path, archive.files)
         check_declared_sizes(path, keys, max_bytes=2 ** 62)  # memory is one chunk
         self.static: dict[str, np.ndarray] = {}
         for key in keys:
