@@ -15,7 +15,9 @@ worse (24.1 mm); so the demo keeps ``PSMConfig``'s kappa = 40. The network's tra
 elbows are far better than its test-clip ones (SN + PSM elbow 53 vs 112 mm), which is why a
 training-clip fit cannot see the test clips' shoulder loss (see the demo's Table 2).
 It also runs ``PSMConfig.evidence_weight`` (``--evidence-weights``, ``docs/orpsm.md``
-section 6; with ``--per-clip 3``, 78 frames: ORN + ORPSM 20.2 -> 19.7 mm at 2).
+section 6; with ``--per-clip 3``, 78 frames: ORN + ORPSM 20.2 -> 19.7 mm at 2) and
+``PSMConfig.chain_root_weight`` with and without ``chain_root_agree_mm`` (``--chain-roots``,
+sections 7-8; 78 frames: 20.2 -> 19.4 at 3, 19.2 at 3 gated at 20 mm).
 
     python benchmarks/psm_tune_network.py [--per-clip 5] [--seed 1] [--threads 1]
 """
@@ -85,6 +87,9 @@ def main() -> None:
     parser.add_argument("--paper-weights", default="2,5,10")
     parser.add_argument("--evidence-weights", default="2",
                         help="PSMConfig.evidence_weight values to run (empty: none)")
+    parser.add_argument("--chain-roots", default="3:0,3:20",
+                        help="ORPSM PSMConfig.chain_root_weight:chain_root_agree_mm pairs "
+                        "to run (empty: none)")
     parser.add_argument("--quick", action="store_true", help="3 training clips x 1 frame, one "
                         "weight of each kind: a check that it runs (CI), not a measurement")
     args = parser.parse_args()
@@ -114,6 +119,12 @@ def main() -> None:
         runs.append((f"PSM evidence_weight={g:g}", False, PSMConfig(evidence_weight=g), None))
         runs.append((f"ORPSM k=40 evidence_weight={g:g}", True, PSMConfig(evidence_weight=g),
                      None))
+    # The IMU chains' torso ends, boosted everywhere (agree 0) or where their views agree
+    # (docs/orpsm.md sections 7-8).
+    for pair in (x for x in args.chain_roots.split(",") if x):
+        w, agree = (float(v) for v in pair.split(":"))
+        runs.append((f"ORPSM k=40 chain_root_weight={w:g} agree={agree:g}", True,
+                     PSMConfig(chain_root_weight=w, chain_root_agree_mm=agree), None))
     for label, hm in heatmaps.items():
         errors = {}
         for name, orient, cfg, weights in runs:

@@ -13,7 +13,12 @@ from imupose.heatmaps import gaussian_heatmaps
 from imupose.pipelines.psm import estimate_psm
 from imupose.psm import PSMConfig
 from imupose.psm.api import chain_roots
-from imupose.psm.evidence import evidence_weights, view_disagreement_mm
+from imupose.psm.evidence import (
+    agreement_factor,
+    chain_root_weights,
+    evidence_weights,
+    view_disagreement_mm,
+)
 
 
 def _moved(scene, joint: int, views, offset_mm):
@@ -128,3 +133,55 @@ def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
     # moves the clear shoulder toward it, the chain-root weight keeps it nearer the truth
     assert err(cfg, s).mean() < err(paper, s).mean()
     assert np.linalg.norm(estimate_psm(scene, True, cfg) - scene.joints_3d, axis=-1).mean() < 5
+
+
+def test_agreement_factor_and_chain_root_weights_known_answer():
+    a = agreement_factor(np.array([[0.0, 20.0, np.nan, 60.0]]), 20.0)
+    np.testing.assert_allclose(a, [[1.0, 0.5, 0.0, 0.1]])  # unknown r: no agreement shown
+    roots = np.array([[True, True, True, False]])
+    np.testing.assert_allclose(chain_root_weights(roots, 3.0, a), [[3.0, 2.0, 1.0, 1.0]])
+    np.testing.assert_allclose(chain_root_weights(roots, 3.0), [[3.0, 3.0, 3.0, 1.0]])
+    with pytest.raises(ImuposeError, match="scale_mm"):
+        agreement_factor(a, 0.0)
+    with pytest.raises(ShapeError):
+        chain_root_weights(roots, 3.0, a[:, :2])
+    with pytest.raises(ImuposeError, match="chain_root_agree_mm"):
+        PSMConfig(chain_root_agree_mm=-1.0)
+    assert PSMConfig().chain_root_agree_mm == 0.0
+
+
+def test_agreeing_shoulder_holds_against_a_wrong_elbow(scene):
+    sk = scene.skeleton
+    e, s = sk.index("lelbow"), sk.index("lshoulder")
+    across = 150.0 * scene.R[0, 0]
+    bad = dataclasses.replace(scene, heatmaps=_moved(scene, e, [0, 1, 2, 3], across))
+    paper = PSMConfig(chain_root_weight=1.0)
+    agree = PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
+
+    def err(c):
+        return np.linalg.norm(estimate_psm(bad, True, c)[:, s] - scene.joints_3d[:, s], -1)
+
+    # the shoulder's views agree (r of a few mm): it keeps most of the boost and holds
+    r = view_disagreement_mm(bad.heatmaps, scene.rig, scene.heatmap_from_image)[:, s]
+    assert (agreement_factor(r[:, None], 20.0) > 0.8).all()
+    assert err(agree).mean() < err(paper).mean()
+
+
+def test_swapped_shoulder_is_not_boosted(scene):
+    sk = scene.skeleton
+    s, m = sk.index("lshoulder"), sk.index("rshoulder")
+    offset = scene.joints_3d[:, m] - scene.joints_3d[:, s]  # (N, 3): its mirror's place
+    hm = _moved(scene, s, [0], offset)  # view 0 sees the left shoulder at the right one
+    a = agreement_factor(view_disagreement_mm(hm, scene.rig, scene.heatmap_from_image), 20.0)
+    clean = agreement_factor(view_disagreement_mm(scene.heatmaps, scene.rig,
+                                                  scene.heatmap_from_image), 20.0)
+    assert (a[:, s] < 0.1).all() and (clean[:, s] > 0.8).all()  # the swap shows
+    is_root = np.zeros(a.shape, dtype=bool)
+    is_root[:, s] = True
+    assert (chain_root_weights(is_root, 3.0, a)[:, s] < 1.2).all()
+    assert (chain_root_weights(is_root, 3.0, clean)[:, s] > 2.6).all()
+    # end to end: with the swap the agreement-gated weight solves like the paper's ORPSM
+    bad = dataclasses.replace(scene, heatmaps=hm)
+    paper, agree = PSMConfig(), PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
+    np.testing.assert_allclose(estimate_psm(bad, True, agree)[:, s],
+                               estimate_psm(bad, True, paper)[:, s], atol=15.0)

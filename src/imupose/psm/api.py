@@ -54,7 +54,12 @@ from imupose.errors import ImuposeError, InputFileError, ShapeError
 from imupose.geometry.rig import Rig
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 from imupose.imu.directions import LimbDirections
-from imupose.psm.evidence import evidence_weights, view_disagreement_mm
+from imupose.psm.evidence import (
+    agreement_factor,
+    chain_root_weights,
+    evidence_weights,
+    view_disagreement_mm,
+)
 from imupose.psm.grid import cube_grid, limb_stencil, nearest_offset_gap
 from imupose.psm.potentials import (
     ORIENTATION_MODES,
@@ -127,6 +132,13 @@ class PSMConfig:
             (``docs/orpsm.md`` section 7: 3, tuned on the training clips, cures the
             demo's shoulder trade but costs the simulated ``swap`` detectors). 1
             (default): the paper's.
+        chain_root_agree_mm: 0 (default): ``chain_root_weight`` on every chain root.
+            Above 0: only as far as the root's own views agree, per frame
+            (:func:`~imupose.psm.evidence.agreement_factor`): the weight is
+            ``1 + (chain_root_weight - 1) * s^2 / (s^2 + r^2)`` with ``s`` this scale and
+            ``r`` the root's :func:`~imupose.psm.evidence.view_disagreement_mm` (no boost
+            where ``r`` is unknown), so a root whose peak is mirrored in some views (a
+            left/right swap) is not held at it (``docs/orpsm.md`` section 8).
     """
 
     grid_size_mm: float = 2000.0
@@ -153,6 +165,7 @@ class PSMConfig:
     evidence_floor_mm: float = 5.0
     evidence_max: float = 10.0
     chain_root_weight: float = 1.0
+    chain_root_agree_mm: float = 0.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -168,6 +181,7 @@ class PSMConfig:
             "evidence_floor_mm": self.evidence_floor_mm > 0,
             "evidence_max": self.evidence_max >= 1,
             "chain_root_weight": self.chain_root_weight > 0,
+            "chain_root_agree_mm": self.chain_root_agree_mm >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -463,8 +477,7 @@ def psm_poses(
         reading = np.isfinite(imu.directions).all(-1)  # (N, L)
         if imu.weights is not None:
             reading &= np.asarray(imu.weights) > 0
-        roots_of_chains = np.where(chain_roots(imu.limbs, reading, J),
-                                   config.chain_root_weight, 1.0).astype(np.float32)
+        roots_of_chains = chain_roots(imu.limbs, reading, J)  # (N, J) bool
     if roots is None:
         tri = triangulate_heatmaps(heatmaps, rig, heatmap_from_image, config.ransac_threshold_px)
         roots = fill_roots(tri, skeleton.root)
@@ -498,7 +511,13 @@ def psm_poses(
                 view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
                 config.evidence_floor_mm, config.evidence_weight, config.evidence_max)
         if roots_of_chains is not None:
-            uw = roots_of_chains[sel] * (1.0 if uw is None else uw)
+            agree = None  # only as far as the root's own views agree
+            if config.chain_root_agree_mm > 0:
+                agree = agreement_factor(
+                    view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
+                    config.chain_root_agree_mm)
+            cw = chain_root_weights(roots_of_chains[sel], config.chain_root_weight, agree)
+            uw = cw * (1.0 if uw is None else uw)
         if uw is not None:
             uw = torch.as_tensor(np.ascontiguousarray(uw, dtype=np.float32), device=dev)
         out[sel] = _solve_chunk(hm, cameras, A, centre, skeleton, stencils, lengths_t, dirs,

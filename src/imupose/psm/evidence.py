@@ -38,7 +38,7 @@ import warnings
 import numpy as np
 import torch
 
-from imupose.errors import ShapeError
+from imupose.errors import ImuposeError, ShapeError
 from imupose.geometry.rig import Rig
 from imupose.geometry.triangulate import reprojection_error
 from imupose.heatmaps import decode_heatmaps, heatmap_to_image
@@ -106,3 +106,50 @@ def evidence_weights(disagreement_mm: np.ndarray, floor_mm: float,
     # own unary places it (measured without this floor: wrists 30.6 -> 37.5 mm).
     w = np.clip(w, 1.0, max(float(max_weight), 1.0))
     return np.where(known, w, 1.0).astype(np.float32)
+
+
+def agreement_factor(disagreement_mm: np.ndarray, scale_mm: float) -> np.ndarray:
+    """How far a joint's views agree, in ``[0, 1]``: ``s^2 / (s^2 + r^2)``.
+
+    1 where every view's peak lies on one point, 1/2 at ``r = s``, toward 0 where some
+    views see the joint elsewhere (a left/right swap in one of four views puts ``r`` at
+    about half the shoulders' or hips' width). Unknown ``r`` (below three views) gives 0:
+    agreement that cannot be shown is not assumed (``docs/orpsm.md`` section 8).
+
+    Args:
+        disagreement_mm: ``(N, J)`` :func:`view_disagreement_mm` (NaN: unknown).
+        scale_mm: ``s`` (> 0).
+    Returns:
+        ``(N, J)`` float64.
+    """
+    r = np.asarray(disagreement_mm, dtype=np.float64)
+    if r.ndim != 2:
+        raise ShapeError(f"disagreement_mm: expected (N, J), got {r.shape}")
+    s2 = float(scale_mm) ** 2
+    if not s2 > 0:
+        raise ImuposeError(f"agreement_factor: scale_mm must be > 0, got {scale_mm!r}")
+    a = s2 / (s2 + np.where(np.isfinite(r), r, 0.0) ** 2)
+    return np.where(np.isfinite(r), a, 0.0)
+
+
+def chain_root_weights(is_root: np.ndarray, weight: float,
+                       agreement: np.ndarray | None = None) -> np.ndarray:
+    """The unary factor of the IMU chains' torso ends (``PSMConfig.chain_root_weight``).
+
+    ``1 + (weight - 1) * a`` on a chain root, 1 elsewhere, ``a`` the root's
+    :func:`agreement_factor` (None: 1, the boost on every root).
+
+    Args:
+        is_root: ``(N, J)`` bool (:func:`imupose.psm.api.chain_roots`).
+        weight: the chain roots' weight where their views agree (> 0).
+        agreement: ``(N, J)`` in ``[0, 1]`` or None.
+    Returns:
+        ``(N, J)`` float32.
+    """
+    is_root = np.asarray(is_root, dtype=bool)
+    if is_root.ndim != 2:
+        raise ShapeError(f"is_root: expected (N, J), got {is_root.shape}")
+    a = np.ones(is_root.shape) if agreement is None else np.asarray(agreement, np.float64)
+    if a.shape != is_root.shape:
+        raise ShapeError(f"agreement: expected {is_root.shape}, got {a.shape}")
+    return np.where(is_root, 1.0 + (float(weight) - 1.0) * a, 1.0).astype(np.float32)
