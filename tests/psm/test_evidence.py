@@ -137,10 +137,10 @@ def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
 
 def test_agreement_factor_and_chain_root_weights_known_answer():
     a = agreement_factor(np.array([[0.0, 20.0, np.nan, 60.0]]), 20.0)
-    np.testing.assert_allclose(a, [[1.0, 0.5, 0.0, 0.1]])  # unknown r: no agreement shown
-    roots = np.array([[True, True, True, False]])
-    np.testing.assert_allclose(chain_root_weights(roots, 3.0, a), [[3.0, 2.0, 1.0, 1.0]])
-    np.testing.assert_allclose(chain_root_weights(roots, 3.0), [[3.0, 3.0, 3.0, 1.0]])
+    np.testing.assert_allclose(a, [[1.0, 0.5, 1.0, 0.1]])  # unknown r: as without the gate
+    roots = np.array([[True, True, False, True]])
+    np.testing.assert_allclose(chain_root_weights(roots, 3.0, a), [[3.0, 2.0, 1.0, 1.2]])
+    np.testing.assert_allclose(chain_root_weights(roots, 3.0), [[3.0, 3.0, 1.0, 3.0]])
     with pytest.raises(ImuposeError, match="scale_mm"):
         agreement_factor(a, 0.0)
     with pytest.raises(ShapeError):

@@ -136,9 +136,10 @@ class PSMConfig:
             Above 0: only as far as the root's own views agree, per frame
             (:func:`~imupose.psm.evidence.agreement_factor`): the weight is
             ``1 + (chain_root_weight - 1) * s^2 / (s^2 + r^2)`` with ``s`` this scale and
-            ``r`` the root's :func:`~imupose.psm.evidence.view_disagreement_mm` (no boost
-            where ``r`` is unknown), so a root whose peak is mirrored in some views (a
-            left/right swap) is not held at it (``docs/orpsm.md`` section 8).
+            ``r`` the root's :func:`~imupose.psm.evidence.view_disagreement_mm` (the full
+            boost where ``r`` is unknown: below three views), so a root whose peak is
+            mirrored in some views (a left/right swap) is not held at it (``docs/orpsm.md``
+            section 8).
     """
 
     grid_size_mm: float = 2000.0

@@ -113,8 +113,11 @@ def agreement_factor(disagreement_mm: np.ndarray, scale_mm: float) -> np.ndarray
 
     1 where every view's peak lies on one point, 1/2 at ``r = s``, toward 0 where some
     views see the joint elsewhere (a left/right swap in one of four views puts ``r`` at
-    about half the shoulders' or hips' width). Unknown ``r`` (below three views) gives 0:
-    agreement that cannot be shown is not assumed (``docs/orpsm.md`` section 8).
+    about half the shoulders' or hips' width). Unknown ``r`` (below three views with a
+    peak) gives 1: two views cannot show a swap either way, and there the boost stays
+    what it was (measured on the training clips' ``missing`` detectors: withholding it
+    there brings the shoulders' ORPSM / PSM ratio back from 0.95 to 1.09-1.11,
+    ``docs/orpsm.md`` section 8).
 
     Args:
         disagreement_mm: ``(N, J)`` :func:`view_disagreement_mm` (NaN: unknown).
@@ -129,7 +132,7 @@ def agreement_factor(disagreement_mm: np.ndarray, scale_mm: float) -> np.ndarray
     if not s2 > 0:
         raise ImuposeError(f"agreement_factor: scale_mm must be > 0, got {scale_mm!r}")
     a = s2 / (s2 + np.where(np.isfinite(r), r, 0.0) ** 2)
-    return np.where(np.isfinite(r), a, 0.0)
+    return np.where(np.isfinite(r), a, 1.0)
 
 
 def chain_root_weights(is_root: np.ndarray, weight: float,
