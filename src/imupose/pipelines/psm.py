@@ -50,6 +50,8 @@ def estimate_psm(
     Limb lengths: ``limb_lengths`` if given, else ``limb_lengths_file``, else the bundle's
     ``limb_lengths_mm``, else the median over a triangulation pass of the sequence.
     ``heatmaps`` (``(N, V, J, H, W)``) replaces the bundle's, e.g. with fused ones.
+    ``PSMConfig.chain_root_agree_mm`` reads the views' agreement from the bundle's own
+    (detector) heatmaps either way.
     ``limb_weights`` (``(N, L)`` in ``[0, 1]``) scales each IMU limb's orientation term
     (see :func:`~imupose.psm.api.psm_poses`).
 
@@ -73,4 +75,5 @@ def estimate_psm(
         hm, bundle.rig, bundle.heatmap_from_image, sk, limb_lengths,
         bundle_limb_directions(bundle, limb_weights), config, roots=fill_roots(tri, sk.root),
         device=device, progress=progress, return_reasons=return_reasons,
+        agreement_heatmaps=bundle.heatmaps if heatmaps is not None else None,
     )

@@ -308,6 +308,10 @@ def triangulate_heatmaps(
             ``(N, V, 2, 3)`` image -> heatmap affines.
         threshold_px: RANSAC inlier threshold, image pixels.
         return_reasons: also return ``(N, J)`` int8 :mod:`imupose.dropped` codes.
+        agreement_heatmaps: ``(N, V, J, H, W)`` the maps ``config.chain_root_agree_mm``
+            reads the views' agreement from (default: ``heatmaps``): the detector's maps
+            when ``heatmaps`` are ORN-fused, whose line mass puts a peak in a view that
+            saw nothing and so would hide an agreement the views' own evidence shows.
     Returns:
         ``(N, J, 3)`` float64 world mm (NaN where fewer than two views agree, or the
         cheirality / ray-angle conditions of triangulation fail).
@@ -429,6 +433,7 @@ def psm_poses(
     device: str | torch.device | None = None,
     progress: bool = False,
     return_reasons: bool = False,
+    agreement_heatmaps: np.ndarray | None = None,
 ):
     """3D poses by (OR)PSM.
 
@@ -479,6 +484,10 @@ def psm_poses(
         if imu.weights is not None:
             reading &= np.asarray(imu.weights) > 0
         roots_of_chains = chain_roots(imu.limbs, reading, J)  # (N, J) bool
+    agree_maps = heatmaps if agreement_heatmaps is None else np.asarray(agreement_heatmaps)
+    if agree_maps.shape != heatmaps.shape:
+        raise ShapeError(f"agreement_heatmaps: expected {heatmaps.shape}, "
+                         f"got {agree_maps.shape}")
     if roots is None:
         tri = triangulate_heatmaps(heatmaps, rig, heatmap_from_image, config.ransac_threshold_px)
         roots = fill_roots(tri, skeleton.root)
@@ -515,7 +524,7 @@ def psm_poses(
             agree = None  # only as far as the root's own views agree
             if config.chain_root_agree_mm > 0:
                 agree = agreement_factor(
-                    view_disagreement_mm(heatmaps[sel], rig, heatmap_from_image[sel]),
+                    view_disagreement_mm(agree_maps[sel], rig, heatmap_from_image[sel]),
                     config.chain_root_agree_mm)
             cw = chain_root_weights(roots_of_chains[sel], config.chain_root_weight, agree)
             uw = cw * (1.0 if uw is None else uw)
