@@ -12,7 +12,7 @@ from imupose.geometry.camera import project_points
 from imupose.heatmaps import gaussian_heatmaps
 from imupose.pipelines.psm import estimate_psm
 from imupose.psm import PSMConfig
-from imupose.psm.api import chain_roots
+from imupose.psm.api import chain_roots, psm_poses
 from imupose.psm.evidence import (
     agreement_factor,
     chain_root_weights,
@@ -185,3 +185,24 @@ def test_swapped_shoulder_is_not_boosted(scene):
     paper, agree = PSMConfig(), PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
     np.testing.assert_allclose(estimate_psm(bad, True, agree)[:, s],
                                estimate_psm(bad, True, paper)[:, s], atol=15.0)
+
+
+def test_agreement_is_read_from_the_bundles_own_maps(scene):
+    # ORN-fused maps put a peak in every view; the gate reads the detector's (the bundle's)
+    sk = scene.skeleton
+    e, s, m = sk.index("lelbow"), sk.index("lshoulder"), sk.index("rshoulder")
+    bad = _moved(scene, e, [0, 1, 2, 3], 150.0 * scene.R[0, 0])  # elbow wrong in every view
+    swapped = _moved(dataclasses.replace(scene, heatmaps=bad), s, [0],
+                     scene.joints_3d[:, m] - scene.joints_3d[:, s])
+    paper, agree = PSMConfig(), PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
+    own = dataclasses.replace(scene, heatmaps=bad)
+    boosted = estimate_psm(own, True, agree, heatmaps=bad)[:, s]
+    # the same maps solved, but the bundle's own maps show the shoulder swapped: no boost
+    gated = estimate_psm(dataclasses.replace(scene, heatmaps=swapped), True, agree,
+                         heatmaps=bad)[:, s]
+    np.testing.assert_allclose(gated, estimate_psm(own, True, paper, heatmaps=bad)[:, s],
+                               atol=2.0)
+    assert np.abs(boosted - gated).max() > 2.0
+    with pytest.raises(ShapeError, match="agreement_heatmaps"):
+        psm_poses(bad, scene.rig, scene.heatmap_from_image, sk,
+                  np.full(sk.num_joints - 1, 300.0), config=agree, agreement_heatmaps=bad[:, :2])
