@@ -94,6 +94,8 @@ CHECKS: dict[str, str] = {
     r"^python benchmarks/report_screenshot\.py ": "run: test_report_screenshot",
     r"^python benchmarks/\w+\.py$": "run: test_benchmark_quick_mode",
     r"^python benchmarks/hostile_cli\.py \[--src OTHER/src\]$": "run: test_benchmark_quick_mode",
+    r"^python benchmarks/command_vs_kernel\.py \[--main-src OLD/src\]$":
+        "run: test_benchmark_quick_mode",
 }
 
 
