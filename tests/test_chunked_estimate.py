@@ -200,6 +200,23 @@ def test_foreign_partial_folder_is_never_touched(paths, tmp_path):
     assert (partial / "mine.txt").read_text() == "user data"
 
 
+def test_killed_while_writing_the_manifest_is_not_a_foreign_folder(paths, tmp_path):
+    """A kill between creating the folder and renaming the manifest into place leaves only
+    a dead process's temp file: the rerun must go on (found by the batch kill-and-rerun)."""
+    from imupose import io_safety
+
+    partial = tmp_path / "out.npz.partial"
+    partial.mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    temp = partial / f"{io_safety.TEMP_PREFIX}{io_safety._HOST}.{dead}.abcd1234.manifest.json"
+    temp.write_text("{")
+    done = estimate_file(paths / "plain.npz", tmp_path / "out.npz", "triangulate",
+                         chunk_frames=4)
+    assert done.num_frames == N and (tmp_path / "out.npz").is_file()
+    assert not partial.exists()
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
 def test_sigkill_then_rerun_resumes(paths, tmp_path):
     out = tmp_path / "out.npz"

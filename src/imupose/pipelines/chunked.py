@@ -57,6 +57,7 @@ from imupose.io_safety import (
     check_output,
     command_inputs,
     ensure_output_dir,
+    remove_stale_temps,
     write_text,
 )
 from imupose.metrics import joint_errors
@@ -162,6 +163,8 @@ class PartialStore:
                                   "folder; remove it")
             old = self._read_manifest(path)
             if old is None:
+                # killed while writing the manifest: only our dead temp files are there
+                remove_stale_temps(folder)
                 if any(folder.iterdir()):
                     raise OutputError(folder, "the partial-results folder exists without "
                                       f"an imupose {MANIFEST}; remove it or choose another "
