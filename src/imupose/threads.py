@@ -74,13 +74,15 @@ def idle_cpus(cpus: int, load: float | None) -> int:
     return max(1, min(cpus, int(cpus - busy + 0.5)))
 
 
-def default_threads() -> int:
+def default_threads(load: float | None = None) -> int:
     """``OMP_NUM_THREADS`` if set to a positive integer, else the idle available CPUs
-    (:func:`idle_cpus`), capped at :data:`MAX_DEFAULT_THREADS`."""
+    (:func:`idle_cpus`, at ``load``, read now when not given), capped at
+    :data:`MAX_DEFAULT_THREADS`."""
     given = os.environ.get("OMP_NUM_THREADS", "").strip()
     if given.isdigit() and int(given) > 0:
         return int(given)
-    return min(idle_cpus(available_cpus(), load_average()), MAX_DEFAULT_THREADS)
+    load = load_average() if load is None else load
+    return min(idle_cpus(available_cpus(), load), MAX_DEFAULT_THREADS)
 
 
 def configure(threads: int | None = None) -> int:
@@ -90,9 +92,9 @@ def configure(threads: int | None = None) -> int:
     the count of the libraries already loaded.
     """
     global _CHOSEN
-    n = default_threads() if threads is None else int(threads)
+    load = load_average() if threads is None else None  # read once: chosen and reported
+    n = default_threads(load) if threads is None else int(threads)
     if threads is None and not os.environ.get("OMP_NUM_THREADS", "").strip().isdigit():
-        load = load_average()
         _CHOSEN = f"{available_cpus()} CPUs" + ("" if load is None else f", load {load:.1f}")
     else:
         _CHOSEN = None
