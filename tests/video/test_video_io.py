@@ -78,17 +78,21 @@ def test_cli_reports_one_camera_calibration(tmp_path, capsys):
     assert code == 2 and "at least 2 calibrated cameras" in err and "Traceback" not in err
 
 
-def test_cli_imupose_backend_without_model(tmp_path, capsys):
+def test_cli_imupose_backend_without_checkpoint_uses_the_shipped_model(tmp_path, capsys):
+    """No ``--checkpoint``: the shipped network runs (what ``imupose synth --session``
+    renders are made for) and, on videos that are not declared renders, says that they are
+    out of its domain."""
     calib = tmp_path / "rig.json"
     save_rig(calib, rig(2))
-    videos = [write_video(tmp_path / "cam01.avi", 4),
-              write_video(tmp_path / "cam02.avi", 4, size=(160, 120))]
-    # the backend is created first; use one that needs nothing installed
-    code = main(["video", str(calib), *videos, "-o", str(tmp_path / "out"), "--no-progress",
-                 "--backend", "imupose"])
-    err = capsys.readouterr().err
-    assert code == 2 and "checkpoint" in err  # no model: a clear error, before decoding
-    assert not np.any([p.name == "out" for p in tmp_path.iterdir()])
+    videos = [write_video(tmp_path / f"cam0{i}.avi", 4, seed=i) for i in (1, 2)]
+    out = tmp_path / "out"
+    code = main(["video", str(calib), *videos, "-o", str(out), "--no-progress",
+                 "--backend", "imupose", "--offsets", "0,0", "--no-overlay"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "out of" in (captured.out + captured.err) and "domain" in captured.out + captured.err
+    with np.load(out / "poses.npz") as z:
+        assert z["poses_3d"].shape == (4, 16, 3)
 
 
 def test_cli_video_runs_end_to_end_with_a_checkpoint(tmp_path, capsys):

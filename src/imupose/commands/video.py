@@ -72,7 +72,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fuse", action="store_true", help="fuse the heatmaps with the "
                         "IMU directions of --imu (ORN) before the 3D method; writes "
                         "OUT/fusion_frame.png")
-    parser.add_argument("--checkpoint", help="model file of --backend imupose")
+    parser.add_argument("--checkpoint", help="model file of --backend imupose (default: "
+                        "the shipped model, trained on synthetic renders such as "
+                        "`imupose synth --session` writes; on real footage it warns that "
+                        "it is out of its domain)")
     parser.add_argument("--method", choices=("triangulate", "psm", "orpsm"),
                         default="triangulate", help="3D method (default: triangulate)")
     parser.add_argument("-O", "--option", action="append", default=[], metavar="KEY=VALUE",
@@ -138,7 +141,10 @@ def run(args: argparse.Namespace) -> int:
     elif args.backend == "mediapipe-heatmaps":
         backend_options = {}
     else:
-        backend_options = {"checkpoint": args.checkpoint,
+        from imupose.pipelines import shipped_model_path
+
+        checkpoint = args.checkpoint or str(shipped_model_path())
+        backend_options = {"checkpoint": checkpoint,
                            "device": check_device(args.device, "--device")}
     config = VideoConfig(
         backend=args.backend, backend_options=backend_options, method=args.method,
