@@ -17,6 +17,7 @@ from _video_scene import TrackBackend, projected, rig, write_video
 from imupose.errors import ImuposeError
 from imupose.skeleton import TOTALCAPTURE16 as SK
 from imupose.synthetic.toy import toy_poses
+from imupose.temporal import TemporalConfig
 from imupose.video import VideoConfig, run_video
 from imupose.video.chunks import DEFAULT_CHUNK_FRAMES, chunk_bounds
 from imupose.video.io import probe_video
@@ -96,6 +97,11 @@ CASES = {
                      fuse_options={"num_depths": 8}),
     "triangulate+fuse+reliability": dict(method="triangulate", fuse=True,
                                          fuse_options={"num_depths": 8}),
+    # the temporal stage: its halo spans several chunks of 1 and 3 instants
+    "triangulate+smooth": dict(method="triangulate", smooth=TemporalConfig(window=5,
+                                                                            max_gap=2)),
+    "orpsm+reliability+smooth": dict(method="orpsm", method_options=PSM,
+                                     smooth=TemporalConfig(method="gaussian", sigma=1.5)),
 }
 
 
@@ -133,6 +139,12 @@ def test_chunked_equals_in_memory(tmp_path, case):
             a, b = res.fusion_instant, ref.fusion_instant
             assert (a.n, a.v, a.j) == (b.n, b.v, b.j)
         assert not [p for p in os.listdir(out) if p.startswith(".")]  # no temporary left
+    if kw.get("smooth") is not None:  # the per-frame poses kept beside the smoothed ones
+        arrays = want[0]
+        assert {"poses_3d_raw", "smooth_status"} <= set(arrays)
+        assert not np.array_equal(arrays["poses_3d"], arrays["poses_3d_raw"], equal_nan=True)
+        assert ref.smoothing is not None and ref.poses_3d_raw is not None
+        assert any(line.startswith("temporal stage") for line in want[2])
 
 
 def test_chunk_bounds_and_default():

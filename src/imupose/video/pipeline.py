@@ -65,6 +65,7 @@ from imupose.formats.rendered import rendered_videos
 from imupose.geometry.camera import Camera
 from imupose.geometry.rig import Rig
 from imupose.io_safety import atomic_output, check_output, ensure_output_dir, write_text
+from imupose.temporal import TemporalConfig, TemporalReport, temporal_stage
 from imupose.video.chunks import DEFAULT_CHUNK_FRAMES, estimate_chunks
 from imupose.video.flips import GROUPS, apply_swaps, find_swaps
 from imupose.video.fusion_frame import FusionInstant
@@ -109,6 +110,8 @@ class VideoConfig:
         chunk_frames: instants per chunk of the 3D stage, heatmaps on disk between the
             stages (module doc, "Bounded memory"); 0: everything in memory at once.
         spill_dir: folder of the temporary heatmap files (default: the system's).
+        smooth: the temporal stage (:mod:`imupose.temporal`) after the per-frame 3D, chunk
+            by chunk with a halo (the same poses whatever ``chunk_frames``); None: off.
     """
 
     backend: str = "mediapipe"
@@ -133,8 +136,12 @@ class VideoConfig:
     reliability: bool = True
     chunk_frames: int = DEFAULT_CHUNK_FRAMES
     spill_dir: str | None = None
+    smooth: TemporalConfig | None = None
 
     def __post_init__(self) -> None:
+        if self.smooth is not None and not isinstance(self.smooth, TemporalConfig):
+            raise ImuposeError(f"smooth: expected a TemporalConfig or None, got "
+                               f"{type(self.smooth).__name__}")
         if self.sync not in (*SYNC_METHODS, "none"):
             raise ImuposeError(f"sync must be one of {(*SYNC_METHODS, 'none')}, got {self.sync!r}")
         if self.max_offset < 0:
@@ -181,7 +188,7 @@ class VideoResult:
     offsets: np.ndarray  # (V,)
     frames: np.ndarray  # (N, V) frame number of each view per instant
     skeleton: object  # the Skeleton of the 2D backend
-    poses_3d: np.ndarray  # (N, J, 3) mm
+    poses_3d: np.ndarray  # (N, J, 3) mm (smoothed with config.smooth)
     reprojection_px: np.ndarray  # (N, V, J), NaN where the detection is unsure
     method: str
     config: VideoConfig
@@ -197,6 +204,9 @@ class VideoResult:
     notes: list[str] = field(default_factory=list)  # warnings and plausibility flags
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
     outputs: dict[str, str] = field(default_factory=dict)  # name -> path written
+    poses_3d_raw: np.ndarray | None = None  # (N, J, 3) per-frame poses, with config.smooth
+    smooth_status: np.ndarray | None = None  # (N, J) int8 imupose.temporal.SMOOTH_STATUS
+    smoothing: TemporalReport | None = None  # what the temporal stage did
 
     @property
     def frame_ids(self) -> np.ndarray:
@@ -210,8 +220,15 @@ class VideoResult:
     def reprojection_table(self) -> list[dict]:
         return reprojection_summary(self.reprojection_px, list(self.rig.names))
 
+    @property
+    def per_frame_poses(self) -> np.ndarray:
+        """``(N, J, 3)`` the 3D method's poses, before any temporal stage."""
+        return self.poses_3d if self.poses_3d_raw is None else self.poses_3d_raw
+
     def limb_table(self) -> list[dict]:
-        return limb_summary(self.poses_3d, self.skeleton)
+        # of the per-frame poses: the smoothed ones have the median lengths re-imposed,
+        # which would hide the spread that the plausibility flags look for
+        return limb_summary(self.per_frame_poses, self.skeleton)
 
 
 DECODE_BLOCK = 64  # frames decoded (heatmap -> joints) at once while detecting
@@ -509,9 +526,22 @@ def estimate_from_detections(
         stage["3D (all passes)"] = time.perf_counter() - tic - stage.get("outputs", 0.0)
         timings.update({f"3D {k}" if k not in ("outputs", "3D (all passes)") else k: v
                         for k, v in stage.items()})
-        result = VideoResult(rig, videos, infos, sync, offsets, frames, skeleton, poses, reproj,
+        smoothed = None
+        if config.smooth is not None:
+            from imupose.imu.reliability import segments_from_frame_ids
+
+            tic = time.perf_counter()
+            smoothed = temporal_stage(poses, skeleton, config.smooth,
+                                      segments_from_frame_ids(frames[:, ref], N),
+                                      chunk_frames=config.chunk_frames)
+            timings["temporal"] = time.perf_counter() - tic
+        result = VideoResult(rig, videos, infos, sync, offsets, frames, skeleton,
+                             poses if smoothed is None else smoothed.poses, reproj,
                              method, config, swaps, drop_reason=drops, views_behind=behind,
                              limb_dirs=limb_dirs, fusion_instant=best, timings=timings)
+        if smoothed is not None:
+            result.poses_3d_raw, result.smooth_status = poses, smoothed.status
+            result.smoothing = smoothed.report
         if config.in_memory:
             result.bundle = keep["bundle"][0] if len(keep["bundle"]) == 1 else None
             result.joints_2d = np.concatenate(keep["joints_2d"])
@@ -554,7 +584,12 @@ def summary_text(result: VideoResult) -> str:
         lines.append(line)
     if result.drop_reason is not None:
         drops = describe_drops(result.drop_reason, result.views_behind)
-        lines.append("dropped: " + (drops or "nothing (every joint estimated)"))
+        lines.append("dropped: " + (drops or "nothing (every joint estimated)")
+                     + (" (per-frame, before the temporal stage)"
+                        if result.smoothing is not None else ""))
+    if result.smoothing is not None:
+        lines.append(result.smoothing.line() + " (poses_3d smoothed; poses_3d_raw per-frame; "
+                     "the overlay, reprojection errors and limb table are per-frame)")
     if result.swaps is not None:
         counts = result.swaps.sum(0)  # (V, G)
         lines.append("left/right swaps fixed (instants per view, " + "/".join(GROUPS) + "): "
@@ -616,6 +651,10 @@ class _Outputs:
         self.bundle = (_open(FrameArraysWriter(self.out / "bundle.npz", N))
                        if config.save_bundle else None)
         self.json = tempfile.TemporaryFile("w+", encoding="utf-8", dir=config.spill_dir)
+        # With the temporal stage, the rows of each chunk are the per-frame poses
+        # (poses_3d_raw); the smoothed poses_3d and poses.json need the whole recording's
+        # thresholds first, so they are written by finish().
+        self.smooth = config.smooth is not None
         self.overlay = None
         if config.overlay:
             self.overlay = OverlayWriter(self.out / "overlay.mp4", videos, frames[0],
@@ -630,6 +669,8 @@ class _Outputs:
                          frame_ids=b.frame_ids)  # validates this chunk's rows
         arrays = piece.to_arrays()
         rows = {k: arrays[k] for k in _ESTIMATE_FRAME_KEYS}
+        if self.smooth:
+            rows["poses_3d_raw"] = rows.pop("poses_3d")
         rows.update(frames=self.frames[s:e], reprojection_px=reproj,
                     limb_lengths_mm=limb_lengths(est.poses_3d, self.skeleton))
         if self.swaps is not None:
@@ -638,9 +679,10 @@ class _Outputs:
         if self.bundle is not None:
             self.bundle.append(**{k: v for k, v in b.to_arrays().items()
                                   if k in _BUNDLE_FRAME_KEYS})
-        if s > 0:
-            self.json.write(",\n")
-        self.json.write(_frames_json(self.frames[s:e], est.poses_3d))
+        if not self.smooth:
+            if s > 0:
+                self.json.write(",\n")
+            self.json.write(_frames_json(self.frames[s:e], est.poses_3d))
         if self.overlay is not None:
             shown = np.where(est.confidence_2d[..., None] >= self.config.min_confidence,
                              est.joints_2d, np.nan)
@@ -650,6 +692,17 @@ class _Outputs:
     def finish(self, result: VideoResult) -> dict[str, str]:
         out, sk, names = self.out, self.skeleton, np.array(self.rig.names, dtype=str)
         paths = {}
+        if self.smooth:  # the smoothed rows, block by block (__init__)
+            N = len(self.frames)
+            step = self.config.chunk_frames or N
+            for s in range(0, N, step):
+                e = min(N, s + step)
+                piece = Estimate(result.poses_3d[s:e], sk, result.method)  # validated
+                self.poses.append(poses_3d=piece.poses_3d,
+                                  smooth_status=result.smooth_status[s:e])
+                if s > 0:
+                    self.json.write(",\n")
+                self.json.write(_frames_json(self.frames[s:e], result.poses_3d[s:e]))
         head = Estimate(result.poses_3d[:1], sk, result.method, fps=self.infos[0].fps,
                         frame_ids=result.frame_ids[:1]).to_arrays()
         for k, v in head.items():
@@ -681,6 +734,8 @@ class _Outputs:
                              for r in result.limb_table()],
             "warnings": list(result.notes), "frames": "@@frames@@",
         }
+        if result.smoothing is not None:
+            doc["temporal_stage"] = result.smoothing.line()
         before, after = json.dumps(doc, indent=1).split(_JSON_FRAMES)
         paths["poses.json"] = str(out / "poses.json")
         with atomic_output(paths["poses.json"], "w") as f:
@@ -740,7 +795,8 @@ def write_outputs(result: VideoResult, out_dir: str | os.PathLike) -> dict[str, 
         raise ImuposeError("write_outputs needs a result computed in memory "
                            "(chunk_frames=0); give run_video an out_dir instead")
     b = result.bundle
-    est = Estimate(result.poses_3d, result.skeleton, result.method, joints_2d=result.joints_2d,
+    est = Estimate(result.per_frame_poses, result.skeleton, result.method,
+                   joints_2d=result.joints_2d,
                    confidence_2d=result.confidence_2d, drop_reason=result.drop_reason,
                    frame_ids=result.frame_ids)
     outputs = _Outputs(out_dir, result.config, result.rig, result.videos, result.infos,
