@@ -22,6 +22,7 @@ from imupose.pipelines.session import estimate_file
 from imupose.skeleton import TOTALCAPTURE16
 from imupose.synthetic.camera_rigs import h36m_cameras
 from imupose.synthetic.toy import clean_bundle, toy_poses
+from imupose.temporal import TemporalConfig
 
 N = 10
 
@@ -76,6 +77,9 @@ CASES = {
     "orpsm-reliability": dict(method="orpsm"),
     "orpsm-triangulated-reliability": dict(method="orpsm",
                                            options={"reliability_source": "triangulate"}),
+    # the temporal stage over the two clips of 5 frames (halo across chunks of 1 and 3)
+    "psm-smooth": dict(method="psm", smooth=TemporalConfig(window=3, polyorder=1, max_gap=1)),
+    "orpsm-smooth-gaussian": dict(method="orpsm", smooth=TemporalConfig(method="gaussian")),
 }
 
 
@@ -90,6 +94,13 @@ def test_chunked_equals_in_memory(paths, tmp_path, case, chunk, file):
     assert done.summary.chunks == -(-N // chunk)
     assert not (tmp_path / "out.npz.partial").exists()
     assert sorted(os.listdir(tmp_path)) == ["out.npz"]
+    if "smooth" in kw:
+        got = _read(out)
+        assert got["smooth_status"].shape == (N, TOTALCAPTURE16.num_joints)
+        assert not np.array_equal(got["poses_3d"], got["poses_3d_raw"], equal_nan=True)
+        assert done.summary.smoothing is not None
+        assert np.isfinite(done.summary.mpjpe_raw) and np.isfinite(done.summary.mpjpe)
+        assert done.summary.mpjpe != done.summary.mpjpe_raw
 
 
 @pytest.mark.parametrize(("method", "chunk"), [("triangulate", 1), ("orpsm", 3)])

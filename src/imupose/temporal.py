@@ -261,7 +261,8 @@ def impose_bone_lengths(poses: np.ndarray, skeleton: Skeleton,
             continue
         v = poses[:, c] - poses[:, p]
         n = np.linalg.norm(v, axis=-1, keepdims=True)
-        u = np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
+        # (a NaN child stays NaN: its direction is unknown, not zero)
+        u = np.where(n > 0, v / np.where(n > 0, n, 1.0), np.where(np.isnan(n), np.nan, 0.0))
         moved = out[:, p] + lengths[c] * u
         out[:, c] = np.where(np.isfinite(moved), moved, out[:, c])
     return out

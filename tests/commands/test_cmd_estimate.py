@@ -98,3 +98,37 @@ def test_output_directory_missing(tmp_path, clean_bundle_path, capsys):
     assert main(["estimate", str(clean_bundle_path), "-o", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "does not exist" in err
+
+
+@pytest.mark.parametrize("chunk", ["0", "3"])
+def test_estimate_smooth_reaches_the_temporal_stage(tmp_path, clean_bundle_path, capsys, chunk):
+    out = tmp_path / "out.npz"
+    rc = main(["estimate", str(clean_bundle_path), "-o", str(out), "--no-progress",
+               "--chunk-frames", chunk, "--smooth", "--smooth-option", "window=5",
+               "--smooth-option", "max_gap=1"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "temporal stage (Savitzky-Golay 5 frames" in text and "gaps <= 1 frames" in text
+    assert "per-frame poses_3d_raw" in text
+    with np.load(out) as f, np.load(clean_bundle_path) as gt:
+        assert f["poses_3d_raw"].shape == f["poses_3d"].shape == (8, 16, 3)
+        assert f["smooth_status"].dtype == np.int8 and f["smooth_status"].shape == (8, 16)
+        assert not np.array_equal(f["poses_3d"], f["poses_3d_raw"])
+        assert mpjpe(f["poses_3d"], gt["joints_3d"]) <= 20.0
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--smooth", "--smooth-option", "window=4"], ["--smooth-option", "window", "odd"]),
+    (["--smooth", "--smooth-option", "max_gap=-2"], ["max_gap", ">= 0"]),
+    (["--smooth", "--smooth-option", "max_gap=1.5"], ["max_gap", "integer"]),
+    (["--smooth", "--smooth-option", "method=kalman"], ["method", "savgol"]),
+    (["--smooth", "--smooth-option", "windw=5"], ["windw", "unknown"]),
+    (["--smooth-option", "window=5"], ["--smooth-option", "--smooth as well"]),
+])
+def test_estimate_bad_smooth_options_are_one_line(tmp_path, clean_bundle_path, capsys, args,
+                                                  words):
+    out = tmp_path / "out.npz"
+    assert main(["estimate", str(clean_bundle_path), "-o", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert all(w in err for w in words), err
+    assert "Traceback" not in err and not out.exists()

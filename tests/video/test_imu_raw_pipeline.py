@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from _video_scene import TrackBackend, projected, write_video
 
 from imupose.formats.bundle import write_npz
@@ -138,3 +140,66 @@ def test_imu_raw_fuse_passes_the_reliability_weights_to_the_fuser(tmp_path, monk
     assert off.result.method == "orpsm+fuse" and off.weights is None
     assert seen["limb_weights"] is None
     assert "unweighted (--no-reliability)" in imu_summary_text(off)
+
+
+def _cli_session(tmp_path, monkeypatch):
+    """A 30-frame session on disk and ``make_backend`` replaced by the true-joint backend
+    (the command then runs as a user runs it)."""
+    from imupose.formats.calibration.rig_json import save_rig
+    from imupose.geometry.rig import Rig
+
+    s = build_session(SessionConfig(clip="002_07", frames=30, render=False, rig="ring:3",
+                                    imu_offset_s=1.25, seed=4), progress=False)
+    cams, joints = s.cameras, s.truth["joints_3d"]
+    tracks = projected(cams, joints)
+    tracks[:, 10:13, 5] = np.nan  # a joint no view sees for 3 frames...
+    tracks[:, 15:27, 9] = np.nan  # ...and another for 12: longer than max_gap
+    videos = [write_video(tmp_path / f"{c.name}.avi", len(joints), c.image_size, seed=v)
+              for v, c in enumerate(cams)]
+    made = []
+
+    def fake(name, **options):
+        made.append(TrackBackend(tracks[len(made) % len(tracks)]))
+        return made[-1]
+
+    monkeypatch.setattr("imupose.video.pipeline.make_backend", fake)
+    rec = write_recording(tmp_path / "imu", s.recording, "csv")
+    (tmp_path / "map.yaml").write_text(sensor_map_yaml(s.sensor_map))
+    write_npz(tmp_path / "truth.npz", s.truth)
+    save_rig(tmp_path / "calib.json", Rig.from_cameras(cams))
+    return videos, rec
+
+
+@pytest.mark.parametrize("path", ["imu-raw", "triangulate"])
+def test_video_cli_smooth_reaches_the_temporal_stage(tmp_path, monkeypatch, capsys, path):
+    from imupose.cli import main
+
+    videos, rec = _cli_session(tmp_path, monkeypatch)
+    args = ["video", str(tmp_path / "calib.json"), *map(str, videos), "--offsets", "0,0,0",
+            "--no-overlay", "--no-progress", "--chunk-frames", "4", "--smooth",
+            "--smooth-option", "max_gap=4", "-o", str(tmp_path / "out")]
+    if path == "imu-raw":
+        args += ["--imu-raw", str(rec[0]), "--imu-map", str(tmp_path / "map.yaml"),
+                 "--imu-offset", "1.25", "--truth", str(tmp_path / "truth.npz")]
+    assert main(args) == 0, capsys.readouterr().err
+    text = capsys.readouterr().out
+    assert "temporal stage (Savitzky-Golay 7 frames order 2" in text and "gaps <= 4" in text
+    if path == "imu-raw":
+        assert "truth: temporal stage: MPJPE per-frame" in text
+    with np.load(tmp_path / "out" / "poses.npz", allow_pickle=False) as z:
+        raw, smooth, status = z["poses_3d_raw"], z["poses_3d"], z["smooth_status"]
+    if path == "triangulate":  # (ORPSM places every joint: its poses have no gap)
+        assert np.isnan(raw[10:13, 5]).all() and np.isnan(raw[15:27, 9]).all()
+    # every gap of the per-frame poses: filled up to max_gap frames, else left NaN
+    for j in range(raw.shape[1]):
+        seen = np.isfinite(raw[:, j]).all(-1)
+        d = np.diff(np.r_[0, (~seen).astype(int), 0])
+        for s, e in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+            inner = s > 0 and e < len(raw) and e - s <= 4
+            assert np.isfinite(smooth[s:e, j]).all() == inner, (j, s, e)
+            assert (status[s:e, j] == (2 if inner else 3)).all(), (j, s, e)
+    doc = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert [f["joints_3d"] for f in doc["frames"]] == [
+        [None if not np.isfinite(p).all() else [round(float(c), 2) for c in p] for p in pose]
+        for pose in smooth]  # the smoothed poses
+    assert doc["temporal_stage"].startswith("temporal stage")

@@ -50,6 +50,40 @@ def fuser_options(items: list[str], flag: str = "--fuse-option") -> dict:
                          f"fuser {name!r}")
 
 
+def temporal_config(smooth: bool, items: list[str]):
+    """``--smooth`` and its ``--smooth-option KEY=VALUE`` items (typed against
+    :class:`imupose.temporal.TemporalConfig`) -> the config, or None without ``--smooth``."""
+    import typing
+
+    from imupose.options import parse_options
+    from imupose.temporal import TemporalConfig
+
+    if items and not smooth:
+        raise ImuposeError("--smooth-option: expected --smooth as well (the options of the "
+                           "temporal stage), got no --smooth")
+    if not smooth:
+        return None
+    options = parse_options(items, "--smooth-option", typing.get_type_hints(TemporalConfig),
+                            "the temporal stage")
+    try:
+        return TemporalConfig(**options)
+    except ImuposeError as e:
+        raise ImuposeError(f"--smooth-option: {e}") from None
+
+
+def add_smooth_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--smooth`` and ``--smooth-option`` (``imupose estimate`` and ``imupose video``)."""
+    parser.add_argument("--smooth", action="store_true",
+                        help="temporal stage after the per-frame 3D: outliers replaced, gaps "
+                        "of at most max_gap frames interpolated (longer ones stay NaN), "
+                        "Savitzky-Golay low pass, median bone lengths; poses_3d is then "
+                        "smoothed and poses_3d_raw keeps the per-frame poses")
+    parser.add_argument("--smooth-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="temporal stage option (repeatable): method=savgol|gaussian, "
+                        "window=7, polyorder=2, sigma=1.0, median_window=7, outlier_mm=80, "
+                        "outlier_mads=4, max_gap=5, preserve_bone_lengths=true")
+
+
 def summary_suffix(summary) -> str:
     """``"; IMU reliability ...; 16 joints NaN (no signal 16; 1 whole frames)"`` or "",
     from a :class:`~imupose.pipelines.chunked.ChunkedSummary`."""
@@ -98,6 +132,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-reliability", action="store_true",
                         help="do not weight IMU terms by sensor reliability (the paper's "
                         "fusion and ORPSM; to compare)")
+    add_smooth_arguments(parser)
     parser.add_argument("--chunk-frames", type=chunk_frames, default=None, metavar="N",
                         help="frames per chunk: memory stays that of one chunk, the run "
                         "resumes after a kill from OUTPUT.partial/ (default: the frames "
@@ -114,11 +149,12 @@ def run(args: argparse.Namespace) -> int:
         raise ImuposeError("--fuse-option: expected --fuse as well (the options of the "
                            "heatmap fusion), got no --fuse")
     fuse_options = fuser_options(args.fuse_option)
+    smooth = temporal_config(getattr(args, "smooth", False), getattr(args, "smooth_option", []))
     done = estimate_file(args.bundle, args.output, args.method, fuse=args.fuse,
                          fuse_options=fuse_options, progress=not args.no_progress,
                          reliability=not getattr(args, "no_reliability", False),
                          options=options, chunk_frames=getattr(args, "chunk_frames", None),
-                         log=lambda text: print(text, file=sys.stderr))
+                         log=lambda text: print(text, file=sys.stderr), smooth=smooth)
     summary = done.summary
     line = (f"wrote {args.output}: poses_3d ({summary.num_frames}, {summary.num_joints}, 3) "
             f"mm by {summary.method}")
@@ -130,8 +166,13 @@ def run(args: argparse.Namespace) -> int:
     if err is not None:
         line += (f"; MPJPE against the bundle's joints_3d {err:.2f} mm" if np.isfinite(err)
                  else "; no joint estimated to compare with the bundle's joints_3d")
+        raw = summary.mpjpe_raw
+        if raw is not None:
+            line += f" (per-frame poses_3d_raw {raw:.2f} mm)"
     line += summary_suffix(summary)
     print(line, file=sys.stdout)
+    if summary.smoothing is not None:
+        print(summary.smoothing.line(), file=sys.stdout)
     times = timings_line(done.timings, summary.num_frames - summary.frames_resumed)
     if summary.frames_resumed:
         times += f" (of {summary.num_frames}; the others were done before)"

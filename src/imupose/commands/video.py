@@ -99,6 +99,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="device of the imupose network")
     parser.add_argument("--no-reliability", action="store_true",
                         help="orpsm: do not weight the IMU terms by sensor reliability")
+    from imupose.commands.estimate import add_smooth_arguments
+
+    add_smooth_arguments(parser)
     parser.add_argument("--chunk-frames", type=arg_number(int, 0), default=None,
                         metavar="N", help="instants per chunk of the 3D stage; the heatmaps "
                         "wait in a temporary file, so memory does not grow with the video's "
@@ -110,7 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from imupose.commands.estimate import method_options
+    from imupose.commands.estimate import method_options, temporal_config
     from imupose.options import check_device
     from imupose.video.chunks import DEFAULT_CHUNK_FRAMES
     from imupose.video.pipeline import VideoConfig, run_video, summary_text
@@ -151,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         chunk_frames=(DEFAULT_CHUNK_FRAMES if args.chunk_frames is None
                       else args.chunk_frames),
         spill_dir=args.tmp_dir,
+        smooth=temporal_config(args.smooth, args.smooth_option),
     )
     from imupose.io_safety import check_output_dir, command_inputs
     from imupose.video.pipeline import OUTPUT_NAMES

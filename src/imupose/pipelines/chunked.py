@@ -52,6 +52,7 @@ from imupose.formats.bundle import FRAME_KEYS, Bundle, write_npz
 from imupose.formats.bundle_stream import BundleReader, open_bundle
 from imupose.formats.estimate_file import check_unique_ids
 from imupose.formats.npz_stream import NpzStreamWriter
+from imupose.imu.reliability import segments_from_frame_ids
 from imupose.io_safety import (
     OutputError,
     check_output,
@@ -70,6 +71,7 @@ from imupose.pipelines.estimate import (
 from imupose.pipelines.methods import METHODS
 from imupose.pipelines.reliability import vision_poses, weights_from_vision
 from imupose.psm.api import PSMConfig, estimate_limb_lengths, triangulate_heatmaps
+from imupose.temporal import TemporalConfig, TemporalReport, TemporalResult, temporal_stage
 
 PARTIAL_SUFFIX = ".partial"
 MANIFEST = "manifest.json"
@@ -110,14 +112,24 @@ class ChunkedSummary:
     drop_counts: np.ndarray = dataclasses.field(default_factory=lambda: reason_counts([]))
     dropped_frames: int = 0
     views_behind: int = 0
+    smoothing: TemporalReport | None = None  # with the temporal stage (--smooth)
+    raw_err_sum: float = 0.0  # ... the errors of the per-frame poses (poses_3d_raw)
+    raw_err_count: int = 0
 
     @property
     def mpjpe(self) -> float | None:
-        """MPJPE against the bundle's ``joints_3d`` (None without; NaN when no joint was
-        estimated where the ground truth is known)."""
+        """MPJPE of ``poses_3d`` against the bundle's ``joints_3d`` (None without; NaN when
+        no joint was estimated where the ground truth is known)."""
         if not self.has_gt:
             return None
         return self.err_sum / self.err_count if self.err_count else float("nan")
+
+    @property
+    def mpjpe_raw(self) -> float | None:
+        """With the temporal stage: the MPJPE of the per-frame poses (else None)."""
+        if not self.has_gt or self.smoothing is None:
+            return None
+        return self.raw_err_sum / self.raw_err_count if self.raw_err_count else float("nan")
 
 
 def _accepts(fn: Callable, name: str) -> bool:
@@ -296,6 +308,7 @@ def estimate_chunked(
     options: dict | None = None,
     chunk_frames: int | None = None,
     log: Callable[[str], None] | None = None,
+    smooth: TemporalConfig | None = None,
 ) -> tuple[ChunkedSummary, dict[str, float]]:
     """Estimate the poses of the bundle at ``bundle_path`` chunk by chunk and write them to
     ``output`` (module doc); arguments as :func:`imupose.pipelines.session.estimate_file`.
@@ -303,6 +316,7 @@ def estimate_chunked(
     Args:
         chunk_frames: frames per chunk (None: :func:`default_chunk_frames`).
         log: receives one-line notes (resuming, starting over); default: none.
+        smooth: the temporal stage, after the chunks' per-frame poses (module doc).
     Returns:
         The :class:`ChunkedSummary` and the seconds per stage.
     """
@@ -340,8 +354,16 @@ def estimate_chunked(
         if done:
             log(f"{store.folder}: resuming, {done} of {len(run.starts)} chunks already done")
         _passes(run, plan, template)
+        smoothed = None
+        if smooth is not None:
+            tic = time.perf_counter()
+            ids = reader.read_key("frame_ids") if "frame_ids" in reader.shapes else None
+            smoothed = temporal_stage(run.gather("chunk", "poses_3d"), template.skeleton,
+                                      smooth, segments_from_frame_ids(ids, N), chunk_frames=F)
+            summary.smoothing = smoothed.report
+            run._add("temporal", time.perf_counter() - tic)
         tic = time.perf_counter()
-        _assemble(run, final, summary, bundle_path, template)
+        _assemble(run, final, summary, bundle_path, template, smoothed)
         run._add("writing", time.perf_counter() - tic)
     store.remove()
     return summary, timings
@@ -445,8 +467,9 @@ def _chunk_stats(est, chunk: Bundle, plan: EstimatePlan) -> dict[str, np.ndarray
 
 
 def _assemble(run: _Run, final: Path, summary: ChunkedSummary, bundle_path,
-              template: Bundle) -> None:
-    """Write the output from the chunk files, key by key (module doc)."""
+              template: Bundle, smoothed: TemporalResult | None = None) -> None:
+    """Write the output from the chunk files, key by key (module doc); with ``smoothed``,
+    its poses are ``poses_3d`` and the chunks' go to ``poses_3d_raw``."""
     store, n_chunks = run.store, len(run.starts)
     shapes: dict[str, tuple] = {}
     present = set()
@@ -472,11 +495,28 @@ def _assemble(run: _Run, final: Path, summary: ChunkedSummary, bundle_path,
             n = min(run.F, run.reader.num_frames - run.starts[i])
             yield part[key] if key in part else np.zeros((n, *tail), dtype)
 
+    def rows(a):
+        for s in run.starts:
+            yield a[s:s + run.F]
+
     sk = template.skeleton
+    N = run.reader.num_frames
+    if smoothed is not None:  # the chunks' errors were those of the per-frame poses
+        summary.raw_err_sum, summary.raw_err_count = summary.err_sum, summary.err_count
+        if summary.has_gt:
+            e = joint_errors(smoothed.poses, run.reader.read_key("joints_3d"))
+            ok = np.isfinite(e)
+            summary.err_sum, summary.err_count = float(e[ok].sum()), int(ok.sum())
     with NpzStreamWriter(final, inputs=[bundle_path]) as w:
         for key in order:
             tail, dtype = shapes[key]
-            w.add_rows(key, (run.reader.num_frames, *tail), dtype, blocks(key, tail, dtype))
+            if key == "poses_3d" and smoothed is not None:
+                w.add_rows(key, (N, *tail), dtype, rows(smoothed.poses))
+                w.add_rows("poses_3d_raw", (N, *tail), dtype, blocks(key, tail, dtype))
+                w.add_rows("smooth_status", smoothed.status.shape, np.int8,
+                           rows(smoothed.status))
+            else:
+                w.add_rows(key, (N, *tail), dtype, blocks(key, tail, dtype))
         w.add("skeleton", np.array(sk.name))
         w.add("method", np.array(summary.method))
         w.add("joint_names", np.array(sk.joint_names))

@@ -8,7 +8,8 @@ runs the in-memory :func:`~imupose.pipelines.estimate.estimate`.
 
 The stages (:data:`STAGES`): ``reading`` (the bundle, validated), ``reliability`` (the
 vision-only PSM pass that weights the IMUs), ``fusion`` (ORN), ``method`` (the 3D
-method), ``decode`` (2D detections from the heatmaps used) and ``writing`` (the atomic
+method), ``decode`` (2D detections from the heatmaps used), ``temporal`` (the smoothing
+of ``--smooth``) and ``writing`` (the atomic
 ``.npz``; chunked: also the partial results). Stages that did not run are absent.
 """
 
@@ -23,13 +24,15 @@ import numpy as np
 
 from imupose.dropped import ESTIMATED, reason_counts
 from imupose.formats.bundle import Bundle, load_bundle
+from imupose.imu.reliability import segments_from_frame_ids
 from imupose.formats.estimate_file import Estimate, save_estimate
 from imupose.io_safety import check_output, command_inputs
 from imupose.metrics import joint_errors
 from imupose.pipelines.chunked import ChunkedSummary, estimate_chunked
 from imupose.pipelines.estimate import estimate
+from imupose.temporal import TemporalConfig, TemporalReport, temporal_stage
 
-STAGES = ("reading", "reliability", "fusion", "method", "decode", "writing")
+STAGES = ("reading", "reliability", "fusion", "method", "decode", "temporal", "writing")
 
 
 @dataclasses.dataclass
@@ -58,6 +61,7 @@ def estimate_file(
     options: dict | None = None,
     chunk_frames: int | None = None,
     log: Callable[[str], None] | None = None,
+    smooth: TemporalConfig | None = None,
 ) -> SessionResult:
     """Estimate the poses of the bundle at ``bundle_path`` and write them to ``output``.
 
@@ -67,12 +71,14 @@ def estimate_file(
     ``chunk_frames``: frames per chunk (None: the default of
     :func:`~imupose.pipelines.chunked.default_chunk_frames`; 0: all at once, in memory).
     ``log`` receives one-line notes of a chunked run (resuming, starting over).
+    ``smooth``: the temporal stage after the per-frame 3D (:func:`apply_temporal`;
+    ``imupose estimate --smooth``), None: off.
     """
     if chunk_frames != 0:
         summary, timings = estimate_chunked(
             bundle_path, output, method, fuse=fuse, fuse_options=fuse_options,
             reliability=reliability, progress=progress, options=options,
-            chunk_frames=chunk_frames, log=log)
+            chunk_frames=chunk_frames, log=log, smooth=smooth)
         return SessionResult(summary, timings)
     check_output(output, inputs=[bundle_path])
     timings: dict[str, float] = {}
@@ -81,11 +87,38 @@ def estimate_file(
     timings["reading"] = time.perf_counter() - tic
     result = estimate(bundle, method, fuse=fuse, fuse_options=fuse_options, progress=progress,
                       reliability=reliability, timings=timings, **dict(options or {}))
+    raw = result.poses_3d
+    report = None
+    if smooth is not None:
+        tic = time.perf_counter()
+        report = apply_temporal(result, bundle.skeleton, smooth)
+        timings["temporal"] = time.perf_counter() - tic
     tic = time.perf_counter()
     with command_inputs(bundle_path):
         save_estimate(output, result)
     timings["writing"] = time.perf_counter() - tic
-    return SessionResult(summarise(result, bundle), timings, result, bundle)
+    summary = summarise(result, bundle)
+    if report is not None:
+        summary.smoothing = report
+        if bundle.joints_3d is not None:
+            e = joint_errors(raw, bundle.joints_3d)
+            ok = np.isfinite(e)
+            summary.raw_err_sum, summary.raw_err_count = float(e[ok].sum()), int(ok.sum())
+    return SessionResult(summary, timings, result, bundle)
+
+
+def apply_temporal(result: Estimate, skeleton, config: TemporalConfig,
+                   chunk_frames: int = 0) -> TemporalReport:
+    """The temporal stage on an in-memory estimate: ``poses_3d`` becomes the smoothed poses,
+    the per-frame ones move to the extra key ``poses_3d_raw``, and ``smooth_status``
+    ``(N, J)`` int8 says what happened to each joint sample (docs/design.md, "The estimate
+    file"); segments from the ``frame_ids``."""
+    seg = segments_from_frame_ids(result.frame_ids, result.num_frames)
+    ts = temporal_stage(result.poses_3d, skeleton, config, seg, chunk_frames)
+    result.extras["poses_3d_raw"] = result.poses_3d
+    result.extras["smooth_status"] = ts.status
+    result.poses_3d = ts.poses
+    return ts.report
 
 
 def summarise(result: Estimate, bundle: Bundle) -> ChunkedSummary:

@@ -345,8 +345,10 @@ def run_video_imu_raw(
                  | {f.name for f in dataclasses.fields(PSMConfig)}) - {
                      "use_orientation", "orientation_weight", "orientation_mode"}
     vision_options = {k: v for k, v in config.method_options.items() if k in psm_names}
+    # (per-frame: the clock and the calibration compare it with the IMUs sample by sample;
+    # the temporal stage, when asked for, smooths only the final ORPSM poses)
     vision_cfg = replace(config, method="psm", method_options=vision_options, fuse=False,
-                         overlay=False, save_bundle=False)
+                         overlay=False, save_bundle=False, smooth=None)
     with detect_videos(calibration, videos, vision_cfg, backend_factory) as det:
         vision = estimate_from_detections(det.rig, det.videos, det.infos, det.views,
                                           det.skeleton, vision_cfg, notes=det.notes,
@@ -400,6 +402,10 @@ def compare_truth(run: ImuRawRun, truth_file: str) -> dict[str, float]:
                              len(joints))
     out = {"mpjpe_vision_mm": mpjpe(run.vision.poses_3d, joints[frames]),
            "mpjpe_mm": mpjpe(run.result.poses_3d, joints[frames])}
+    if run.result.poses_3d_raw is not None:  # the temporal stage ran: the per-frame poses
+        out["mpjpe_raw_mm"] = mpjpe(run.result.poses_3d_raw, joints[frames])
+        ok = np.isfinite(run.result.poses_3d).all(-1)
+        out["smoothed_coverage"] = float(ok.mean())
     clock = run.imu.clock
     out["offset_error_ms"] = 1e3 * (clock.offset_s - float(truth["imu_offset_s"]))
     out["drift_error_ppm"] = clock.drift_ppm - 1e6 * float(truth["imu_drift"])
@@ -455,6 +461,11 @@ def imu_summary_text(run: ImuRawRun) -> str:
         lines.append(f"truth: MPJPE vision-only (PSM) {t['mpjpe_vision_mm']:.1f} mm -> "
                      f"{run.result.method} {t['mpjpe_mm']:.1f} mm "
                      f"({t['mpjpe_mm'] - t['mpjpe_vision_mm']:+.1f} mm)")
+        if "mpjpe_raw_mm" in t:
+            lines.append(f"truth: temporal stage: MPJPE per-frame {t['mpjpe_raw_mm']:.1f} mm "
+                         f"-> smoothed {t['mpjpe_mm']:.1f} mm "
+                         f"({t['mpjpe_mm'] - t['mpjpe_raw_mm']:+.1f} mm; "
+                         f"{100 * t['smoothed_coverage']:.1f} % of joint samples finite)")
     return "\n".join(lines)
 
 
