@@ -25,10 +25,12 @@ they cost), ``--fuse-methods`` (default ``orpsm``) with ``--fuse`` up to ``--fus
 frames (default 100: ORN fusion runs a few frames/s). The disk is checked before each
 bundle (``shutil.disk_usage``) and every file is deleted at the end. ``--quick``: 20 and 60
 frames of 16 x 16 heatmaps, triangulate, ``--small-chunk 16`` (a check that it runs, not a
-measurement; what tests/test_readme_commands.py runs).
+measurement; what tests/test_readme_commands.py runs). ``--smooth``: every run of this tree
+with ``--smooth`` (the temporal stage; ``before`` is then this tree's in-memory path, and
+"same output" compares every key, ``poses_3d_raw`` and ``smooth_status`` included).
 
     python benchmarks/estimate_memory.py [--frames 100 1000 10000] [--methods triangulate]
-        [--slow-methods psm] [--fuse-methods orpsm] [--before-src SRC] [--quick]
+        [--slow-methods psm] [--fuse-methods orpsm] [--before-src SRC] [--smooth] [--quick]
 """
 
 from __future__ import annotations
@@ -143,14 +145,21 @@ def main(argv=None) -> int:
                    help="src folder of the code to compare with (default: this tree, "
                    "--chunk-frames 0)")
     p.add_argument("--workdir", type=Path, default=None)
+    p.add_argument("--smooth", action="store_true",
+                   help="run this tree with --smooth (the temporal stage); not with "
+                   "--before-src")
     p.add_argument("--quick", action="store_true")
     args = p.parse_args(argv)
+    if args.smooth and args.before_src:
+        p.error("--smooth compares this tree with itself: no --before-src")
     if args.quick:
         args.frames, args.methods, args.slow_methods = [20, 60], ["triangulate"], []
         args.fuse_methods = []
         args.heatmap, args.small_chunk = 16, 16
     before_src = args.before_src or SRC
     before_extra = [] if args.before_src else ["--chunk-frames", "0"]
+    smooth = ["--smooth"] if args.smooth else []
+    before_extra += smooth
     work = Path(tempfile.mkdtemp(prefix="imupose-estimate-memory-", dir=args.workdir))
     rows = []
     try:
@@ -171,9 +180,9 @@ def main(argv=None) -> int:
                 (m, ["--fuse"]) for m in args.fuse_methods if frames <= args.fuse_max]
             for method, fuse in methods:
                 runs = [("before", before_src, before_extra),
-                        ("after", SRC, []),
+                        ("after", SRC, smooth),
                         (f"after/{args.small_chunk}", SRC,
-                         ["--chunk-frames", str(args.small_chunk)])]
+                         ["--chunk-frames", str(args.small_chunk), *smooth])]
                 outs = {}
                 label_method = method + ("+fuse" if fuse else "")
                 for label, src, extra in runs:
@@ -196,8 +205,8 @@ def main(argv=None) -> int:
     print()
     before = (f"--before-src {args.before_src}" if args.before_src
               else "this tree --chunk-frames 0")
-    print(f"imupose estimate, {args.heatmap}x{args.heatmap} heatmaps, 4 views, 16 joints; "
-          f"before = {before}")
+    print(f"imupose estimate{' --smooth' if args.smooth else ''}, {args.heatmap}x"
+          f"{args.heatmap} heatmaps, 4 views, 16 joints; before = {before}")
     print(f"{'frames':>7} {'method':<12} {'run':<10} {'peak RSS MiB':>12} {'wall s':>8} "
           f"{'frames/s':>9} {'same output':>11}")
     for frames, method, label, rss, wall, fps, equal in rows:

@@ -8,6 +8,11 @@ mm, ``skeleton``, ``method``, the decoded 2D detections ``joints_2d`` ``(N, V, J
 are typed against the method's / fuser's parameters (:mod:`imupose.options`), so
 ``-O num_bins=2.5`` or an unknown key is one clear error before any work starts.
 
+``--smooth`` adds the temporal stage (:mod:`imupose.temporal`; options as
+``--smooth-option KEY=VALUE``, typed against :class:`~imupose.temporal.TemporalConfig`):
+``poses_3d`` is then smoothed, ``poses_3d_raw`` the per-frame poses and ``smooth_status``
+what happened to each joint sample; the summary prints both MPJPEs and the stage's counts.
+
 Frames go in chunks (``--chunk-frames N``; default: the frames whose heatmaps fill 256 MiB;
 ``0``: all at once): memory stays that of one chunk whatever the recording's length, the
 output is the same file, and a run killed part-way resumes from ``OUT.npz.partial/``

@@ -7,7 +7,8 @@ the extra ``imupose[heatmaps]``; ``--backend imupose --checkpoint PATH``: imupos
 network), fuses the heatmaps with IMU directions with ``--fuse`` (ORN),
 estimates the time offsets between the videos, estimates 3D per instant (``--method``)
 and writes ``OUT/poses.npz``, ``OUT/poses.json``, ``OUT/summary.txt`` and
-``OUT/overlay.mp4``. See docs/video.md.
+``OUT/overlay.mp4``; ``--smooth`` adds the temporal stage (docs/video.md, "Temporal stage").
+See docs/video.md.
 """
 
 from __future__ import annotations

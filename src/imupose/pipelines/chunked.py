@@ -23,6 +23,12 @@ the chunk results, from small per-frame arrays kept on disk in the partial folde
 * the ``views_behind`` key is written when any chunk excluded a view detection, as the
   in-memory run writes it when any frame did; ``frame_ids`` must be unique over the file.
 
+With ``smooth`` (``--smooth``), the temporal stage runs after the chunks on their
+``poses_3d`` gathered (``(N, J, 3)``, small), chunk by chunk with a halo
+(:func:`imupose.temporal.temporal_stage`: the in-memory result exactly); the output's
+``poses_3d`` is smoothed, the chunks' poses go to ``poses_3d_raw``. The partial results
+do not depend on it: a rerun with or without ``--smooth`` resumes them.
+
 Resuming: the partial folder holds ``manifest.json`` -- the input (path, size, mtime and a
 hash of its zip directory, which holds every member's CRC-32), the method and its options,
 ``--fuse``, the fusion options, ``--no-reliability`` and the chunk size -- and one file per

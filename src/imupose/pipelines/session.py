@@ -24,8 +24,8 @@ import numpy as np
 
 from imupose.dropped import ESTIMATED, reason_counts
 from imupose.formats.bundle import Bundle, load_bundle
-from imupose.imu.reliability import segments_from_frame_ids
 from imupose.formats.estimate_file import Estimate, save_estimate
+from imupose.imu.reliability import segments_from_frame_ids
 from imupose.io_safety import check_output, command_inputs
 from imupose.metrics import joint_errors
 from imupose.pipelines.chunked import ChunkedSummary, estimate_chunked

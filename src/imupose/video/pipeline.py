@@ -18,7 +18,11 @@ Steps (:func:`run_video`):
    reprojection errors, limb lengths), ``summary.txt`` and ``overlay.mp4``
    (:mod:`imupose.video.overlay`); ``bundle.npz`` on request (re-estimate it with
    ``imupose estimate``); with ``fuse``, ``fusion_frame.png`` (Fig. 4 on a real frame,
-   :mod:`imupose.video.fusion_frame`).
+   :mod:`imupose.video.fusion_frame`). With ``smooth`` (``--smooth``), the temporal stage
+   (:func:`imupose.temporal.temporal_stage`) runs on the poses of every instant after
+   step 4, in chunks with a halo: ``poses_3d`` is smoothed, the chunks' rows are
+   written as ``poses_3d_raw`` and ``smooth_status``/``poses_3d``/``poses.json`` at the
+   end; the overlay, reprojection errors and limb statistics stay per-frame.
 
 **Bounded memory** (``chunk_frames``, ``imupose video --chunk-frames``, default
 :data:`~imupose.video.chunks.DEFAULT_CHUNK_FRAMES`): step 2 streams every video and keeps
