@@ -174,9 +174,19 @@ def _cli_session(tmp_path, monkeypatch):
 def test_video_cli_smooth_reaches_the_temporal_stage(tmp_path, monkeypatch, capsys, path):
     from imupose.cli import main
 
+    from imupose.video.overlay import OverlayWriter
+
     videos, rec = _cli_session(tmp_path, monkeypatch)
+    drawn = []
+    add = OverlayWriter.add
+
+    def spy(self, frames, poses, joints_2d):  # the overlay shows the smoothed poses
+        drawn.append(np.array(poses))
+        return add(self, frames, poses, joints_2d)
+
+    monkeypatch.setattr(OverlayWriter, "add", spy)
     args = ["video", str(tmp_path / "calib.json"), *map(str, videos), "--offsets", "0,0,0",
-            "--no-overlay", "--no-progress", "--chunk-frames", "4", "--smooth",
+            "--overlay-height", "32", "--no-progress", "--chunk-frames", "4", "--smooth",
             "--smooth-option", "max_gap=4", "-o", str(tmp_path / "out")]
     if path == "imu-raw":
         args += ["--imu-raw", str(rec[0]), "--imu-map", str(tmp_path / "map.yaml"),
@@ -203,3 +213,4 @@ def test_video_cli_smooth_reaches_the_temporal_stage(tmp_path, monkeypatch, caps
         [None if not np.isfinite(p).all() else [round(float(c), 2) for c in p] for p in pose]
         for pose in smooth]  # the smoothed poses
     assert doc["temporal_stage"].startswith("temporal stage")
+    assert np.array_equal(np.concatenate(drawn), smooth, equal_nan=True)

@@ -21,8 +21,9 @@ Steps (:func:`run_video`):
    :mod:`imupose.video.fusion_frame`). With ``smooth`` (``--smooth``), the temporal stage
    (:func:`imupose.temporal.temporal_stage`) runs on the poses of every instant after
    step 4, in chunks with a halo: ``poses_3d`` is smoothed, the chunks' rows are
-   written as ``poses_3d_raw`` and ``smooth_status``/``poses_3d``/``poses.json`` at the
-   end; the overlay, reprojection errors and limb statistics stay per-frame.
+   written as ``poses_3d_raw`` and ``smooth_status``/``poses_3d``/``poses.json``/the overlay
+   (its 2D detections kept meanwhile, 8 bytes a joint and view) at the end; the
+   reprojection errors and limb statistics stay per-frame.
 
 **Bounded memory** (``chunk_frames``, ``imupose video --chunk-frames``, default
 :data:`~imupose.video.chunks.DEFAULT_CHUNK_FRAMES`): step 2 streams every video and keeps
@@ -592,8 +593,8 @@ def summary_text(result: VideoResult) -> str:
                      + (" (per-frame, before the temporal stage)"
                         if result.smoothing is not None else ""))
     if result.smoothing is not None:
-        lines.append(result.smoothing.line() + " (poses_3d smoothed; poses_3d_raw per-frame; "
-                     "the overlay, reprojection errors and limb table are per-frame)")
+        lines.append(result.smoothing.line() + " (poses_3d and the overlay smoothed; "
+                     "poses_3d_raw, the reprojection errors and the limb table per-frame)")
     if result.swaps is not None:
         counts = result.swaps.sum(0)  # (V, G)
         lines.append("left/right swaps fixed (instants per view, " + "/".join(GROUPS) + "): "
@@ -659,6 +660,7 @@ class _Outputs:
         # (poses_3d_raw); the smoothed poses_3d and poses.json need the whole recording's
         # thresholds first, so they are written by finish().
         self.smooth = config.smooth is not None
+        self.shown = None  # with smooth and an overlay: (N, V, J, 2) float32 2D shown
         self.overlay = None
         if config.overlay:
             self.overlay = OverlayWriter(self.out / "overlay.mp4", videos, frames[0],
@@ -690,7 +692,13 @@ class _Outputs:
         if self.overlay is not None:
             shown = np.where(est.confidence_2d[..., None] >= self.config.min_confidence,
                              est.joints_2d, np.nan)
-            self.overlay.add(self.frames[s:e], est.poses_3d, shown)
+            if self.smooth:  # drawn by finish() with the smoothed poses
+                if self.shown is None:
+                    self.shown = np.full((len(self.frames), *shown.shape[1:]), np.nan,
+                                         np.float32)
+                self.shown[s:e] = shown
+            else:
+                self.overlay.add(self.frames[s:e], est.poses_3d, shown)
         self._last = b
 
     def finish(self, result: VideoResult) -> dict[str, str]:
@@ -707,6 +715,9 @@ class _Outputs:
                 if s > 0:
                     self.json.write(",\n")
                 self.json.write(_frames_json(self.frames[s:e], result.poses_3d[s:e]))
+                if self.overlay is not None:
+                    self.overlay.add(self.frames[s:e], result.poses_3d[s:e],
+                                     self.shown[s:e].astype(np.float64))
         head = Estimate(result.poses_3d[:1], sk, result.method, fps=self.infos[0].fps,
                         frame_ids=result.frame_ids[:1]).to_arrays()
         for k, v in head.items():
