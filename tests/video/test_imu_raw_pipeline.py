@@ -173,7 +173,6 @@ def _cli_session(tmp_path, monkeypatch):
 @pytest.mark.parametrize("path", ["imu-raw", "triangulate"])
 def test_video_cli_smooth_reaches_the_temporal_stage(tmp_path, monkeypatch, capsys, path):
     from imupose.cli import main
-
     from imupose.video.overlay import OverlayWriter
 
     videos, rec = _cli_session(tmp_path, monkeypatch)
