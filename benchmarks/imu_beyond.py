@@ -405,13 +405,21 @@ def tune_experiment(frames: int, step: int, seed: int, device: str, clips=TRAIN_
 
 def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):
     print("\nD. Temporal smoothing (off by default; Savitzky-Golay 7 frames, order 2, outlier "
-          "test 80 mm / 4 MAD, median bone lengths re-imposed), MPJPE mm without -> with")
-    print("| input | frame rate | without | with |")
-    print("|---|---|---:|---:|")
+          "test 80 mm / 4 MAD, gaps <= 5 frames filled, longer ones and outliers at a clip's "
+          "ends left NaN, median bone lengths re-imposed), MPJPE mm without -> with; 'without, "
+          "same' on the joint samples the smoothed poses have, 'NaN' the share they lack")
+    print("| input | frame rate | without | without, same | with | NaN |")
+    print("|---|---|---:|---:|---:|---:|")
+
+    def row(name, rate, raw, sm, truth):
+        e0 = np.linalg.norm(raw - truth, axis=-1)  # (N, J)
+        e1 = np.linalg.norm(sm - truth, axis=-1)
+        ok = np.isfinite(e1)
+        print(f"| {name} | {rate} | {np.nanmean(e0):.1f} | {np.nanmean(e0[ok]):.1f} | "
+              f"{np.nanmean(e1):.1f} | {100 * (1 - ok.mean()):.1f} % |")
+
     for k in ("PSM", "ORPSM raw 5°", "ORPSM rel 5°", "ORPSM rel 1 flipped"):
-        sm = smooth_poses(poses[k], skeleton, segments=segments)
-        print(f"| {k} | 7.5 fps | {np.linalg.norm(poses[k] - gt, axis=-1).mean():.1f} | "
-              f"{np.linalg.norm(sm - gt, axis=-1).mean():.1f} |")
+        row(k, "7.5 fps", poses[k], smooth_poses(poses[k], skeleton, segments=segments), gt)
     data = scene(TEST_CLIPS[:2], 2, 4, seed + 7) if QUICK else scene(TEST_CLIPS, 2, 60, seed + 7)
     b = data.bundle
     tri = triangulate_heatmaps(b.heatmaps, b.rig, b.heatmap_from_image)
@@ -432,9 +440,7 @@ def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):
     for k, v in runs.items():
         v = np.concatenate(v) if isinstance(v, list) else v
         sm = smooth_poses(v, b.skeleton, segments=data.clip_index)
-        e0 = np.nanmean(np.linalg.norm(v - b.joints_3d, axis=-1))
-        e1 = np.nanmean(np.linalg.norm(sm - b.joints_3d, axis=-1))
-        print(f"| {k} ({b.num_frames} frames) | 30 fps | {e0:.1f} | {e1:.1f} |")
+        row(f"{k} ({b.num_frames} frames)", "30 fps", v, sm, b.joints_3d)
 
 
 def main() -> None:
