@@ -157,6 +157,18 @@ def test_keyboard_interrupt_exits_130(monkeypatch, capsys):
     assert "interrupted" in _one_line(capsys)
 
 
+def test_closed_stdout_is_quiet_and_exits_141(tmp_path, clean_bundle_path):
+    """``imupose estimate ... | head``: the reader leaving is no error line and no
+    traceback; the status is a SIGPIPE'd command's (141), the output still written."""
+    p = subprocess.Popen([sys.executable, "-m", "imupose", "estimate", str(clean_bundle_path),
+                          "-o", str(tmp_path / "o.npz"), "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and err == "", err
+    assert (tmp_path / "o.npz").is_file()
+
+
 def test_real_process_prints_one_line(tmp_path, clean_bundle_path):
     r = subprocess.run([sys.executable, "-m", "imupose", "estimate", str(clean_bundle_path),
                         "-o", str(tmp_path / "o.npz"), "--method", "psm",
