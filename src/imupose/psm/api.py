@@ -57,7 +57,9 @@ from imupose.imu.directions import LimbDirections
 from imupose.psm.evidence import (
     agreement_factor,
     chain_root_weights,
+    confidence_ratio_weights,
     evidence_weights,
+    peak_confidence,
     view_disagreement_mm,
 )
 from imupose.psm.grid import cube_grid, limb_stencil, nearest_offset_gap
@@ -167,6 +169,9 @@ class PSMConfig:
     evidence_max: float = 10.0
     chain_root_weight: float = 1.0
     chain_root_agree_mm: float = 0.0
+    chain_root_agree_confidence: bool = False
+    chain_root_confidence_power: float = 0.0
+    chain_root_max: float = 10.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -183,6 +188,8 @@ class PSMConfig:
             "evidence_max": self.evidence_max >= 1,
             "chain_root_weight": self.chain_root_weight > 0,
             "chain_root_agree_mm": self.chain_root_agree_mm >= 0,
+            "chain_root_confidence_power": self.chain_root_confidence_power >= 0,
+            "chain_root_max": self.chain_root_max >= 1,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -479,7 +486,8 @@ def psm_poses(
             joint_weights = np.ones((N, J))
             joint_weights[:, imu.limbs[:, 1]] = imu.weights
     roots_of_chains = None  # (N, J) unary factor of the IMU chains' torso ends
-    if directions is not None and config.chain_root_weight != 1.0:
+    if directions is not None and (config.chain_root_weight != 1.0
+                                   or config.chain_root_confidence_power > 0):
         reading = np.isfinite(imu.directions).all(-1)  # (N, L)
         if imu.weights is not None:
             reading &= np.asarray(imu.weights) > 0
@@ -524,9 +532,16 @@ def psm_poses(
             agree = None  # only as far as the root's own views agree
             if config.chain_root_agree_mm > 0:
                 agree = agreement_factor(
-                    view_disagreement_mm(agree_maps[sel], rig, heatmap_from_image[sel]),
+                    view_disagreement_mm(agree_maps[sel], rig, heatmap_from_image[sel],
+                                         config.chain_root_agree_confidence),
                     config.chain_root_agree_mm)
-            cw = chain_root_weights(roots_of_chains[sel], config.chain_root_weight, agree)
+            root_w = config.chain_root_weight  # the boost where the root's views agree
+            if config.chain_root_confidence_power > 0:
+                root_w = confidence_ratio_weights(
+                    peak_confidence(agree_maps[sel]), imu.limbs, roots_of_chains[sel],
+                    config.chain_root_confidence_power, config.chain_root_max)
+                root_w = np.clip(root_w * config.chain_root_weight, 1.0, config.chain_root_max)
+            cw = chain_root_weights(roots_of_chains[sel], root_w, agree)
             uw = cw * (1.0 if uw is None else uw)
         if uw is not None:
             uw = torch.as_tensor(np.ascontiguousarray(uw, dtype=np.float32), device=dev)
