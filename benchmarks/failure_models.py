@@ -33,9 +33,11 @@ jittered since it sees the person at a third of the resolution).
 
 Each cell runs through :func:`imupose.pipelines.estimate.estimate`'s methods and fuser
 (``psm``, ``orpsm``, the ``orn`` fuser; ``orpsm`` gets the detector maps as ``fused_from``
-as ``estimate(..., fuse=True)`` passes them), paper settings, no reliability weights.
-``-O orientation_grid=false`` gives the ORPSM of before issue 19; ``-O fused_unary=detector``
-the ORPSM that reads the detector maps on the IMU limbs (``docs/orpsm.md``).
+as ``estimate(..., fuse=True)`` passes them), the shipped ``PSMConfig``, no reliability
+weights. ``-O chain_root_weight=1`` gives the ORPSM without the chain-root boost (the
+paper's unary), with ``-O orientation_grid=false`` too the ORPSM of before issue 19;
+``-O fused_unary=detector`` the ORPSM that reads the detector maps on the IMU limbs
+(``docs/orpsm.md``).
 
     python benchmarks/failure_models.py [--quick] [--split test|train]
         [--rigs h36m:S9,ring:4,...] [--models far,near,...] [--frames 10] [--step 12]

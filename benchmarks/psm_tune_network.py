@@ -17,7 +17,10 @@ training-clip fit cannot see the test clips' shoulder loss (see the demo's Table
 It also runs ``PSMConfig.evidence_weight`` (``--evidence-weights``, ``docs/orpsm.md``
 section 6; with ``--per-clip 3``, 78 frames: ORN + ORPSM 20.2 -> 19.7 mm at 2) and
 ``PSMConfig.chain_root_weight`` with and without ``chain_root_agree_mm`` (``--chain-roots``,
-sections 7-8; 78 frames: 20.2 -> 19.4 at 3, 19.2 at 3 gated at 20 mm).
+sections 7-9; 78 frames: 20.2 -> 19.4 at 3, 19.2 at 3 gated at 20 mm; ``--per-clip 5
+--seed 2``, 130 other frames, gated at 20 mm: 21.8 (off) -> 21.0 at 3, 20.7 at 5, the
+shipped default). The kappa and evidence sweeps run without the chain-root boost (the
+paper's ORPSM, ``chain_root_weight=1``), as they were measured.
 
     python benchmarks/psm_tune_network.py [--per-clip 5] [--seed 1] [--threads 1]
 """
@@ -87,7 +90,7 @@ def main() -> None:
     parser.add_argument("--paper-weights", default="2,5,10")
     parser.add_argument("--evidence-weights", default="2",
                         help="PSMConfig.evidence_weight values to run (empty: none)")
-    parser.add_argument("--chain-roots", default="3:0,3:20",
+    parser.add_argument("--chain-roots", default="1:0,3:0,3:20,5:20",
                         help="ORPSM PSMConfig.chain_root_weight:chain_root_agree_mm pairs "
                         "to run (empty: none)")
     parser.add_argument("--quick", action="store_true", help="3 training clips x 1 frame, one "
@@ -106,19 +109,23 @@ def main() -> None:
     upper = np.ones((bundle.num_frames, len(imu)))  # (N, L)
     upper[:, [imu.index(limb) for limb in UPPER_ARMS]] = 0.0
 
+    # The kappa and evidence sweeps run the paper's ORPSM (no chain-root boost), as they
+    # were measured; the chain-root runs below set it themselves.
+    paper = PSMConfig(chain_root_weight=1.0)
     runs: list[tuple[str, bool, PSMConfig, np.ndarray | None]] = [
-        ("PSM", False, PSMConfig(), None)]
+        ("PSM", False, paper, None)]
     for w in (float(x) for x in args.weights.split(",")):
-        runs.append((f"ORPSM cosine k={w:g}", True, PSMConfig(orientation_weight=w), None))
+        runs.append((f"ORPSM cosine k={w:g}", True, replace(paper, orientation_weight=w), None))
     for w in (float(x) for x in args.paper_weights.split(",")):
         runs.append((f"ORPSM paper k={w:g}", True,
-                     PSMConfig(orientation_weight=w, orientation_mode="paper"), None))
-    runs.append(("ORPSM k=40, no upper-arm IMU", True, PSMConfig(), upper))
+                     replace(paper, orientation_weight=w, orientation_mode="paper"), None))
+    runs.append(("ORPSM k=40, no upper-arm IMU", True, paper, upper))
     # The per-joint evidence weight (psm.evidence, docs/orpsm.md section 6), PSM and ORPSM.
     for g in (float(x) for x in args.evidence_weights.split(",") if x):
-        runs.append((f"PSM evidence_weight={g:g}", False, PSMConfig(evidence_weight=g), None))
-        runs.append((f"ORPSM k=40 evidence_weight={g:g}", True, PSMConfig(evidence_weight=g),
+        runs.append((f"PSM evidence_weight={g:g}", False, replace(paper, evidence_weight=g),
                      None))
+        runs.append((f"ORPSM k=40 evidence_weight={g:g}", True,
+                     replace(paper, evidence_weight=g), None))
     # The IMU chains' torso ends, boosted everywhere (agree 0) or where their views agree
     # (docs/orpsm.md sections 7-8).
     for pair in (x for x in args.chain_roots.split(",") if x):

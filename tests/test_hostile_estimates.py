@@ -23,6 +23,7 @@ from imupose.fusion import FusionConfig, OrientationFusion
 from imupose.geometry.camera import Camera, apply_affine
 from imupose.geometry.triangulate import triangulate, triangulate_ransac
 from imupose.heatmaps import gaussian_heatmaps
+from imupose.pipelines import bundle_reliability
 from imupose.pipelines.estimate import estimate
 from imupose.psm.api import PSMConfig, _normalised
 from imupose.skeleton import TOTALCAPTURE16 as SK
@@ -233,7 +234,13 @@ def test_flipped_imu_cannot_ruin_orpsm_by_default(scene, tmp_path, capsys):
     line = capsys.readouterr().out
     assert "IMU reliability weighting on" in line
     psm = estimate(_with(bundle, limb_dirs=dirs), "psm", max_levels=2)["poses_3d"]
-    assert errors[False] < _err(psm, poses).mean() + 5.0  # the flipped sensor is dropped
+    # the flipped sensor is dropped: as good as ORPSM with it unflipped (the 2-level solve
+    # is quantisation-bound: PSM 23.0, paper ORPSM 25.4, shipped ORPSM 29.0 mm with or
+    # without the flip; at full depth 3.1 / 2.1 / 2.7)
+    clean = estimate(bundle, "orpsm", max_levels=2,
+                     limb_weights=bundle_reliability(bundle, "psm"))["poses_3d"]
+    assert errors[False] < _err(clean, poses).mean() + 1.0
+    assert errors[False] < _err(psm, poses).mean() + 10.0
     assert errors[True] > 100.0  # without reliability it pulls the pose (161-463 mm)
 
 

@@ -117,8 +117,8 @@ def test_chain_roots_are_the_torso_ends_of_the_imu_chains(scene):
 def test_chain_root_weight_changes_orpsm_only_and_holds_the_shoulder(scene):
     with pytest.raises(ImuposeError, match="chain_root_weight"):
         PSMConfig(chain_root_weight=0.0)
-    cfg, paper = PSMConfig(chain_root_weight=3.0), PSMConfig(chain_root_weight=1.0)
-    assert PSMConfig().chain_root_weight == 1.0
+    cfg = PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=0.0)  # on every chain root
+    paper = PSMConfig(chain_root_weight=1.0)
     np.testing.assert_array_equal(estimate_psm(scene, False, cfg),
                                   estimate_psm(scene, False, paper))
     sk = scene.skeleton
@@ -147,7 +147,6 @@ def test_agreement_factor_and_chain_root_weights_known_answer():
         chain_root_weights(roots, 3.0, a[:, :2])
     with pytest.raises(ImuposeError, match="chain_root_agree_mm"):
         PSMConfig(chain_root_agree_mm=-1.0)
-    assert PSMConfig().chain_root_agree_mm == 0.0
 
 
 def test_agreeing_shoulder_holds_against_a_wrong_elbow(scene):
@@ -182,7 +181,8 @@ def test_swapped_shoulder_is_not_boosted(scene):
     assert (chain_root_weights(is_root, 3.0, clean)[:, s] > 2.6).all()
     # end to end: with the swap the agreement-gated weight solves like the paper's ORPSM
     bad = dataclasses.replace(scene, heatmaps=hm)
-    paper, agree = PSMConfig(), PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
+    paper = PSMConfig(chain_root_weight=1.0)
+    agree = PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
     np.testing.assert_allclose(estimate_psm(bad, True, agree)[:, s],
                                estimate_psm(bad, True, paper)[:, s], atol=15.0)
 
@@ -194,7 +194,8 @@ def test_agreement_is_read_from_the_bundles_own_maps(scene):
     bad = _moved(scene, e, [0, 1, 2, 3], 150.0 * scene.R[0, 0])  # elbow wrong in every view
     swapped = _moved(dataclasses.replace(scene, heatmaps=bad), s, [0],
                      scene.joints_3d[:, m] - scene.joints_3d[:, s])
-    paper, agree = PSMConfig(), PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
+    paper = PSMConfig(chain_root_weight=1.0)
+    agree = PSMConfig(chain_root_weight=3.0, chain_root_agree_mm=20.0)
     own = dataclasses.replace(scene, heatmaps=bad)
     boosted = estimate_psm(own, True, agree, heatmaps=bad)[:, s]
     # the same maps solved, but the bundle's own maps show the shoulder swapped: no boost
@@ -206,3 +207,67 @@ def test_agreement_is_read_from_the_bundles_own_maps(scene):
     with pytest.raises(ShapeError, match="agreement_heatmaps"):
         psm_poses(bad, scene.rig, scene.heatmap_from_image, sk,
                   np.full(sk.num_joints - 1, 300.0), config=agree, agreement_heatmaps=bad[:, :2])
+
+
+def _shoulder_scene(scene):
+    """The demo's trade in miniature: the left elbow detected 150 mm off the same way in
+    every view (its rays meet at the wrong point, so no view agreement can flag it), the
+    left shoulder clear, the upper arm's direction pinned by its IMU."""
+    e = scene.skeleton.index("lelbow")
+    return dataclasses.replace(scene, heatmaps=_moved(scene, e, [0, 1, 2, 3],
+                                                      150.0 * scene.R[0, 0]))
+
+
+def test_shipped_default_keeps_a_clear_shoulder_against_a_consistently_wrong_elbow(scene):
+    sk = scene.skeleton
+    s = sk.index("lshoulder")
+    bad = _shoulder_scene(scene)
+    default, off = PSMConfig(), PSMConfig(chain_root_weight=1.0)
+    assert (default.chain_root_weight, default.chain_root_agree_mm) == (5.0, 20.0)
+
+    def err(c, orientation=True):
+        est = estimate_psm(bad, orientation, c)[:, s]
+        return np.linalg.norm(est - scene.joints_3d[:, s], axis=-1).mean()
+
+    shipped, paper, psm = err(default), err(off), err(off, False)
+    # the paper's ORPSM moves the clear shoulder toward the wrong elbow (measured: 15.0 mm
+    # against PSM's 1.6, which has no IMU term); the default holds it (3.7 mm)
+    assert paper > psm + 10.0
+    assert shipped < psm + 4.0 and shipped < paper / 3.0
+    # off (weight 1) is the paper's ORPSM exactly, whatever the gate's scale
+    np.testing.assert_array_equal(
+        estimate_psm(bad, True, off),
+        estimate_psm(bad, True, PSMConfig(chain_root_weight=1.0, chain_root_agree_mm=0.0)))
+    # PSM is not touched by the chain-root boost
+    np.testing.assert_array_equal(estimate_psm(bad, False, default),
+                                  estimate_psm(bad, False, off))
+    # a clean scene stays at mm accuracy under the default
+    assert np.linalg.norm(estimate_psm(scene, True) - scene.joints_3d, axis=-1).mean() < 5
+
+
+@pytest.mark.parametrize("field,value", [
+    ("chain_root_weight", 0.0), ("chain_root_weight", -3.0),
+    ("chain_root_weight", float("nan")), ("chain_root_weight", float("inf")),
+    ("chain_root_weight", "5"), ("chain_root_weight", None), ("chain_root_weight", True),
+    ("chain_root_agree_mm", -1.0), ("chain_root_agree_mm", float("nan")),
+    ("chain_root_agree_mm", float("inf")), ("chain_root_agree_mm", "20"),
+])
+def test_chain_root_options_reject_hostile_values(field, value):
+    with pytest.raises(ImuposeError, match=field):
+        PSMConfig(**{field: value})
+
+
+@pytest.mark.parametrize("option", ["chain_root_weight=0", "chain_root_weight=.inf",
+                                    "chain_root_agree_mm=-5", "chain_root_agree_mm=wide"])
+def test_estimate_command_names_a_hostile_chain_root_option(scene, tmp_path, option, capsys):
+    from imupose.cli import main
+    from imupose.formats.bundle import save_bundle
+
+    path = tmp_path / "scene.npz"
+    save_bundle(path, scene.subset(slice(0, 1)))
+    rc = main(["estimate", str(path), "--method", "orpsm", "-o", str(tmp_path / "o.npz"),
+               "--no-progress", "-O", option])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert option.split("=")[0] in err and "Traceback" not in err
+    assert not (tmp_path / "o.npz").exists()

@@ -57,9 +57,7 @@ from imupose.imu.directions import LimbDirections
 from imupose.psm.evidence import (
     agreement_factor,
     chain_root_weights,
-    confidence_ratio_weights,
     evidence_weights,
-    peak_confidence,
     view_disagreement_mm,
 )
 from imupose.psm.grid import cube_grid, limb_stencil, nearest_offset_gap
@@ -129,19 +127,20 @@ class PSMConfig:
         evidence_max: the largest of those weights (>= 1).
         chain_root_weight: ORPSM only: the weight of the unary of each joint where a chain
             of IMU limbs starts on the torso (the parent of an IMU limb whose own limb has
-            no IMU: the hips and shoulders of ``totalcapture16``), so the IMU direction
-            does not pull a well-seen torso joint toward its limb's worse-seen far end
-            (``docs/orpsm.md`` section 7: 3, tuned on the training clips, cures the
-            demo's shoulder trade but costs the simulated ``swap`` detectors). 1
-            (default): the paper's.
-        chain_root_agree_mm: 0 (default): ``chain_root_weight`` on every chain root.
-            Above 0: only as far as the root's own views agree, per frame
-            (:func:`~imupose.psm.evidence.agreement_factor`): the weight is
-            ``1 + (chain_root_weight - 1) * s^2 / (s^2 + r^2)`` with ``s`` this scale and
-            ``r`` the root's :func:`~imupose.psm.evidence.view_disagreement_mm` (the full
-            boost where ``r`` is unknown: below three views), so a root whose peak is
-            mirrored in some views (a left/right swap) is not held at it (``docs/orpsm.md``
-            section 8).
+            no IMU: the hips and shoulders of ``totalcapture16``), where the root's own
+            views agree (``chain_root_agree_mm``), so the IMU direction does not pull a
+            well-seen torso joint toward its limb's worse-seen far end (``docs/orpsm.md``
+            sections 7-9). 5 (default): the best on the training clips (the shipped
+            network's, with the simulated detectors' 10 % rule as a constraint,
+            section 9); 1: the paper's ORPSM (no boost, ``chain_root_agree_mm`` unused).
+        chain_root_agree_mm: the boost only as far as the root's own views agree, per
+            frame (:func:`~imupose.psm.evidence.agreement_factor`): the weight is
+            ``1 + (chain_root_weight - 1) * s^2 / (s^2 + r^2)`` with ``s`` this scale
+            (20 mm, default) and ``r`` the root's
+            :func:`~imupose.psm.evidence.view_disagreement_mm` on the detector's maps (the
+            full boost where ``r`` is unknown: below three views), so a root whose peak is
+            mirrored in some views (a left/right swap) is not held at it (section 8). 0:
+            the boost on every chain root.
     """
 
     grid_size_mm: float = 2000.0
@@ -167,11 +166,8 @@ class PSMConfig:
     evidence_weight: float = 0.0
     evidence_floor_mm: float = 5.0
     evidence_max: float = 10.0
-    chain_root_weight: float = 1.0
-    chain_root_agree_mm: float = 0.0
-    chain_root_agree_confidence: bool = False
-    chain_root_confidence_power: float = 0.0
-    chain_root_max: float = 10.0
+    chain_root_weight: float = 5.0
+    chain_root_agree_mm: float = 20.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -186,10 +182,11 @@ class PSMConfig:
             "evidence_weight": self.evidence_weight >= 0,
             "evidence_floor_mm": self.evidence_floor_mm > 0,
             "evidence_max": self.evidence_max >= 1,
-            "chain_root_weight": self.chain_root_weight > 0,
-            "chain_root_agree_mm": self.chain_root_agree_mm >= 0,
-            "chain_root_confidence_power": self.chain_root_confidence_power >= 0,
-            "chain_root_max": self.chain_root_max >= 1,
+            # finite numbers: an infinite weight or scale makes the unary inf / NaN
+            "chain_root_weight": _finite(self.chain_root_weight)
+            and self.chain_root_weight > 0,
+            "chain_root_agree_mm": _finite(self.chain_root_agree_mm)
+            and self.chain_root_agree_mm >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -486,8 +483,7 @@ def psm_poses(
             joint_weights = np.ones((N, J))
             joint_weights[:, imu.limbs[:, 1]] = imu.weights
     roots_of_chains = None  # (N, J) unary factor of the IMU chains' torso ends
-    if directions is not None and (config.chain_root_weight != 1.0
-                                   or config.chain_root_confidence_power > 0):
+    if directions is not None and config.chain_root_weight != 1.0:
         reading = np.isfinite(imu.directions).all(-1)  # (N, L)
         if imu.weights is not None:
             reading &= np.asarray(imu.weights) > 0
@@ -532,16 +528,9 @@ def psm_poses(
             agree = None  # only as far as the root's own views agree
             if config.chain_root_agree_mm > 0:
                 agree = agreement_factor(
-                    view_disagreement_mm(agree_maps[sel], rig, heatmap_from_image[sel],
-                                         config.chain_root_agree_confidence),
+                    view_disagreement_mm(agree_maps[sel], rig, heatmap_from_image[sel]),
                     config.chain_root_agree_mm)
-            root_w = config.chain_root_weight  # the boost where the root's views agree
-            if config.chain_root_confidence_power > 0:
-                root_w = confidence_ratio_weights(
-                    peak_confidence(agree_maps[sel]), imu.limbs, roots_of_chains[sel],
-                    config.chain_root_confidence_power, config.chain_root_max)
-                root_w = np.clip(root_w * config.chain_root_weight, 1.0, config.chain_root_max)
-            cw = chain_root_weights(roots_of_chains[sel], root_w, agree)
+            cw = chain_root_weights(roots_of_chains[sel], config.chain_root_weight, agree)
             uw = cw * (1.0 if uw is None else uw)
         if uw is not None:
             uw = torch.as_tensor(np.ascontiguousarray(uw, dtype=np.float32), device=dev)
@@ -549,6 +538,12 @@ def psm_poses(
                                 spacings, config, dw, uw).cpu().numpy()
     out[reasons != 0] = np.nan
     return (out, reasons) if return_reasons else out
+
+
+def _finite(value) -> bool:
+    """A real, finite number (not a bool, a string or None)."""
+    return (isinstance(value, (int, float, np.integer, np.floating))
+            and not isinstance(value, (bool, np.bool_)) and math.isfinite(value))
 
 
 def chain_roots(imu_limbs: np.ndarray, reading: np.ndarray, num_joints: int) -> np.ndarray:

@@ -45,17 +45,13 @@ from imupose.heatmaps import decode_heatmaps, heatmap_to_image
 
 
 def view_disagreement_mm(heatmaps: np.ndarray, rig: Rig,
-                         heatmap_from_image: np.ndarray,
-                         confidence_weighted: bool = False) -> np.ndarray:
+                         heatmap_from_image: np.ndarray) -> np.ndarray:
     """``r_j`` of the module doc: how far the views' peaks of each joint miss one point.
 
     Args:
         heatmaps: ``(N, V, J, H, W)`` non-negative.
         rig: the ``V`` cameras.
         heatmap_from_image: ``(N, V, 2, 3)`` image -> heatmap affines.
-        confidence_weighted: the mean square over the views weighted by each view's peak
-            height (the weights the DLT point is triangulated with), so a weak stray peak
-            counts as little in ``r`` as it does in the point; False: every view alike.
     Returns:
         ``(N, J)`` float64 mm; NaN where fewer than two views have a peak or the point
         cannot be triangulated.
@@ -79,13 +75,7 @@ def view_disagreement_mm(heatmaps: np.ndarray, rig: Rig,
     focal = 0.5 * (K[:, 0, 0] + K[:, 1, 1])  # (V,)
     mm = err * depth / focal[None, :, None]  # (N, V, J)
     mm = torch.where(seen & torch.isfinite(mm), mm, torch.full_like(mm, float("nan")))
-    if confidence_weighted:
-        ok = torch.isfinite(mm)
-        c = torch.where(ok, weight, torch.zeros_like(weight))  # (N, V, J)
-        sq = torch.where(ok, mm ** 2, torch.zeros_like(mm))
-        r = ((c * sq).sum(dim=1) / c.sum(dim=1)).sqrt()  # (N, J); NaN where no weight
-    else:
-        r = torch.nanmean(mm ** 2, dim=1).sqrt()  # (N, J)
+    r = torch.nanmean(mm ** 2, dim=1).sqrt()  # (N, J)
     return torch.where(enough, r, torch.full_like(r, float("nan"))).numpy()
 
 
@@ -145,67 +135,7 @@ def agreement_factor(disagreement_mm: np.ndarray, scale_mm: float) -> np.ndarray
     return np.where(np.isfinite(r), a, 1.0)
 
 
-def peak_confidence(heatmaps: np.ndarray) -> np.ndarray:
-    """Each joint's mean peak height over the views that have a peak.
-
-    Args:
-        heatmaps: ``(N, V, J, H, W)`` non-negative (the detector's maps).
-    Returns:
-        ``(N, J)`` float64; NaN where no view has a peak.
-    """
-    heatmaps = np.asarray(heatmaps)
-    if heatmaps.ndim != 5:
-        raise ShapeError(f"heatmaps: expected (N, V, J, H, W), got {heatmaps.shape}")
-    peak = heatmaps.reshape(heatmaps.shape[:3] + (-1,)).max(axis=-1).astype(np.float64)
-    seen = peak > 0  # (N, V, J)
-    with warnings.catch_warnings():  # a joint no view saw: NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmean(np.where(seen, peak, np.nan), axis=1)
-
-
-def confidence_ratio_weights(confidence: np.ndarray, imu_limbs: np.ndarray,
-                             is_root: np.ndarray, power: float,
-                             max_weight: float) -> np.ndarray:
-    r"""The precision of each chain root relative to its IMU limbs' far ends, from the
-    detector's peak heights (``PSMConfig.chain_root_confidence_power``).
-
-    If a joint's error scales as ``c^beta`` with its peak height ``c`` (the shipped
-    network on the training clips: ``log err = 2.59 - 2.53 log c``, ``docs/orpsm.md``
-    section 9), the precision ratio of the two ends of a rigid limb is
-    ``(c_root / c_child)^(-2 beta)``; with ``gamma = -2 beta``::
-
-        W = clip((c_root / max over the root's IMU children of c_child) ** gamma, 1, w_max)
-
-    on a chain root (1 elsewhere, and where a confidence is unknown): never below 1 (a
-    root seen less surely than its child keeps the paper's unary), at most ``w_max``.
-
-    Args:
-        confidence: ``(N, J)`` :func:`peak_confidence` (NaN: unknown).
-        imu_limbs: ``(L, 2)`` ``(parent, child)`` joint indices.
-        is_root: ``(N, J)`` bool (:func:`imupose.psm.api.chain_roots`).
-        power: ``gamma`` (> 0).
-        max_weight: ``w_max`` (>= 1).
-    Returns:
-        ``(N, J)`` float64 in ``[1, w_max]``.
-    """
-    c = np.asarray(confidence, dtype=np.float64)
-    is_root = np.asarray(is_root, dtype=bool)
-    if c.ndim != 2 or is_root.shape != c.shape:
-        raise ShapeError(f"confidence, is_root: expected two equal (N, J) arrays, got "
-                         f"{c.shape}, {is_root.shape}")
-    if not (float(power) > 0 and float(max_weight) >= 1):
-        raise ImuposeError(f"confidence_ratio_weights: power must be > 0 and max_weight "
-                           f">= 1, got {power!r}, {max_weight!r}")
-    child = np.full(c.shape, -np.inf)  # the most confident IMU child of each joint
-    for p, ch in np.asarray(imu_limbs, dtype=np.int64).reshape(-1, 2):
-        child[:, p] = np.fmax(child[:, p], np.where(np.isfinite(c[:, ch]), c[:, ch], np.inf))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = (c / child) ** float(power)
-    ok = is_root & np.isfinite(w)
-    return np.where(ok, np.clip(w, 1.0, float(max_weight)), 1.0)
-
-
-def chain_root_weights(is_root: np.ndarray, weight: float | np.ndarray,
+def chain_root_weights(is_root: np.ndarray, weight: float,
                        agreement: np.ndarray | None = None) -> np.ndarray:
     """The unary factor of the IMU chains' torso ends (``PSMConfig.chain_root_weight``).
 
@@ -214,8 +144,7 @@ def chain_root_weights(is_root: np.ndarray, weight: float | np.ndarray,
 
     Args:
         is_root: ``(N, J)`` bool (:func:`imupose.psm.api.chain_roots`).
-        weight: the chain roots' weight where their views agree (> 0): one number, or
-            ``(N, J)`` per frame and joint (:func:`confidence_ratio_weights`).
+        weight: the chain roots' weight where their views agree (> 0).
         agreement: ``(N, J)`` in ``[0, 1]`` or None.
     Returns:
         ``(N, J)`` float32.
@@ -226,7 +155,4 @@ def chain_root_weights(is_root: np.ndarray, weight: float | np.ndarray,
     a = np.ones(is_root.shape) if agreement is None else np.asarray(agreement, np.float64)
     if a.shape != is_root.shape:
         raise ShapeError(f"agreement: expected {is_root.shape}, got {a.shape}")
-    w = np.asarray(weight, dtype=np.float64)
-    if w.ndim and w.shape != is_root.shape:
-        raise ShapeError(f"weight: expected a number or {is_root.shape}, got {w.shape}")
-    return np.where(is_root, 1.0 + (w - 1.0) * a, 1.0).astype(np.float32)
+    return np.where(is_root, 1.0 + (float(weight) - 1.0) * a, 1.0).astype(np.float32)
