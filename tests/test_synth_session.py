@@ -130,3 +130,27 @@ def test_totalcapture_writer_resamples_another_rate_onto_its_60_hz_grid(tmp_path
     assert err.max() < 1e-3
     # ... and next to a dropped reading it stays missing: more gaps than none, none invented.
     assert 0 < (~ok).mean() < 0.5
+
+
+def test_loop_vary_turns_at_random_rows_continuous_and_not_periodic():
+    """``loop_vary``: the clip plays forward and back with turns inside it, so a long
+    session does not repeat (a plain ping-pong repeats every two clip lengths)."""
+    from imupose.synthetic.session import _ping_pong, _varied_turns
+
+    U, R = _varied_turns(500, 60, 5000.0, np.random.default_rng(0))
+    assert U[-1] > 5000 and (np.abs(np.diff(R)) == np.diff(U)).all()  # slopes +-1
+    assert (R[1::2] >= 0.6 * 499).all() and (R[2::2] <= 0.4 * 499).all() and R[1] > 60
+    rows = np.interp(np.arange(5000.0), U, R)
+    assert np.array_equal(rows, np.round(rows)) and (np.abs(np.diff(rows)) == 1).all()
+    # forward legs end at different rows: the sequence is not the ping-pong's period
+    assert len(set(R[1::2].tolist())) > 1
+    assert not np.array_equal(rows[:2000], _ping_pong(np.arange(2000.0), 500))
+    cfg = dict(clip="002_07", frames=3000, render=False, loop=True, seed=4)
+    plain = build_session(SessionConfig(**cfg), progress=False).truth["joints_3d"]
+    varied = build_session(SessionConfig(**cfg, loop_vary=True),
+                           progress=False).truth["joints_3d"]
+    assert varied.shape == plain.shape
+    assert np.abs(varied - plain).max() > 100  # it turned elsewhere than at the clip's ends
+    # continuous: no frame-to-frame jump beyond what the clip itself moves
+    step = np.linalg.norm(np.diff(varied, axis=0), axis=-1).max()
+    assert step <= np.linalg.norm(np.diff(plain, axis=0), axis=-1).max() + 1e-6

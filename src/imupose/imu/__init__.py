@@ -39,6 +39,7 @@ from imupose.imu.reliability import (
     reliability_from_poses,
     segments_from_frame_ids,
 )
+from imupose.imu.resample import default_max_gap_s, resample_quats
 from imupose.imu.simulate import (
     REALISTIC_NOISE,
     ImuNoiseConfig,
@@ -46,8 +47,14 @@ from imupose.imu.simulate import (
     random_rotations,
     simulate_imus,
 )
+from imupose.imu.time_alignment import (
+    ClockAlignment,
+    align_imu_clock,
+    refine_clock_with_calibration,
+)
 
 __all__ = [
+    "ClockAlignment",
     "ImuCalibration",
     "ImuNoiseConfig",
     "ImuReadings",
@@ -55,10 +62,12 @@ __all__ = [
     "REALISTIC_NOISE",
     "ReliabilityConfig",
     "VideoCalibrationConfig",
+    "align_imu_clock",
     "anatomical_from_axes",
     "axis_angle_to_quat_wxyz",
     "calibrate_from_video",
     "calibrate_with_heading_drift",
+    "default_max_gap_s",
     "estimate_hinge_axes",
     "hinge_dirs_from_poses",
     "limb_dirs_from_poses",
@@ -73,7 +82,9 @@ __all__ = [
     "quat_wxyz_to_matrix",
     "quat_wxyz_to_rotvec",
     "random_rotations",
+    "refine_clock_with_calibration",
     "reliability_from_poses",
+    "resample_quats",
     "rotation_angle_deg",
     "rotvec_to_quat_wxyz",
     "segments_from_frame_ids",

@@ -254,8 +254,95 @@ def _residuals(Rs, d, valid, G, a, c, kind):
     return u, r, np.where(valid[None], _robust_weight(r, c, kind), 0.0)
 
 
+def _heading_angles(G: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """``(...)`` angles of ``(..., 3, 3)`` rotations about the unit ``up`` (their sine is
+    ``up · vee(G - G^T) / 2``, their cosine ``(trace G - 1) / 2``)."""
+    vee = np.stack((G[..., 2, 1] - G[..., 1, 2], G[..., 0, 2] - G[..., 2, 0],
+                    G[..., 1, 0] - G[..., 0, 1]), -1)
+    return np.arctan2(0.5 * vee @ up, 0.5 * (np.trace(G, axis1=-2, axis2=-1) - 1.0))
+
+
+# Frames per chunk of :func:`_alternate_heading`: its temporaries are (L, chunk, S) arrays,
+# a few MB whatever the recording's length.
+ALTERNATE_CHUNK = 4096
+
+
+def _alternate_heading(Rs, d, valid, theta, G, config, up, iters, anneal_from=0,
+                       chunk=ALTERNATE_CHUNK):
+    """:func:`_alternate` for heading globals ``G_s = Rot_up(theta_s)``: the same steps
+    without ``(S, F, L, 3)`` arrays. With ``P1 = R^T d``, ``P2 = R^T (up x d)`` and
+    ``P3 = (up·d) R^T up`` per frame (``(F, L, 3)`` each, computed once):
+
+    - the a-step's ``sum_t w R^T G^T d = c W1 - s W2 + (1 - c) W3`` (``c, s`` of theta,
+      ``W_k = sum_t w P_k``, one matrix product per sensor),
+    - the heading step's ``sum w up·(u x d) = -a·W2`` and
+      ``sum w (u·d - (u·up)(d·up)) = a·(W1 - W3)`` (``u = R a``, same weights),
+    - the residual cosine ``d · G R a = c a·P1 - s a·P2 + (1 - c) a·P3`` (its sine from
+      ``|G R a| = |d| = 1``).
+
+    The new weights are summed into the next ``W_k`` chunk by chunk of frames, never
+    stored. ``theta`` ``(S, L)``: the starts' angles, ``G`` their matrices."""
+    shared, kind = config.shared_global, config.robust
+    c_final = np.radians(config.robust_scale_deg)
+    F, L = valid.shape
+    RsT = np.swapaxes(Rs, -1, -2)
+    P = np.concatenate((_matvec(RsT, d), _matvec(RsT, np.cross(up, d)),
+                        (d @ up)[..., None] * _matvec(RsT, up)), -1)  # (F, L, 9)
+    P = np.ascontiguousarray(P.transpose(1, 0, 2))  # (L, F, 9)
+    dd = np.sum(d * d, -1).T  # (L, F): 1 where valid, 0 elsewhere
+    vT = valid.T
+
+    def sweep(theta, a, c):
+        """Weighted sums ``W`` ``(L, S, 9)`` of the weights at scale ``c`` of the
+        residuals of ``(theta (S, L), a (S, L, 3))``, and their cost ``(S, L)``."""
+        ct, st = np.cos(theta).T[:, None], np.sin(theta).T[:, None]  # (L, 1, S)
+        aT = a.transpose(1, 2, 0)  # (L, 3, S)
+        Q = np.concatenate((ct * aT, -st * aT, (1.0 - ct) * aT), 1)  # (L, 9, S)
+        W = np.zeros((L, theta.shape[0], 9))
+        cost = np.zeros((L, theta.shape[0]))
+        for lo in range(0, F, chunk):
+            Pc = P[:, lo:lo + chunk]  # (L, f, 9)
+            dot = Pc @ Q  # (L, f, S)
+            r = np.arctan2(np.sqrt(np.maximum(dd[:, lo:lo + chunk, None] - dot**2, 0.0)), dot)
+            ok = vT[:, lo:lo + chunk, None]
+            W += np.swapaxes(np.where(ok, _robust_weight(r, c, kind), 0.0), 1, 2) @ Pc
+            cost += np.sum(np.where(ok, _robust_cost(r, c_final, kind), 0.0), axis=1)
+        return W, cost.T
+
+    W = np.broadcast_to(np.einsum("lf,lfk->lk", vT.astype(np.float64), P)[:, None],
+                        (L, theta.shape[0], 9))
+    a = None
+    for it in range(iters):
+        ct, st = np.cos(theta).T[..., None], np.sin(theta).T[..., None]  # (L, S, 1)
+        W1, W2, W3 = W[..., 0:3], W[..., 3:6], W[..., 6:9]
+        a_new = _unit(ct * W1 - st * W2 + (1.0 - ct) * W3 + 1e-300)  # (L, S, 3)
+        s_h = -np.sum(a_new * W2, -1)  # (L, S)
+        c_h = np.sum(a_new * (W1 - W3), -1)
+        if shared:
+            s_h, c_h = (np.broadcast_to(x.sum(0, keepdims=True), x.shape) for x in (s_h, c_h))
+        theta_new = np.arctan2(s_h, c_h).T  # (S, L)
+        G_new = rotation_about(up, theta_new)
+        a_new = a_new.transpose(1, 0, 2)  # (S, L, 3)
+        c = max(c_final, np.radians(90.0) * 0.7 ** (it + anneal_from))
+        W, _ = sweep(theta_new, a_new, c)
+        converged = a is not None and max(rotation_angle_deg(G, G_new).max(),
+                                          vector_angle_deg(a, a_new).max()) < config.tol_deg
+        G, a, theta = G_new, a_new, theta_new
+        if converged and c == c_final:
+            break
+    _, cost = sweep(theta, a, c_final)
+    return G, a, cost
+
+
 def _alternate(Rs, d, valid, G, config, up, iters, anneal_from=0):
-    """Alternation from starts ``G`` ``(S, L, 3, 3)``; returns ``G, a, w, cost (S, L)``."""
+    """Alternation from starts ``G`` ``(S, L, 3, 3)``; returns ``G, a, cost (S, L)``.
+
+    Heading-only globals take :func:`_alternate_heading` (the same iterations on
+    per-frame sufficient statistics, frames in chunks); full rotations this loop."""
+    if config.global_dof == "heading":
+        theta = _heading_angles(G, up)
+        if np.allclose(rotation_about(up, theta), G, atol=1e-12):
+            return _alternate_heading(Rs, d, valid, theta, G, config, up, iters, anneal_from)
     shared, kind = config.shared_global, config.robust
     c_final = np.radians(config.robust_scale_deg)
     w = np.broadcast_to(valid.astype(np.float64), (G.shape[0],) + valid.shape)  # (S, F, L)
@@ -285,7 +372,7 @@ def _alternate(Rs, d, valid, G, config, up, iters, anneal_from=0):
             break
     _, r, w = _residuals(Rs, d, valid, G, a, c_final, kind)
     cost = np.sum(np.where(valid[None], _robust_cost(r, c_final, kind), 0.0), axis=1)  # (S, L)
-    return G, a, w, cost
+    return G, a, cost
 
 
 def _tangent_basis(a: np.ndarray) -> np.ndarray:
@@ -375,13 +462,13 @@ def calibrate_from_video(
     rng = np.random.default_rng(config.seed)
     G0 = np.broadcast_to(_initial_globals(config, rng)[:, None], (config.num_starts, L, 3, 3))
     screen = min(config.max_iters, 12)
-    G, a, _, cost = _alternate(Rs, d, valid, G0.copy(), config, up, screen)
+    G, a, cost = _alternate(Rs, d, valid, G0.copy(), config, up, screen)
     if config.shared_global:
         best = np.broadcast_to(np.argmin(cost.sum(1)), (L,))
     else:
         best = np.argmin(cost, axis=0)  # each sensor its own best start
     idx = np.arange(L)
-    G, a, _, _ = _alternate(Rs, d, valid, G[best, idx][None].copy(), config, up,
+    G, a, _ = _alternate(Rs, d, valid, G[best, idx][None].copy(), config, up,
                             max(config.max_iters - screen, 1), anneal_from=screen)
     G, a = _gauss_newton(Rs, d, valid, G[0].copy(), a[0].copy(), config, up)
     c = np.radians(config.robust_scale_deg)
@@ -396,11 +483,11 @@ def calibrate_from_video(
 # --------------------------------------------------------------------------- heading drift
 
 
-def _smoothed_delta(phi, h, u, d, valid, config, smoothing, frame_time_s):
-    """``(F, L)`` headings of :func:`smooth_headings` per sensor (or one shared)."""
+def _smoothed_delta(phi, h, r, valid, config, smoothing, frame_time_s):
+    """``(F, L)`` headings of :func:`smooth_headings` per sensor (or one shared); ``r``
+    ``(F, L)``: the current residual angles (radians)."""
     if frame_time_s is None:
         raise ImuposeError("track_heading: frame_time_s is required with smoothing")
-    r = np.radians(vector_angle_deg(u, d))  # (F, L) current residual angles
     # Direction noise per sensor: the median of a 2D isotropic error's angle is 1.177 sigma.
     sigma = np.array([np.median(r[valid[:, s], s]) / 1.1774 if valid[:, s].any() else 1.0
                       for s in range(r.shape[1])])
@@ -412,6 +499,20 @@ def _smoothed_delta(phi, h, u, d, valid, config, smoothing, frame_time_s):
         delta = smooth_headings(mean, tot, frame_time_s, smoothing)
         return np.repeat(delta, r.shape[1], 1)
     return smooth_headings(phi, W, frame_time_s, smoothing)
+
+
+def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M v`` of ``(..., 3, 3)`` matrices and ``(..., 3)`` vectors (broadcast)."""
+    return np.einsum("...ij,...j->...i", M, v)
+
+
+def _turned(u0: np.ndarray, up_x_u0: np.ndarray, u0_up: np.ndarray, up: np.ndarray,
+            delta: np.ndarray) -> np.ndarray:
+    """``(F, L, 3)``: ``u0`` turned by ``delta`` ``(F, L)`` about ``up`` (Rodrigues on the
+    vectors: the ``(F, L, 3, 3)`` matrices of :func:`rotation_about` cost three times as
+    much on a long recording)."""
+    c, s = np.cos(delta)[..., None], np.sin(delta)[..., None]
+    return c * u0 + s * up_x_u0 + ((1.0 - c[..., 0]) * u0_up)[..., None] * up
 
 
 def track_heading(
@@ -455,10 +556,17 @@ def track_heading(
     if window < 1:
         raise ImuposeError("track_heading: window must be >= 1")
     Rs, d, valid = _check_inputs(sensor_quats, vision_dirs)
+    return _track_heading(calibration, Rs, d, valid, window, config, iters, smoothing,
+                          frame_time_s)
+
+
+def _track_heading(calibration, Rs, d, valid, window, config, iters, smoothing,
+                   frame_time_s):
+    """:func:`track_heading` on the checked inputs of :func:`_check_inputs`."""
     F, L = valid.shape
     up = _unit(np.asarray(config.up, dtype=np.float64))
-    u0 = np.einsum("lij,fljk,lk->fli", calibration.world_from_global, Rs,
-                   calibration.limb_axis_in_sensor)  # (F, L, 3) world, before correction
+    u0 = _matvec(calibration.world_from_global[None],
+                 _matvec(Rs, calibration.limb_axis_in_sensor[None]))  # (F, L, 3) world
     c_final = np.radians(config.robust_scale_deg)
     half = window // 2
     tau = np.arange(F, dtype=np.float64)[:, None] - F / 2  # (F, 1) centred frame index
@@ -469,43 +577,50 @@ def track_heading(
         cs = np.concatenate((np.zeros((1, L)), np.cumsum(x, axis=0)))
         return cs[hi] - cs[lo]
 
+    # Turning u0 by delta about up turns its horizontal part: the heading residual's
+    # sine and cosine parts are those of delta = 0 rotated by -delta (no vectors needed).
+    up_x_u0 = np.cross(up, u0)
+    u0_up, d_up = u0 @ up, d @ up
+    S0 = np.sum(up_x_u0 * d, -1)  # up·(u0 × d)
+    C0 = np.sum(u0 * d, -1) - u0_up * d_up
     delta = np.zeros((F, L))
     w = valid.astype(np.float64)
+    r = np.radians(vector_angle_deg(u0, d))  # (F, L) residuals at the current delta
     for _ in range(iters + 1):
-        u = np.einsum("flij,flj->fli", rotation_about(up, delta), u0)
-        s_t = np.einsum("fli,i->fl", np.cross(u, d), up)
-        c_t = np.sum(u * d, -1) - (u @ up) * (d @ up)
+        cd, sd = np.cos(delta), np.sin(delta)
+        s_t, c_t = cd * S0 - sd * C0, cd * C0 + sd * S0
         phi = delta + np.arctan2(s_t, c_t)  # (F, L) heading residual of each frame
         h = w * np.hypot(s_t, c_t)
         if smoothing is not None:
-            delta = _smoothed_delta(phi, h, u, d, valid, config, smoothing, frame_time_s)
-            pred = np.einsum("flij,flj->fli", rotation_about(up, delta), u0)
-            r = np.radians(vector_angle_deg(pred, d))
-            w = np.where(valid, _robust_weight(r, c_final, config.robust), 0.0)
-            continue
-        sums = [h, h * tau, h * tau**2, h * phi, h * tau * phi]
-        if config.shared_global:
-            sums = [np.repeat(x.sum(1, keepdims=True), L, 1) for x in sums]
-        S0, S1, S2, Y0, Y1 = (win(x) for x in sums)
-        det = S0 * S2 - S1**2
-        line = det > 1e-9 * np.maximum(S0 * S2, 1e-300)
-        safe = np.where(line, det, 1.0)
-        alpha = (S2 * Y0 - S1 * Y1) / safe
-        beta = (S0 * Y1 - S1 * Y0) / safe
-        mean = Y0 / np.where(S0 > 0, S0, 1.0)
-        delta = np.where(line, alpha + beta * tau, mean)
-        for li in np.flatnonzero(~(S0 > 0).all(0)):  # windows without evidence
-            ok = S0[:, li] > 0
-            if not ok.any():
-                delta[:, li] = 0.0
-            else:
-                good = np.flatnonzero(ok)
-                delta[:, li] = delta[good[np.abs(good[None, :] - np.arange(F)[:, None])
-                                          .argmin(1)], li]
-        pred = np.einsum("flij,flj->fli", rotation_about(up, delta), u0)
+            delta = _smoothed_delta(phi, h, r, valid, config, smoothing, frame_time_s)
+        else:
+            sums = [h, h * tau, h * tau**2, h * phi, h * tau * phi]
+            if config.shared_global:
+                sums = [np.repeat(x.sum(1, keepdims=True), L, 1) for x in sums]
+            S0w, S1, S2, Y0, Y1 = (win(x) for x in sums)
+            det = S0w * S2 - S1**2
+            line = det > 1e-9 * np.maximum(S0w * S2, 1e-300)
+            safe = np.where(line, det, 1.0)
+            alpha = (S2 * Y0 - S1 * Y1) / safe
+            beta = (S0w * Y1 - S1 * Y0) / safe
+            mean = Y0 / np.where(S0w > 0, S0w, 1.0)
+            delta = np.where(line, alpha + beta * tau, mean)
+            for li in np.flatnonzero(~(S0w > 0).all(0)):  # windows without evidence
+                ok = S0w[:, li] > 0
+                if not ok.any():
+                    delta[:, li] = 0.0
+                else:
+                    good = np.flatnonzero(ok)
+                    delta[:, li] = delta[good[np.abs(good[None, :] - np.arange(F)[:, None])
+                                              .argmin(1)], li]
+        pred = _turned(u0, up_x_u0, u0_up, up, delta)
         r = np.radians(vector_angle_deg(pred, d))
         w = np.where(valid, _robust_weight(r, c_final, config.robust), 0.0)
-    return np.einsum("flij,ljk->flik", rotation_about(up, delta), calibration.world_from_global)
+    # Rot_up(delta) G = G + sin(delta) [up]x G + (1 - cos(delta)) [up]x^2 G.
+    G = calibration.world_from_global
+    K = _skew(up)
+    sd, cd1 = np.sin(delta)[..., None, None], (1.0 - np.cos(delta))[..., None, None]
+    return G[None] + sd * (K @ G)[None] + cd1 * (K @ K @ G)[None]
 
 
 def calibrate_with_heading_drift(
@@ -532,22 +647,23 @@ def calibrate_with_heading_drift(
     cal = calibrate_from_video(sensor_quats, vision_dirs, config)
     Rs, d, valid = _check_inputs(sensor_quats, vision_dirs)
     c = np.radians(config.robust_scale_deg)
-    G_t = track_heading(cal, sensor_quats, vision_dirs, window, config,
-                        smoothing=smoothing, frame_time_s=frame_time_s)
+    if window < 1:
+        raise ImuposeError("track_heading: window must be >= 1")
+    G_t = _track_heading(cal, Rs, d, valid, window, config, 3, smoothing, frame_time_s)
+    RsT = np.swapaxes(Rs, -1, -2)
     for _ in range(rounds):
-        GR = G_t @ Rs  # (F, L, 3, 3) sensor -> world
-        v = np.einsum("flji,flj->fli", GR, d)  # (F, L, 3) sensor frame
-        pred = np.einsum("flij,lj->fli", GR, cal.limb_axis_in_sensor)
+        # Matrix-vector products only: (G R)^T d = R^T (G^T d), G R a = G (R a).
+        v = _matvec(RsT, _matvec(np.swapaxes(G_t, -1, -2), d))  # (F, L, 3) sensor frame
+        pred = _matvec(G_t, _matvec(Rs, cal.limb_axis_in_sensor[None]))
         w = np.where(valid, _robust_weight(np.radians(vector_angle_deg(pred, d)), c,
                                            config.robust), 0.0)
         a_new = _unit(np.sum(w[..., None] * v, axis=0) + 1e-300)
         moved = vector_angle_deg(a_new, cal.limb_axis_in_sensor).max()
         cal.limb_axis_in_sensor = a_new
-        G_t = track_heading(cal, sensor_quats, vision_dirs, window, config,
-                        smoothing=smoothing, frame_time_s=frame_time_s)
+        G_t = _track_heading(cal, Rs, d, valid, window, config, 3, smoothing, frame_time_s)
         if moved < tol_deg:
             break
-    pred = np.einsum("flij,lj->fli", G_t @ Rs, cal.limb_axis_in_sensor)
+    pred = _matvec(G_t, _matvec(Rs, cal.limb_axis_in_sensor[None]))
     r = vector_angle_deg(pred, d)
     cal.residual_deg = np.where(valid, r, np.nan)
     cal.weight = np.where(valid, _robust_weight(np.radians(r), c, config.robust), 0.0)

@@ -62,7 +62,7 @@ def smooth_headings(phi: np.ndarray, weight: np.ndarray, frame_time_s: float,
         ``(F, G)`` smoothed headings (radians); a column without any evidence is 0, a
         stretch without evidence follows the rate of its ends.
     """
-    from scipy.linalg import solveh_banded
+    from imupose.imu._banded import solve_pentadiagonal
 
     config = config or HeadingSmoothing()
     phi = np.asarray(phi, dtype=np.float64)
@@ -99,17 +99,15 @@ def smooth_headings(phi: np.ndarray, weight: np.ndarray, frame_time_s: float,
     # A tiny pull to 0 keeps a column without evidence well posed (its heading is 0).
     ridge = 1e-9 * a
     out = np.zeros((F, G))
-    for g in range(G):
-        w = np.where(np.isfinite(phi[:, g]), np.clip(weight[:, g], 0.0, None), 0.0)
-        if not (w > 0).any():
-            continue
-        diag = d0.copy()
-        diag[0::2] += w + ridge
-        ab = np.zeros((3, n))
-        ab[2] = diag
-        ab[1, 1:] = d1
-        ab[0, 2:] = d2
-        rhs = np.zeros(n)
-        rhs[0::2] = w * np.where(w > 0, phi[:, g], 0.0)
-        out[:, g] = solveh_banded(ab, rhs)[0::2]
+    w = np.where(np.isfinite(phi), np.clip(weight, 0.0, None), 0.0)  # (F, G)
+    cols = np.flatnonzero((w > 0).any(0))  # a column without evidence stays 0
+    if len(cols) == 0:
+        return out
+    w = w[:, cols]
+    diag = np.repeat(d0[:, None], len(cols), 1)
+    diag[0::2] += w + ridge
+    rhs = np.zeros((n, len(cols)))
+    rhs[0::2] = w * np.where(w > 0, phi[:, cols], 0.0)
+    # All columns in one banded Cholesky pass (the off-diagonals are shared).
+    out[:, cols] = solve_pentadiagonal(diag, d1, d2, rhs)[0::2]
     return out

@@ -133,16 +133,35 @@ def segments_from_frame_ids(frame_ids: np.ndarray | None, N: int) -> np.ndarray 
     return np.r_[0, np.cumsum((step <= 0) | (step > 5 * typical))]
 
 
-def _running_nanmedian(x: np.ndarray, window: int) -> np.ndarray:
-    """Centred running median over axis 0 of ``(T, L)``, NaN-aware, shrinking at the ends."""
+# Rows per block of the running medians: ``np.nanmedian`` copies its windows, (rows, L,
+# window) values, so whole-recording windows grew with the recording (~50 MB a minute
+# for the pooled median of 8 sensors); blocks keep them at a few MB.
+MEDIAN_BLOCK_ROWS = 2048
+
+
+def _blockwise_window_median(x: np.ndarray, window: int, pooled: bool,
+                             block: int = MEDIAN_BLOCK_ROWS) -> np.ndarray:
+    """Centred running NaN-median over axis 0 of ``(T, L)`` (windows shrink at the ends):
+    ``(T, L)`` per column, or ``(T,)`` over all columns together (``pooled``), computed
+    ``block`` rows at a time (each row's window is its own: the blocks change nothing)."""
     T = len(x)
     half_lo, half_hi = (window - 1) // 2, window // 2
     padded = np.concatenate((np.full((half_lo,) + x.shape[1:], np.nan), x,
                              np.full((half_hi,) + x.shape[1:], np.nan)))
-    win = np.lib.stride_tricks.sliding_window_view(padded, window, axis=0)  # (T, L, window)
+    out = np.empty((T,) if pooled else x.shape)
     with warnings.catch_warnings():  # all-NaN windows are NaN on purpose
         warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(win[:T], axis=-1)
+        for b0 in range(0, T, block):
+            b1 = min(b0 + block, T)
+            win = np.lib.stride_tricks.sliding_window_view(
+                padded[b0:b1 + window - 1], window, axis=0)  # (b1 - b0, L, window)
+            out[b0:b1] = np.nanmedian(win.reshape(b1 - b0, -1) if pooled else win, axis=-1)
+    return out
+
+
+def _running_nanmedian(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred running median over axis 0 of ``(T, L)``, NaN-aware, shrinking at the ends."""
+    return _blockwise_window_median(x, window, pooled=False)
 
 
 def _ema_zero_phase(x: np.ndarray, alpha: float) -> np.ndarray:
@@ -187,13 +206,7 @@ def _pooled_running_median(angles: np.ndarray, window: int,
     starts = np.r_[segment_starts(segments, N), N]
     out = np.empty((N, 1))
     for s, e in zip(starts[:-1], starts[1:]):
-        lo, hi = (window - 1) // 2, window // 2
-        seg = angles[s:e]
-        pad = np.concatenate((np.full((lo, L), np.nan), seg, np.full((hi, L), np.nan)))
-        win = np.lib.stride_tricks.sliding_window_view(pad, window, axis=0)[: e - s]
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out[s:e, 0] = np.nanmedian(win.reshape(e - s, -1), axis=-1)  # (T, L * window)
+        out[s:e, 0] = _blockwise_window_median(angles[s:e], window, pooled=True)
     return np.repeat(out, L, axis=1)
 
 

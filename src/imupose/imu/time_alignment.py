@@ -44,7 +44,7 @@ import numpy as np
 
 from imupose.errors import ImuposeError, check_shape
 from imupose.imu.quaternion import quat_conjugate, quat_multiply, quat_rotate, quat_wxyz_to_rotvec
-from imupose.imu.resample import resample_quats
+from imupose.imu.resample import default_max_gap_s, resample_quats
 
 DRIFT_PRIOR = 1e-3  # cost of a drift that moves the clip's ends by one frame
 
@@ -607,6 +607,16 @@ def _direction_cost(ti, q, tau, G, a, d, c, max_gap_s):
     return float(np.mean(np.log1p((r[ok] / c) ** 2))), int(ok.sum())
 
 
+def _imu_window(ti: np.ndarray, q: np.ndarray, tau: np.ndarray, margin: float):
+    """The readings ``(ti, q)`` within ``margin`` seconds of the span of ``tau``: every
+    query ``tau + delta`` with ``|delta| <= margin - max_gap_s`` slerps the same two
+    readings from this window as from the whole recording (a bridged pair lies within
+    ``max_gap_s`` of its query), so a segment's cost no longer reads the whole recording
+    (which made the refinement quadratic in the recording's length)."""
+    i0, i1 = np.searchsorted(ti, [np.nanmin(tau) - margin, np.nanmax(tau) + margin])
+    return ti[max(i0 - 1, 0):i1 + 1], q[max(i0 - 1, 0):i1 + 1]
+
+
 def _robust_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, iters: int = 10):
     """Weighted line ``y = b0 + b1 x`` with Cauchy re-weighting of the standardised
     residuals (a segment with little motion, or a local minimum, is an outlier there):
@@ -685,17 +695,18 @@ def refine_clock_with_calibration(
     mids, deltas, weights = [], [], []
     lim = config.search_frames * dt
     h = 0.25 * dt
+    gap = default_max_gap_s(ti) if max_gap_s is None else float(max_gap_s)
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         Gs = G[lo:hi] if G.ndim == 4 else G
-        seg = (ti, q)
+        seg = _imu_window(ti, q, tau0[lo:hi], lim + h + gap)
 
         def cost(delta, lo=lo, hi=hi, Gs=Gs, seg=seg):
-            return _direction_cost(*seg, tau0[lo:hi] + delta, Gs, a, d[lo:hi], c, max_gap_s)[0]
+            return _direction_cost(*seg, tau0[lo:hi] + delta, Gs, a, d[lo:hi], c, gap)[0]
 
         best = minimize_scalar(cost, bounds=(-lim, lim), method="bounded",
                                options={"xatol": 1e-4 * dt})
         x = float(best.x)
-        n = _direction_cost(ti, q, tau0[lo:hi] + x, Gs, a, d[lo:hi], c, max_gap_s)[1]
+        n = _direction_cost(*seg, tau0[lo:hi] + x, Gs, a, d[lo:hi], c, gap)[1]
         curv = (cost(x + h) - 2 * cost(x) + cost(x - h)) / h**2
         if not (np.isfinite(curv) and curv > 0 and n > 0) or abs(x) > 0.98 * lim:
             continue  # flat (no motion) or at the search's edge: no evidence here

@@ -94,6 +94,12 @@ class SessionConfig:
         loop: play the clip forward and back (ping-pong) as often as ``frames`` and the
             lead need: sessions longer than the clip (e.g. 40 s of a 19 s clip, for the
             clock drift); poses stay continuous, the motion reverses at each end.
+        loop_vary: with ``loop``, turn at random rows instead of the clip's ends: each
+            forward leg turns back in the last 40 % of the clip, each backward leg in the
+            first 40 % (drawn from ``seed``, apart from the other draws). The motion then
+            never repeats, where a plain ping-pong is periodic (two clip lengths): over
+            minutes that period makes the IMU clock's correlation with the video
+            ambiguous by whole periods, which a real recording is not.
         seed: the one random seed.
     """
 
@@ -115,6 +121,7 @@ class SessionConfig:
     render: bool = True
     render_config: RenderConfig = field(default_factory=RenderConfig)
     loop: bool = False
+    loop_vary: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -176,6 +183,23 @@ def _ping_pong(rows: np.ndarray, n: int) -> np.ndarray:
     return np.where(y <= n - 1, y, period - y)
 
 
+def _varied_turns(n: int, first: int, u_max: float, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Breakpoints ``(U, R)`` of a forward-and-back play of ``n`` rows that turns at random
+    integer rows (:attr:`SessionConfig.loop_vary`): unfolded position ``U`` (rows played
+    since row 0) and clip row ``R``, slopes +-1, from ``(0, 0)`` past ``u_max``; the first
+    turn lies after row ``first``."""
+    hi_lo = max(int(np.ceil(0.6 * (n - 1))), first + 1)
+    lo_hi = int(np.floor(0.4 * (n - 1)))
+    U, R = [0.0], [0.0]
+    while U[-1] <= u_max:
+        forward = len(R) % 2 == 1
+        row = float(rng.integers(hi_lo, n) if forward else rng.integers(0, lo_hi + 1))
+        U.append(U[-1] + abs(row - R[-1]))
+        R.append(row)
+    return np.array(U), np.array(R)
+
+
 def build_session(config: SessionConfig, progress: bool = True) -> Session:
     """Simulate the session of ``config`` (module doc)."""
     rng = np.random.default_rng(config.seed)
@@ -189,7 +213,15 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     n_mocap = len(placed.joints)
     lead = int(round(config.lead_s * mocap_fps))
     first = min(lead, max(n_mocap - config.step * 8, 0))
-    if config.loop:
+    turns = None
+    if config.loop and config.loop_vary:
+        if n_mocap < 8 or first + 1 >= n_mocap:
+            raise ImuposeError(f"clip {config.clip!r} has {n_mocap} frames: too short to loop")
+        u_max = first + config.step * config.frames + 2 * lead + 2 * mocap_fps
+        turns = _varied_turns(n_mocap, first, u_max, np.random.default_rng([config.seed, 7]))
+        video_rows = np.round(np.interp(first + config.step * np.arange(config.frames),
+                                        *turns)).astype(int)
+    elif config.loop:
         video_rows = _ping_pong(first + config.step * np.arange(config.frames),
                                 n_mocap).astype(int)
     else:
@@ -217,7 +249,10 @@ def build_session(config: SessionConfig, progress: bool = True) -> Session:
     tau = np.arange(n0, n1 + 1) / config.imu_rate_hz
     t_true = (tau - config.imu_offset_s) / (1 + drift)  # video time of each sample
     rows = first + t_true * mocap_fps  # fractional mocap rows
-    rows = _ping_pong(rows, n_mocap) if config.loop else np.clip(rows, 0, n_mocap - 1)
+    if turns is not None:
+        rows = np.interp(rows, *turns)
+    else:
+        rows = _ping_pong(rows, n_mocap) if config.loop else np.clip(rows, 0, n_mocap - 1)
 
     mocap_t = np.arange(n_mocap, dtype=np.float64)
     bone_q = matrix_to_quat_wxyz(placed.bone_rotations)  # (N, L, 4) bone -> world
