@@ -2,7 +2,9 @@
 seconds and peak memory per stage, at 1 and 10 minutes so that growth shows.
 
 The session (:func:`imupose.synthetic.build_session`, clip 002_07 played forward and back
-for 36,000 video frames at 60 fps, render off): the 8 sensors on the IMU limbs of
+for 36,000 video frames at 60 fps, turning at random rows (``loop_vary``: a plain
+ping-pong is periodic, and over 10 minutes its period made the clock's correlation pick
+a peak whole periods off, 262 s), render off): the 8 sensors on the IMU limbs of
 totalcapture16 with the realistic noise model (1.5 deg white, bias walk, 3 deg/min heading
 drift, 1 % dropouts), unknown mountings and headings, on their own 60 Hz clock (offset
 2.345 s, drift +80 ppm). They take MVN's labels (RightUpperLeg ...); MVN's 9 other sensors
@@ -371,7 +373,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, nargs="+", default=[1.0, 10.0])
     parser.add_argument("--quick", action="store_true",
-                        help="10 s and 20 s sessions, the stages of each in one process: a "
+                        help="6 s and 12 s sessions, the stages of each in one process: a "
                         "check that it runs (CI), not a measurement")
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
@@ -383,7 +385,7 @@ def main() -> None:
     if args.in_process:
         _stages_in_process(args.in_process[1:], args.in_process[0])
         return
-    minutes = [10 / 60, 20 / 60] if args.quick else args.minutes
+    minutes = [6 / 60, 12 / 60] if args.quick else args.minutes
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}, Python {platform.python_version()}; "

@@ -158,8 +158,18 @@ def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
 
 def vector_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(...)`` angle in degrees between ``(..., 3)`` vectors (NaN propagates)."""
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1),
-                                 np.sum(a * b, axis=-1)))
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape[-1:] != (3,) or b.shape[-1:] != (3,):
+        raise ShapeError(f"vector_angle_deg: expected (..., 3) vectors, got {a.shape}, "
+                         f"{b.shape}")
+    # The cross product and the sums by components: the products and sums of
+    # ``np.cross``, ``np.linalg.norm`` and ``np.sum`` in the same order (the same values),
+    # without their generic axis handling (a third of the heading tracking's time).
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return np.degrees(np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2),
+                                 a0 * b0 + a1 * b1 + a2 * b2))
 
 
 def limb_dirs_from_poses(poses: np.ndarray, limbs: np.ndarray) -> np.ndarray:
@@ -292,9 +302,10 @@ def _alternate_heading(Rs, d, valid, theta, G, config, up, iters, anneal_from=0,
     dd = np.sum(d * d, -1).T  # (L, F): 1 where valid, 0 elsewhere
     vT = valid.T
 
-    def sweep(theta, a, c):
+    def sweep(theta, a, c, with_cost=False):
         """Weighted sums ``W`` ``(L, S, 9)`` of the weights at scale ``c`` of the
-        residuals of ``(theta (S, L), a (S, L, 3))``, and their cost ``(S, L)``."""
+        residuals of ``(theta (S, L), a (S, L, 3))``, and their cost ``(S, L)`` (zeros
+        unless ``with_cost``)."""
         ct, st = np.cos(theta).T[:, None], np.sin(theta).T[:, None]  # (L, 1, S)
         aT = a.transpose(1, 2, 0)  # (L, 3, S)
         Q = np.concatenate((ct * aT, -st * aT, (1.0 - ct) * aT), 1)  # (L, 9, S)
@@ -306,7 +317,8 @@ def _alternate_heading(Rs, d, valid, theta, G, config, up, iters, anneal_from=0,
             r = np.arctan2(np.sqrt(np.maximum(dd[:, lo:lo + chunk, None] - dot**2, 0.0)), dot)
             ok = vT[:, lo:lo + chunk, None]
             W += np.swapaxes(np.where(ok, _robust_weight(r, c, kind), 0.0), 1, 2) @ Pc
-            cost += np.sum(np.where(ok, _robust_cost(r, c_final, kind), 0.0), axis=1)
+            if with_cost:
+                cost += np.sum(np.where(ok, _robust_cost(r, c_final, kind), 0.0), axis=1)
         return W, cost.T
 
     W = np.broadcast_to(np.einsum("lf,lfk->lk", vT.astype(np.float64), P)[:, None],
@@ -330,7 +342,7 @@ def _alternate_heading(Rs, d, valid, theta, G, config, up, iters, anneal_from=0,
         G, a, theta = G_new, a_new, theta_new
         if converged and c == c_final:
             break
-    _, cost = sweep(theta, a, c_final)
+    _, cost = sweep(theta, a, c_final, with_cost=True)
     return G, a, cost
 
 
