@@ -306,10 +306,17 @@ def _prepare(stage: str, folder: Path):
     raise SystemExit(f"unknown stage {stage!r}")
 
 
+_WARM: list[bool] = []
+
+
 def _warm_up() -> None:
     """Load the compiled (numba) heading-smoother kernel before the baseline: its import
     is a constant of the process (~0.1 GB RSS, seconds), not a cost of the stage."""
     from imupose.imu import VideoCalibrationConfig, calibrate_with_heading_drift
+
+    if _WARM:
+        return
+    _WARM.append(True)
     from imupose.video import ImuRawConfig
 
     rng = np.random.default_rng(0)
@@ -347,18 +354,10 @@ def _child(stage: str, folder: str) -> None:
     print(json.dumps(run_stage(stage, Path(folder))))
 
 
-def _stages_in_process(stages, folder: str) -> None:
-    print(json.dumps([run_stage(s, Path(folder)) for s in stages]))
-
-
 def measure(folder: Path, stages, one_process: bool, env: dict) -> list[dict]:
+    if one_process:  # --quick: here, one stage after the other
+        return [run_stage(s, folder) for s in stages]
     cmd = [sys.executable, __file__]
-    if one_process:
-        res = subprocess.run(cmd + ["--in-process", str(folder), *stages], env=env,
-                             capture_output=True, text=True)
-        if res.returncode:
-            raise SystemExit(res.stderr[-3000:])
-        return json.loads(res.stdout.strip().splitlines()[-1])
     rows = []
     for stage in stages:
         res = subprocess.run(cmd + ["--child", stage, str(folder)], env=env,
@@ -373,23 +372,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, nargs="+", default=[1.0, 10.0])
     parser.add_argument("--quick", action="store_true",
-                        help="6 s and 12 s sessions, the stages of each in one process: a "
+                        help="6 s and 12 s sessions, the stages in this process: a "
                         "check that it runs (CI), not a measurement")
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
-    parser.add_argument("--in-process", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         _child(*args.child)
-        return
-    if args.in_process:
-        _stages_in_process(args.in_process[1:], args.in_process[0])
         return
     minutes = [6 / 60, 12 / 60] if args.quick else args.minutes
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}, Python {platform.python_version()}; "
-          + ("stages of a length in one process (--quick)" if args.quick
+          + ("the stages in one process (--quick)" if args.quick
              else "each stage in a fresh process"), flush=True)
     results = []
     for m in minutes:
