@@ -25,6 +25,9 @@ One command::
 3. Prints a table (frames, wall s, instants/s, peak RSS MiB) and, when both ran, the
    largest difference between their ``poses_3d`` (must be 0 up to float rounding).
 
+``--smooth``: every run of this tree with the temporal stage (``--smooth``, default
+options); not with ``--before-src``.
+
 ``--quick`` (tests): a 12-frame render, sizes 40 and 120, the truth backend, chunks of 16.
 """
 
@@ -145,6 +148,9 @@ def factory():
 kw = dict(method="triangulate", overlay_height=240, progress=False)
 if spec["chunk_frames"] is not None:
     kw["chunk_frames"] = spec["chunk_frames"]
+if spec.get("smooth"):
+    from imupose.temporal import TemporalConfig
+    kw["smooth"] = TemporalConfig()
 tic = time.perf_counter()
 res = run_video(spec["calibration"], spec["videos"], VideoConfig(**kw),
                 backend_factory=factory, out_dir=spec["out"])
@@ -164,7 +170,7 @@ def run_child(cmd: list[str], env: dict, log: Path) -> tuple[float, int, int]:
 
 
 def measure(backend: str, session: Path, videos: list[str], out: Path, src: Path,
-            chunk: int | None) -> dict:
+            chunk: int | None, smooth: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1",
            "NUMBA_NUM_THREADS": "1"}
@@ -175,9 +181,11 @@ def measure(backend: str, session: Path, videos: list[str], out: Path, src: Path
                "--no-progress", "--overlay-height", "240"]
         if chunk is not None:
             cmd += ["--chunk-frames", str(chunk)]
+        if smooth:
+            cmd.append("--smooth")
     else:
         spec = {"calibration": calib, "videos": videos, "truth": str(session / "truth.npz"),
-                "out": str(out), "chunk_frames": chunk}
+                "out": str(out), "chunk_frames": chunk, "smooth": smooth}
         code = (CHILD.replace("SRC_DIR", repr(str(src))).replace("SPEC", repr(json.dumps(spec)))
                 .replace("(HM, HM)", f"({HEATMAP}, {HEATMAP})"))
         cmd = [sys.executable, "-c", code]
@@ -205,7 +213,10 @@ def main(argv=None) -> int:
                     help="the after run's chunk (default 64; 16 with --quick)")
     ap.add_argument("--render-frames", type=int, default=None)
     ap.add_argument("--work", type=Path, default=None, help="keep the videos here")
+    ap.add_argument("--smooth", action="store_true", help="every run with --smooth")
     args = ap.parse_args(argv)
+    if args.smooth and args.before_src:
+        ap.error("--smooth runs this tree: no --before-src")
     sizes = args.sizes or ([40, 120] if args.quick else [100, 1000, 10000])
     backends = args.backends or (["truth"] if args.quick else ["truth", "imupose"])
     render = args.render_frames or (12 if args.quick else 48)
@@ -232,10 +243,11 @@ def main(argv=None) -> int:
                     src = args.before_src or SRC
                     chunk = None if args.before_src else 0
                     runs["before"] = measure(backend, session, videos,
-                                             work / f"out-{backend}-{n}-before", src, chunk)
+                                             work / f"out-{backend}-{n}-before", src, chunk,
+                                             args.smooth)
                 runs["after"] = measure(backend, session, videos,
                                         work / f"out-{backend}-{n}-after", args.after_src,
-                                        args.chunk_frames)
+                                        args.chunk_frames, args.smooth)
                 diff = float("nan")
                 if "before" in runs:
                     with np.load(work / f"out-{backend}-{n}-before" / "poses.npz",
@@ -256,6 +268,8 @@ def main(argv=None) -> int:
     finally:
         if args.work is None:
             shutil.rmtree(work, ignore_errors=True)
+    if args.smooth:
+        print("\nevery run with --smooth (the temporal stage)")
     print("\n| backend | frames | code | wall s | instants/s | peak RSS MiB | "
           "max abs pose diff before/after mm |")
     print("|---|---|---|---|---|---|---|")
