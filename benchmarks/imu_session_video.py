@@ -140,8 +140,10 @@ def scores(session: Path, out: Path) -> dict:
     heading, axis = [], []
     for i in healthy:
         L = sensors.index(names[i])
-        heading.append(np.nanmedian(rotation_angle_deg(
-            imu["world_from_global"][:, L], truth["world_from_global"][i][None])))
+        # each frame's true rotation (heading drift and bias walk) where the truth has it
+        true_g = (truth["world_from_global_t"][frames, i] if "world_from_global_t" in truth
+                  else truth["world_from_global"][i][None])
+        heading.append(np.nanmedian(rotation_angle_deg(imu["world_from_global"][:, L], true_g)))
         axis.append(float(vector_angle_deg(axes[names[i]], truth["limb_axis_in_sensor"][i])))
     t = imu["frame_times_s"]
     true_tau = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * t

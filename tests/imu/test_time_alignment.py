@@ -229,3 +229,78 @@ def test_consensus_of_two_equal_groups_is_one_of_them_not_their_median():
     # A lone sensor is taken as it is.
     assert _consensus(lone, np.array([0.9, 0.5, 0.4]), np.array([False, True, False]),
                       tol) == 2.0
+
+
+def _many_bones(times, n, seed=3):
+    """``(T, n, 4)`` as :func:`_bones`, for ``n`` limbs."""
+    rng = np.random.default_rng(seed)
+    rv = np.zeros((len(times), n, 3))
+    for _ in range(4):
+        amp = rng.normal(0, 0.6, (n, 3))
+        freq = rng.uniform(0.2, 1.5, n)
+        phase = rng.uniform(0, 2 * np.pi, (n, 3))
+        rv += amp * np.sin(2 * np.pi * freq[:, None] * times[:, None, None] + phase)
+    return rotvec_to_quat_wxyz(rv)
+
+
+def _weak_session(offset, n, noise, seed, vision_seed=3, frames=500, rate=100.0):
+    """``n`` sensors whose vision directions carry ``noise`` (per component, unit
+    vectors): each sensor's own speed correlation is too weak to place the clock."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / FPS
+    ti = np.arange(int((frames / FPS + abs(offset) + 2) * rate)) / rate - 1.0
+    mount = rotvec_to_quat_wxyz(rng.normal(0, 1.5, (n, 3)))
+    q = quat_multiply(_many_bones(ti - offset, n), mount)
+    d = quat_rotate(_many_bones(t, n, vision_seed), DIR_IN_BONE)
+    return t, d + rng.normal(0, noise, d.shape), ti, q
+
+
+def test_joint_clock_found_where_every_sensor_is_too_weak_alone():
+    from imupose.imu.time_alignment import joint_clock
+
+    t, d, ti, q = _weak_session(1.2345, 12, 1.2, seed=1)
+    alone = align_imu_clock(t, d, ti, q, AlignmentConfig(joint_baselines_s=()))
+    assert np.isnan(alone.offset_s)  # no sensor reaches min_corr on its own
+    assert any("no sensor's angular speed correlates" in n for n in alone.notes)
+    r = align_imu_clock(t, d, ti, q)
+    # the joint curve's peak: within a quarter frame here (the grid is one frame; the
+    # sub-frame step is the refinement against the calibration)
+    assert abs(r.offset_s - 1.2345) < 0.25 / FPS
+    assert r.drift == 0.0 and r.used.all()
+    assert any("joint correlation of 12 sensors" in n for n in r.notes)
+    off, corr, peak, runner, frac = joint_clock(t, d, ti, q)
+    assert off == r.offset_s and frac == 1.0 and runner < 0.75 * peak
+    assert np.all(corr > 0) and corr.shape == (12,)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_joint_clock_of_unrelated_motion_is_nan_not_a_guess(seed):
+    from imupose.imu.time_alignment import joint_clock
+
+    # vision of another motion: any peak is chance, and it moves with the baseline
+    t, d, ti, q = _weak_session(1.2345, 8 + 4 * (seed % 2), 0.3, seed=seed,
+                                vision_seed=100 + seed)
+    off, corr, peak, runner, frac = joint_clock(t, d, ti, q)
+    assert np.isnan(off)
+    assert corr.shape == (len(corr),)
+
+
+def test_joint_clock_weights_and_config_are_checked():
+    from imupose.imu.time_alignment import joint_clock
+
+    t, d, ti, q = _weak_session(0.5, 4, 0.1, seed=0)
+    with pytest.raises(ImuposeError, match="weights"):
+        joint_clock(t, d, ti, q, weights=np.array([1.0, -1.0, 1.0, 1.0]))
+    with pytest.raises(ImuposeError, match="weights"):
+        joint_clock(t, d, ti, q, weights=np.ones(3))
+    with pytest.raises(ImuposeError, match="weights"):
+        joint_clock(t, d, ti, q, weights=np.array([1.0, np.nan, 1.0, 1.0]))
+    for bad in ({"joint_margin": 0.0}, {"joint_margin": 1.0}, {"joint_agree": 1.5},
+                {"joint_baselines_s": (0.1, -0.2)}, {"joint_exclusion_s": 0.0}):
+        with pytest.raises(ImuposeError, match="AlignmentConfig"):
+            AlignmentConfig(**bad)
+    # a sensor of weight 0 does not count: the same curve as without it
+    w = np.array([1.0, 1.0, 1.0, 0.0])
+    a = joint_clock(t, d, ti, q, weights=w)
+    b = joint_clock(t, d[:, :3], ti, q[:, :3])
+    assert a[0] == pytest.approx(b[0], abs=1e-9) and a[2] == pytest.approx(b[2], abs=1e-12)

@@ -31,6 +31,13 @@ Steps (:func:`align_imu_clock`):
    ``(offset, drift)`` jointly by Nelder-Mead on the sum of their correlations with the
    continuously resampled IMU swing (drift parametrised about the clip's middle, where it
    is uncorrelated with the offset).
+4. when no sensor is strong enough alone, or their own peaks disagree (a vision pass
+   whose arms are tens of degrees off: each sensor's correlation is 0.1-0.3 and its own
+   peak lands anywhere), the *joint* correlation decides (:func:`joint_clock`): the
+   per-sensor curves of the total rotation angle, averaged over the sensors and over
+   several baselines (0.08-0.67 s: the longer ones see slow motion above the vision
+   pass's frame-to-frame noise), have one peak that weak evidence builds together; it
+   is taken only when it stands clear of every other shift by ``joint_margin``.
 
 Everything is arrays in, arrays out; NaN directions or readings are masked. A result
 the evidence cannot support (no sensor correlates) is NaN with the reason in ``notes``.
@@ -69,6 +76,18 @@ class AlignmentConfig:
             The direction-based refinement (:func:`refine_clock_with_calibration`)
             measures the drift on shorter clips too, and keeps it when significant.
         max_drift_ppm: the drift is bounded by this.
+        joint_baselines_s: baselines of the joint correlation (:func:`joint_clock`),
+            the fallback when no sensor is strong enough alone or the sensors' own
+            peaks disagree; empty: no fallback.
+        joint_margin: the joint curve's peak counts only when every value further than
+            ``joint_exclusion_s`` from it is below ``(1 - joint_margin)`` times it.
+        joint_exclusion_s: half-width of the peak's own neighbourhood (a correlation
+            peak of slow motion is several frames wide).
+        joint_agree: and only when at least this fraction of the baselines' own mean
+            curves peak within ``joint_exclusion_s`` of it. A chance peak of unrelated
+            motion moves with the baseline; the true shift does not (on 60 pairs of
+            unrelated synthetic motions, 8 chance peaks passed the margin alone, none
+            passed both).
     """
 
     baseline_s: float = 0.08
@@ -79,8 +98,17 @@ class AlignmentConfig:
     fit_drift: bool = True
     drift_min_span_s: float = 30.0
     max_drift_ppm: float = 2000.0
+    joint_baselines_s: tuple[float, ...] = (0.08, 0.17, 0.33, 0.67)
+    joint_margin: float = 0.25
+    joint_exclusion_s: float = 0.2
+    joint_agree: float = 1.0
 
     def __post_init__(self) -> None:
+        if not all(b > 0 for b in self.joint_baselines_s) or not (
+                0 < self.joint_margin < 1 and self.joint_exclusion_s > 0
+                and 0 <= self.joint_agree <= 1):
+            raise ImuposeError("AlignmentConfig: joint_baselines_s > 0, 0 < joint_margin < 1, "
+                               "joint_exclusion_s > 0, 0 <= joint_agree <= 1")
         if not self.baseline_s > 0:
             raise ImuposeError("AlignmentConfig.baseline_s must be > 0")
         if not 0 < self.min_overlap <= 1:
@@ -364,6 +392,107 @@ def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray,
     return float(np.median(o[close[best[0]]]))
 
 
+def _distinct_peak(offsets: np.ndarray, curves: np.ndarray, dt: float, exclusion_s: float,
+                   margin: float, agree: float) -> tuple[float, float, float, float]:
+    """The peak of the mean of ``curves (B, K)`` (parabola refined), its value, the best
+    value further than ``exclusion_s`` from it and the fraction of the ``B`` curves whose
+    own peak lies within ``exclusion_s`` of it; the offset is NaN unless the peak is
+    positive, that runner-up below ``(1 - margin)`` times it and the fraction at least
+    ``agree``."""
+    with np.errstate(all="ignore"):
+        count = np.isfinite(curves).sum(0)
+        curve = np.where(count > 0, np.nansum(curves, 0) / np.maximum(count, 1), np.nan)
+    if not np.isfinite(curve).any():
+        return np.nan, np.nan, np.nan, 0.0
+    i = int(np.nanargmax(curve))
+    far = np.abs(offsets - offsets[i]) > exclusion_s
+    runner = float(np.nanmax(curve[far])) if np.isfinite(curve[far]).any() else -np.inf
+    peak = float(curve[i])
+    own = [offsets[int(np.nanargmax(c))] for c in curves if np.isfinite(c).any()]
+    frac = float(np.mean([abs(o - offsets[i]) <= exclusion_s for o in own]))
+    ok = peak > 0 and runner < (1.0 - margin) * peak and frac >= agree
+    off = offsets[0] + _parabola_peak(curve, i) * dt
+    return (float(off) if ok else np.nan), peak, runner, frac
+
+
+def joint_clock(
+    video_times_s: np.ndarray,
+    vision_dirs: np.ndarray,
+    imu_times_s: np.ndarray,
+    imu_quats: np.ndarray,
+    config: AlignmentConfig | None = None,
+    weights: np.ndarray | None = None,
+) -> tuple[float, np.ndarray, float, float]:
+    """The offset of the joint cross-correlation of all sensors (module doc, step 4).
+
+    For each baseline of ``config.joint_baselines_s`` and each sensor, the NaN-masked NCC
+    of the vision swing with the IMU's total rotation angle over every shift (as step 1);
+    the curves are averaged over the sensors (weighted by ``weights``, where a sensor's
+    curve is finite) and over the baselines. Sensors whose curves are each too weak to
+    place the clock add up: independent noise averages out, the common peak stays.
+
+    Args:
+        weights: ``(L,)`` non-negative weight of each sensor (None: equal).
+        other arguments as in :func:`align_imu_clock`.
+    Returns:
+        ``offset_s`` (NaN when the peak does not stand clear by ``joint_margin`` or the
+        baselines disagree, ``joint_agree``), the ``(L,)`` per-sensor mean correlation
+        at the peak's shift (NaN where none), the peak value, the best value away from
+        the peak and the fraction of the baselines whose own peak agrees.
+    """
+    config = config or AlignmentConfig()
+    t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
+    L = d.shape[1]
+    w = np.ones(L) if weights is None else np.asarray(weights, dtype=np.float64)
+    check_shape("weights", w, (L,))
+    if not (np.isfinite(w).all() and (w >= 0).all()):
+        raise ImuposeError("joint_clock: weights must be finite and >= 0")
+    dt = float(np.median(np.diff(t)))
+    means, per = [], None
+    for b in config.joint_baselines_s:
+        k = max(1, int(round(b / dt)))
+        try:
+            offsets, ncc, _ = _grid_curves(t, ti, q, swing_from_dirs(d, k), None, k,
+                                           replace(config, baseline_s=b))
+        except _NoMotion:
+            return np.nan, np.full(L, np.nan), np.nan, np.nan, 0.0
+        ok = np.isfinite(ncc)
+        ws = np.where(ok, w[None], 0.0)
+        means.append(np.where(ws.sum(1) > 0, np.sum(np.where(ok, ncc, 0) * ws, 1)
+                              / np.maximum(ws.sum(1), 1e-300), np.nan))
+        per = ncc if per is None else per + ncc
+    if not means:
+        return np.nan, np.full(L, np.nan), np.nan, np.nan, 0.0
+    curves = np.stack(means)
+    per = per / len(means)
+    off, peak, runner, frac = _distinct_peak(offsets, curves, dt, config.joint_exclusion_s,
+                                             config.joint_margin, config.joint_agree)
+    count = np.isfinite(curves).sum(0)
+    mean = np.where(count > 0, np.nansum(curves, 0) / np.maximum(count, 1), np.nan)
+    j = int(np.nanargmax(mean)) if np.isfinite(mean).any() else 0
+    return off, per[j], peak, runner, frac
+
+
+def _joint_fallback(t, d, ti, q, config, L, own, axes, notes, why):
+    """Step 4 of the module doc: the clock from the joint curve, or NaN with a note."""
+    off, corr, peak, runner, frac = joint_clock(t, d, ti, q, config)
+    if not np.isfinite(off):
+        notes.append(f"{why}; the joint correlation of all sensors does not stand clear "
+                     f"either (peak {peak:.3f}, next {runner:.3f} elsewhere, {frac:.0%} of "
+                     "the baselines agree): clock unknown")
+        return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan), np.zeros(L, bool),
+                              axes, np.nan, notes)
+    used = np.isfinite(corr)
+    notes.append(f"{why}: clock from the joint correlation of {int(used.sum())} sensors over "
+                 f"baselines {', '.join(f'{b:g}' for b in config.joint_baselines_s)} s "
+                 f"(peak {peak:.3f}, next {runner:.3f} elsewhere, baselines' peaks "
+                 f"{frac:.0%} within {config.joint_exclusion_s:g} s); drift 0 at this stage")
+    return ClockAlignment(offset_s=off, drift=0.0, sensor_offset_s=own, sensor_corr=corr,
+                          used=used, limb_axis_in_sensor=axes,
+                          correlation=float(np.nanmean(corr)) if used.any() else np.nan,
+                          notes=notes)
+
+
 def align_imu_clock(
     video_times_s: np.ndarray,
     vision_dirs: np.ndarray,
@@ -434,10 +563,12 @@ def align_imu_clock(
     if used.any():
         centre = _consensus(own, peak, used, config.outlier_frames * dt)
         if not np.isfinite(centre):
-            notes.append(f"the {int(used.sum())} sensors' offsets all disagree (none within "
-                         f"{config.outlier_frames * dt * 1000:.0f} ms of another: "
-                         + ", ".join(f"{own[s]:+.3f} s" for s in np.flatnonzero(used))
-                         + "): clock unknown")
+            why = (f"the {int(used.sum())} sensors' offsets all disagree (none within "
+                   f"{config.outlier_frames * dt * 1000:.0f} ms of another: "
+                   + ", ".join(f"{own[s]:+.3f} s" for s in np.flatnonzero(used)) + ")")
+            if config.joint_baselines_s:
+                return _joint_fallback(t, d, ti, q, config, L, own, axes, notes, why)
+            notes.append(why + ": clock unknown")
             return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan),
                                   np.zeros(L, bool), axes, np.nan, notes)
         far = used & (np.abs(own - centre) > config.outlier_frames * dt)
@@ -446,6 +577,9 @@ def align_imu_clock(
                          f"{centre:+.3f} s: not used for the clock")
         used &= ~far
     if not used.any():
+        why = "no sensor's angular speed correlates with the video on its own"
+        if config.joint_baselines_s:
+            return _joint_fallback(t, d, ti, q, config, L, own, axes, notes, why)
         notes.append("no sensor's angular speed correlates with the video: clock unknown")
         return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan), used, axes, np.nan,
                               notes)

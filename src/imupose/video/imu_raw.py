@@ -79,6 +79,11 @@ class ImuRawConfig:
             drift from the directions, segment by segment, alternating with the
             calibration; :func:`~imupose.imu.time_alignment.
             refine_clock_with_calibration`) after the speed-based estimate.
+        refine_max_rounds: after ``refine_rounds``, rounds go on while the last one moved
+            the clock (at the clip's middle) by more than ``refine_tol_frames`` video
+            frames, up to this many in all: each round searches within a few frames, so an
+            offset that starts a frame off (the joint correlation's grid) needs more.
+        refine_tol_frames: see ``refine_max_rounds``.
         drift: the segments and the significance test of that refinement.
     """
 
@@ -90,6 +95,8 @@ class ImuRawConfig:
     heading_window: int = 61
     max_missing: int = 3
     refine_rounds: int = 2
+    refine_max_rounds: int = 8
+    refine_tol_frames: float = 0.05
     drift: DriftConfig = field(default_factory=DriftConfig)
 
 
@@ -238,14 +245,23 @@ def imu_from_raw(
         cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
                                                 config.calibration, **heading)
         speed_notes = list(clock.notes)
+        moved = np.inf
         if config.refine_rounds > 0 and config.offset_s is None:
             # The refinement measures the drift on any length: the speed stage's
             # "not estimated" no longer holds.
             notes = [n for n in notes if not n.startswith("drift not estimated")]
-        for _ in range(config.refine_rounds if config.offset_s is None else 0):
+        mid = 0.5 * (times[0] + times[-1])
+        dt_frame = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+        rounds = (max(config.refine_rounds, config.refine_max_rounds)
+                  if config.offset_s is None and config.refine_rounds > 0 else 0)
+        for r in range(rounds):
+            before = float(clock.imu_time(mid))
+            if r >= config.refine_rounds and abs(moved) <= config.refine_tol_frames * dt_frame:
+                break  # converged: the last round moved the clock by a fraction of a frame
             clock = refine_clock_with_calibration(
                 replace(clock, notes=speed_notes), times, vision[:, has], recording.times_s,
                 q_raw, G_t, cal.limb_axis_in_sensor, config.drift, max_gap_s=gap)
+            moved = float(clock.imu_time(mid)) - before
             q = resample_quats(recording.times_s, q_raw, clock.imu_time(times), max_gap_s=gap)
             cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
                                                     config.calibration, **heading)
