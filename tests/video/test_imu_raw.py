@@ -123,3 +123,40 @@ def test_short_session_says_the_drift_is_not_significant(session):
     # 4 s at 50 ppm moves the ends by 0.1 ms: below what the data resolve, said so.
     assert r.clock.drift == 0.0 and any("drift not measured" in n for n in r.notes)
     assert not any("drift not estimated" in n for n in r.notes)
+
+
+def test_refinement_goes_on_until_the_clock_settles(session, monkeypatch):
+    """A coarse clock two frames off (as the joint correlation's grid may leave it): the
+    rounds against the calibration go on past ``refine_rounds`` until a round moves the
+    clock by under ``refine_tol_frames``, and end within a quarter frame."""
+    import imupose.video.imu_raw as imu_raw
+    from imupose.imu.time_alignment import ClockAlignment
+
+    def coarse(times, vision, imu_times, quats, config):
+        n = vision.shape[1]
+        return ClockAlignment(1.7 + 2.0 / 60, 0.0, np.full(n, 1.7), np.full(n, np.nan),
+                              np.ones(n, bool), np.full((n, 3), np.nan), np.nan, [])
+
+    calls = []
+    real = imu_raw.refine_clock_with_calibration
+
+    def counted(clock, *args, **kwargs):
+        out = real(clock, *args, **kwargs)
+        calls.append(out.imu_time(2.0) - clock.imu_time(2.0))
+        return out
+
+    monkeypatch.setattr(imu_raw, "align_imu_clock", coarse)
+    monkeypatch.setattr(imu_raw, "refine_clock_with_calibration", counted)
+    tr = session.truth
+    r = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                     LIMBS, ImuRawConfig(refine_rounds=2, refine_max_rounds=8))
+    assert abs(r.clock.offset_s + r.clock.drift * 2.0 - 1.7) < 0.25 / 60
+    assert 3 <= len(calls) <= 8  # two frames off: the second round still moves it
+    if len(calls) < 8:  # it stopped because the last round hardly moved the clock
+        assert abs(calls[-1]) <= 0.05 / 60 + 1e-12
+    assert all(abs(c) > 0.05 / 60 for c in calls[1:-1])
+    # refine_rounds=0: no refinement at all, whatever refine_max_rounds says
+    calls.clear()
+    imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                 LIMBS, ImuRawConfig(refine_rounds=0))
+    assert calls == []
