@@ -268,6 +268,7 @@ def test_joint_clock_found_where_every_sensor_is_too_weak_alone():
     assert abs(r.offset_s - 1.2345) < 0.25 / FPS
     assert r.drift == 0.0 and r.used.all()
     assert any("joint correlation of 12 sensors" in n for n in r.notes)
+    assert not any("not used for the clock" in n for n in r.notes)  # every one is used
     off, corr, peak, runner, frac = joint_clock(t, d, ti, q)
     assert off == r.offset_s and frac == 1.0 and runner < 0.75 * peak
     assert np.all(corr > 0) and corr.shape == (12,)

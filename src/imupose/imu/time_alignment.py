@@ -483,6 +483,9 @@ def _joint_fallback(t, d, ti, q, config, L, own, axes, notes, why):
         return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan), np.zeros(L, bool),
                               axes, np.nan, notes)
     used = np.isfinite(corr)
+    # The per-sensor notes said "not used": here every sensor with a curve is.
+    notes[:] = [n.replace("not used for the clock", "too weak alone, in the joint correlation")
+                for n in notes]
     notes.append(f"{why}: clock from the joint correlation of {int(used.sum())} sensors over "
                  f"baselines {', '.join(f'{b:g}' for b in config.joint_baselines_s)} s "
                  f"(peak {peak:.3f}, next {runner:.3f} elsewhere, baselines' peaks "
