@@ -58,6 +58,7 @@ FILTERS = ("median", "ema")
 # Measured by ``python benchmarks/imu_beyond.py --tune`` (training clips, PSM vision).
 NOISE_VISION_DEG = 5.6
 NOISE_SCALE_DEG = 3.0
+VISION_JUMP_GAIN = 8.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,10 @@ class ReliabilityConfig:
     noise_pooling: str = "suit"
     noise_vision_deg: float = NOISE_VISION_DEG
     noise_scale_deg: float | None = NOISE_SCALE_DEG
+    vision_jump_gain: float = VISION_JUMP_GAIN
+    jump_window: int = 15
+    stuck_speed_deg: float | None = 0.01
+    stuck_threshold_deg: float = 15.0
 
     def __post_init__(self) -> None:
         if self.noise_pooling not in ("suit", "sensor"):
@@ -106,10 +111,15 @@ class ReliabilityConfig:
                 and self.noise_softness_deg > 0 and self.noise_window >= 1
                 and (self.noise_threshold_deg is None or self.noise_threshold_deg > 0)
                 and self.noise_vision_deg >= 0
-                and (self.noise_scale_deg is None or self.noise_scale_deg > 0)):
+                and (self.noise_scale_deg is None or self.noise_scale_deg > 0)
+                and self.vision_jump_gain >= 0 and self.jump_window >= 1
+                and (self.stuck_speed_deg is None or self.stuck_speed_deg >= 0)
+                and self.stuck_threshold_deg > 0):
             raise ImuposeError("ReliabilityConfig: threshold_deg, softness_deg > 0, window >= 1, "
                                "0 < ema_alpha <= 1, 0 <= no_vision_weight <= 1, "
-                               "noise_* > 0 (noise_vision_deg >= 0) required")
+                               "noise_* > 0 (noise_vision_deg >= 0), vision_jump_gain >= 0, "
+                               "jump_window >= 1, stuck_speed_deg >= 0, "
+                               "stuck_threshold_deg > 0 required")
 
 
 def segment_starts(segments: np.ndarray | None, N: int) -> np.ndarray:
@@ -204,12 +214,91 @@ def soft_threshold(angle_deg: np.ndarray, threshold_deg: float, softness_deg: fl
     return np.clip(s(np.asarray(angle_deg, dtype=np.float64)) / s(0.0), 0.0, 1.0)
 
 
+def soft_threshold_at(angle_deg: np.ndarray, threshold_deg: np.ndarray, softness_deg: float):
+    """:func:`soft_threshold` with a per-element threshold ``threshold_deg`` (broadcast)."""
+    x = np.asarray(angle_deg, dtype=np.float64)
+    T = np.asarray(threshold_deg, dtype=np.float64)
+    g = 1.0 / (1.0 + np.exp(np.clip((x - T) / softness_deg, -700, 700)))
+    g0 = 1.0 / (1.0 + np.exp(-T / softness_deg))
+    return np.clip(g / g0, 0.0, 1.0)
+
+
 def noise_weight(angle_deg: np.ndarray, vision_deg: float, scale_deg: float) -> np.ndarray:
     """``sigma_0^2 / (sigma_0^2 + sigma^2)``, ``sigma^2 = max(x^2 - theta_v^2, 0)`` (module
     docstring) of long-window disagreements ``angle_deg`` (any shape, degrees)."""
     x = np.asarray(angle_deg, dtype=np.float64)
     excess = np.maximum(x ** 2 - vision_deg ** 2, 0.0)
     return scale_deg ** 2 / (scale_deg ** 2 + excess)
+
+
+def _same_segment(segments: np.ndarray | None, N: int) -> np.ndarray:
+    """``(N,)`` segment labels (one label without ``segments``)."""
+    if segments is None:
+        return np.zeros(N, dtype=np.int64)
+    seg = np.asarray(segments).reshape(-1)
+    if len(seg) != N:
+        raise ShapeError(f"segments: expected ({N},), got {seg.shape}")
+    return seg
+
+
+def roughness_deg(dirs: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:
+    """``(N, L)`` degrees: how far each direction of ``(N, L, 3)`` ``dirs`` jumps off the
+    mean of its two neighbours, ``angle(d_t, d_{t-1} + d_{t+1})`` (the discrete second
+    difference of a unit vector); NaN at segment ends and next to missing directions."""
+    d = np.asarray(dirs, dtype=np.float64)
+    N = len(d)
+    seg = _same_segment(segments, N)
+    out = np.full(d.shape[:2], np.nan)
+    if N < 3:
+        return out
+    mid = d[:-2] + d[2:]  # (N-2, L, 3); its direction is the neighbours' mean direction
+    inner = vector_angle_deg(d[1:-1], mid)
+    same = (seg[:-2] == seg[1:-1]) & (seg[2:] == seg[1:-1])
+    out[1:-1] = np.where(same[:, None], inner, np.nan)
+    return out
+
+
+def step_deg(dirs: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:
+    """``(N, L)`` degrees: the angle each direction turned since the previous frame (the
+    first frame of a segment takes its next step; NaN next to missing directions)."""
+    d = np.asarray(dirs, dtype=np.float64)
+    N = len(d)
+    seg = _same_segment(segments, N)
+    out = np.full(d.shape[:2], np.nan)
+    if N < 2:
+        return out
+    step = np.where((seg[1:] == seg[:-1])[:, None], vector_angle_deg(d[1:], d[:-1]), np.nan)
+    out[1:] = step
+    first = np.r_[True, seg[1:] != seg[:-1]][:-1] & (seg[1:] == seg[:-1])  # (N-1,)
+    out[:-1][first] = step[first]
+    return out
+
+
+def vision_jitter_deg(imu_dirs: np.ndarray, vision_dirs: np.ndarray,
+                      config: ReliabilityConfig | None = None,
+                      segments: np.ndarray | None = None) -> np.ndarray:
+    """``(N, L)`` degrees: the vision track's roughness beyond the IMU's, ``j_v`` of the
+    module docstring (running medians over ``jump_window`` frames; 0 where unknown)."""
+    config = config or ReliabilityConfig()
+    win = replace(config, filter="median", window=config.jump_window)
+    r_v = filter_angles(roughness_deg(vision_dirs, segments), win, segments)
+    r_o = filter_angles(roughness_deg(imu_dirs, segments), win, segments)
+    excess = np.maximum(np.nan_to_num(r_v) ** 2 - np.nan_to_num(r_o) ** 2, 0.0)
+    return np.sqrt(excess)
+
+
+def frozen_sensor(imu_dirs: np.ndarray, config: ReliabilityConfig | None = None,
+                  segments: np.ndarray | None = None) -> np.ndarray:
+    """``(N, L)`` bool: the IMU reading stood still (running median of its frame-to-frame
+    turn over ``jump_window`` frames at most ``stuck_speed_deg``): a stuck sensor's
+    signature, the IMU's alone (a worn sensor's noise moves it even at rest)."""
+    config = config or ReliabilityConfig()
+    o = np.asarray(imu_dirs, dtype=np.float64)
+    if config.stuck_speed_deg is None:
+        return np.zeros(o.shape[:2], dtype=bool)
+    win = replace(config, filter="median", window=config.jump_window)
+    speed = filter_angles(step_deg(o, segments), win, segments)
+    return np.isfinite(speed) & (speed <= config.stuck_speed_deg)
 
 
 def reliability_weights(
@@ -221,7 +310,8 @@ def reliability_weights(
     """Weights ``(N, L)`` in ``[0, 1]`` of IMU limb directions against vision ones.
 
     Args:
-        imu_dirs: ``(N, L, 3)`` IMU world limb directions (NaN = missing reading).
+        imu_dirs: ``(N, L, 3)`` IMU world limb directions (NaN = missing reading), any
+            float dtype.
         vision_dirs: ``(N, L, 3)`` vision limb directions of the same limbs (NaN = none).
         segments: optional ``(N,)`` labels; filter windows stay inside a label's run.
     """
@@ -231,18 +321,30 @@ def reliability_weights(
     if o.ndim != 3 or o.shape[-1] != 3 or v.shape != o.shape:
         raise ShapeError(f"imu_dirs, vision_dirs: expected equal (N, L, 3), got {o.shape}, "
                          f"{v.shape}")
+    _same_segment(segments, len(o))
     theta = vector_angle_deg(o, v)  # (N, L), NaN where either is missing
     theta_f = filter_angles(theta, config, segments)
-    w = soft_threshold(theta_f, config.threshold_deg, config.softness_deg)
+    # The vision's own error scale, from how much more its track jumps than the IMU's.
+    sigma_v = (config.vision_jump_gain * vision_jitter_deg(o, v, config, segments)
+               if config.vision_jump_gain > 0 else np.zeros_like(theta))
+    threshold = np.sqrt(config.threshold_deg ** 2 + sigma_v ** 2)
+    w = soft_threshold_at(theta_f, threshold, config.softness_deg)
+    frozen = frozen_sensor(o, config, segments)
+    # A frozen reading that vision sees elsewhere: stuck, whatever vision's jitter.
+    w = np.where(frozen, w * soft_threshold(theta_f, config.stuck_threshold_deg,
+                                            config.softness_deg), w)
     if config.noise_threshold_deg is not None or config.noise_scale_deg is not None:
         long = replace(config, filter="median", window=config.noise_window)
+        # The IMU's share of each sample: vision's own error scale taken out.
+        theta_c = np.sqrt(np.maximum(theta ** 2 - sigma_v ** 2, 0.0))
+        theta_c = np.where(np.isfinite(theta), theta_c, np.nan)
         if config.noise_pooling == "suit":
             # Samples the failure detector rejects say nothing about the suit's noise: a
             # flipped sensor would otherwise raise the pooled median of all the others.
-            healthy = np.where(theta_f <= config.threshold_deg, theta, np.nan)
+            healthy = np.where((theta_f <= threshold) & ~frozen, theta_c, np.nan)
             theta_n = _pooled_running_median(healthy, config.noise_window, segments)
         else:
-            theta_n = filter_angles(theta, long, segments)
+            theta_n = filter_angles(theta_c, long, segments)
         factor = np.ones_like(w)
         if config.noise_scale_deg is not None:
             factor = factor * noise_weight(theta_n, config.noise_vision_deg,
