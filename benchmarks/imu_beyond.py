@@ -78,9 +78,11 @@ LENGTHS = (50, 100, 200, 500, 1000)
 QUICK = False  # --quick: a check that every part runs (CI), on a few frames; no measurement
 
 
-def scene(clips, step, frames, seed, noise=REALISTIC_NOISE):
+def scene(clips, step, frames, seed, noise=REALISTIC_NOISE, failure_scale=1.0):
+    heatmaps = None if failure_scale == 1.0 else synthetic.HeatmapSimConfig(
+        failure_scale=failure_scale)
     cfg = synthetic.SceneConfig(clips=tuple(clips), mocap_dir=MOCAP, rig="h36m:S9", step=step,
-                                max_frames=frames, seed=seed, imu=noise)
+                                max_frames=frames, seed=seed, imu=noise, heatmaps=heatmaps)
     return synthetic.build_synthetic_dataset(cfg, progress=False)
 
 
@@ -269,15 +271,17 @@ def imu_condition(name, bone, dirs, dt, rng):
     return imu.limb_dirs, failed
 
 
-def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True):
+def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True, failure_scale=1.0):
     """PSM, raw ORPSM and one weighted ORPSM per entry of ``rel_cfgs`` on ``clips``.
 
     Returns ``(poses, gt (N, J, 3), segments (N,), skeleton, weights, theta_v, info)``:
     ``poses[key]`` ``(N, J, 3)``, ``weights[(name, condition)] = (w, failed)`` ``(N, L)``,
-    ``theta_v`` the pooled median disagreement of the noise-free (0°) IMUs with PSM;
-    ``raw=False`` skips the raw ORPSM runs.
+    ``theta_v`` the pooled ``noise_quantile`` of the disagreement of the noise-free (0°)
+    IMUs with PSM;
+    ``raw=False`` skips the raw ORPSM runs; ``failure_scale`` scales the simulated
+    detector's failure rates and jitter (a weaker detector).
     """
-    data = scene(clips, step, frames, seed)
+    data = scene(clips, step, frames, seed, failure_scale=failure_scale)
     cfg = PSMConfig()
     rng = np.random.default_rng(seed + 1)
     out = {"PSM": []}
@@ -315,9 +319,11 @@ def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True):
                     bc, True, cfg, limb_lengths=lengths, device=device, limb_weights=w))
     poses = {k: np.concatenate(v) for k, v in out.items() if v}
     weights = {k: tuple(np.concatenate(x) for x in zip(*v)) for k, v in weights.items()}
-    theta_v = float(np.nanmedian(np.concatenate(clean_theta)))
+    # The suit's noise level is a pooled quantile (ReliabilityConfig.noise_quantile).
+    theta_v = float(np.nanquantile(np.concatenate(clean_theta), ReliabilityConfig().noise_quantile))
     info = (f"{', '.join(data.clips)}; every {step}th frame, <= {frames} per clip: "
-            f"{sum(len(g) for g in gts)} frames, 4 views H36M S9, simulated SN heatmaps); PSM "
+            f"{sum(len(g) for g in gts)} frames, 4 views H36M S9, simulated SN heatmaps"
+            + (f" with failures x {failure_scale:g}" if failure_scale != 1.0 else "") + "); PSM "
             f"{cfg.num_bins}^3 bins + refinement, kappa {cfg.orientation_weight}; "
             f"{time.perf_counter() - t0:.0f} s")
     return (poses, np.concatenate(gts), np.concatenate(segs), data.bundle.skeleton, weights,
@@ -372,35 +378,59 @@ def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg):
     return poses, gt, segs, skeleton
 
 
-TUNE_SCALES = (2.0, 3.0, 4.0, 6.0, None)
+TUNE_GAINS = (4.0, 8.0, 12.0)
+WEAK_VISION = 2.5  # --tune's second vision: the simulated detector's failures x 2.5
+
+
+def previous_reliability() -> ReliabilityConfig:
+    """The method before the spread threshold, the frozen gate and the quantile pool."""
+    return ReliabilityConfig(spread_gain=0.0, stuck_speed_deg=None, noise_quantile=0.5,
+                             noise_vision_deg=5.6)
 
 
 def tune_experiment(frames: int, step: int, seed: int, device: str, clips=TRAIN_CLIPS[::2]):
-    """Noise weight on training clips: theta_v measured, sigma_0 swept (TUNE_SCALES).
+    """``theta_v`` and the spread gain on training clips, with the SN detector and a weaker one.
 
-    Pick: least mean weighted MPJPE over the conditions among the sigma_0 whose weighted
-    ORPSM is nowhere worse than vision-only; the defaults of ReliabilityConfig come from here.
+    ``theta_v`` (``NOISE_VISION_DEG``): the pooled ``noise_quantile`` of the disagreement of
+    noise-free IMUs with PSM. The weighted ORPSM must tell an IMU fault from a vision
+    failure: the gain sweep runs every IMU condition twice, with the simulated SN heatmaps
+    and with their failures x ``WEAK_VISION`` (vision failing often, IMUs healthy or
+    faulty). Pick: least mean weighted MPJPE over both tables among the gains whose
+    weighted ORPSM is nowhere worse than vision-only (``SPREAD_GAIN``). The previous method
+    is printed beside it; ``sigma_0`` stays at the earlier sweep's 3 deg.
     """
     probe = _orpsm_runs(clips, frames, step, seed + 100, device, {}, raw=False)
     theta_v = round(probe[5], 1)
     del probe
-    cfgs = {f"s{k}": ReliabilityConfig(noise_vision_deg=theta_v, noise_scale_deg=s)
-            for k, s in enumerate(TUNE_SCALES)}
-    poses, gt, _, _, weights, _, info = _orpsm_runs(clips, frames, step, seed + 100, device,
-                                                    cfgs)
-    err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
-    labels = {k: f"weighted, sigma_0 = {c.noise_scale_deg}" for k, c in cfgs.items()}
-    print(f"\nTUNE. Noise weight on TRAINING clips ({info}; measured theta_v (noise-free IMUs "
-          f"vs PSM, pooled median) {theta_v:g} deg; other reliability settings default")
-    worst = _mpjpe_table(err, list(cfgs), labels)
-    mean = {k: np.mean([err[f"ORPSM {k} {c}"] for c in CONDITIONS]) for k in cfgs}
+    cfgs = {"prev": previous_reliability()}
+    cfgs.update({f"g{k}": ReliabilityConfig(spread_gain=g, noise_vision_deg=theta_v)
+                 for k, g in enumerate(TUNE_GAINS)})
+    labels = {"prev": "weighted, previous method"}
+    labels.update({f"g{k}": f"weighted, gain {g:g}" for k, g in enumerate(TUNE_GAINS)})
+    worst, mean = {k: -np.inf for k in cfgs}, {k: 0.0 for k in cfgs}
+    for scale in (1.0, WEAK_VISION):
+        poses, gt, _, _, weights, _, info = _orpsm_runs(
+            clips, frames, step, seed + 100, device, cfgs, failure_scale=scale)
+        err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
+        print(f"\nTUNE. Spread gain on TRAINING clips ({info}; measured theta_v (noise-free "
+              f"IMUs vs PSM, pooled {ReliabilityConfig().noise_quantile:g}-quantile, SN "
+              f"detector) {theta_v:g} deg, sigma_0 {ReliabilityConfig().noise_scale_deg:g} deg")
+        w = _mpjpe_table(err, list(cfgs), labels)
+        for k in cfgs:
+            worst[k] = max(worst[k], w[k])
+            mean[k] += np.mean([err[f"ORPSM {k} {c}"] for c in CONDITIONS]) / 2
+        for k in cfgs:
+            ws = []
+            for c in CONDITIONS:
+                wk, f = weights[(k, c)]
+                ws.append(f"{wk[~f].mean():.2f}" + (f" / {wk[f].mean():.2f}" if f.any() else ""))
+            print(f"| mean weight (healthy / failed), {labels[k]} | " + " | ".join(ws) + " |")
     for k in cfgs:
         print(f"{labels[k]}: worst - vision-only {worst[k]:+.2f} mm, mean over conditions "
-              f"{mean[k]:.2f} mm")
-    ok = [k for k in cfgs if worst[k] <= 0] or list(cfgs)
+              f"and both detectors {mean[k]:.2f} mm")
+    ok = [k for k in cfgs if k != "prev" and worst[k] <= 0] or [k for k in cfgs if k != "prev"]
     best = min(ok, key=lambda k: mean[k])
-    _gain_and_weights(err, weights, best)
-    print(f"chosen: noise_vision_deg={theta_v:g}, noise_scale_deg={cfgs[best].noise_scale_deg}")
+    print(f"chosen: noise_vision_deg={theta_v:g}, spread_gain={cfgs[best].spread_gain:g}")
 
 
 def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):

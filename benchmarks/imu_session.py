@@ -47,7 +47,7 @@ from imupose import ImuposeError, estimate
 from imupose.formats import Bundle
 from imupose.formats.imu import limb_sensors, load_sensor_map, read_imu
 from imupose.geometry import cameras_to_arrays, crop_affine, project_points, root_box, scale_affine
-from imupose.imu import reliability_from_poses, vector_angle_deg
+from imupose.imu import ReliabilityConfig, reliability_from_poses, vector_angle_deg
 from imupose.metrics import mpjpe
 from imupose.synthetic import (
     BodyShape,
@@ -118,9 +118,13 @@ def _errors(imu, truth) -> dict:
     }
 
 
+# The reliability before the vision-jitter threshold and the frozen gate (--previous).
+PREVIOUS = ReliabilityConfig(vision_jump_gain=0.0, stuck_speed_deg=None)
+
+
 def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: int,
-             device: str, cache: str | None = None, compare_window: bool = False
-             ) -> list[dict]:
+             device: str, cache: str | None = None, compare_window: bool = False,
+             previous: bool = False) -> list[dict]:
     t0 = time.time()
     session = build_session(config, progress=False)
     bundle = simulated_bundle(session, np.random.default_rng(config.seed + 100))
@@ -172,6 +176,10 @@ def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: in
             row["mpjpe_orpsm"] = mpjpe(estimate(b, "orpsm", device=device)["poses_3d"], gt)
             row["mpjpe_orpsm_rel"] = mpjpe(estimate(
                 b, "orpsm", device=device, reliability=True, limb_weights=w)["poses_3d"], gt)
+            if previous:
+                w = reliability_from_poses(imu.limb_dirs, psm, limbs, PREVIOUS)[sub]
+                row["mpjpe_orpsm_rel_prev"] = mpjpe(estimate(
+                    b, "orpsm", device=device, reliability=True, limb_weights=w)["poses_3d"], gt)
             rows.append(row)
             print(f"[{name}] {fmt}: offset {row['offset_err_ms']:+.2f} ms, drift "
                   f"{row['drift_err_ppm']:+.1f} ppm, {row['seconds']:.0f} s", flush=True)
@@ -189,10 +197,13 @@ def print_tables(rows: list[dict], psm_every: int) -> None:
               f"{r['axis_deg']:4.2f} / {r['axis_max_deg']:4.2f} {r['sensors_used']:>4}")
     print(f"\nMPJPE (mm) on every {psm_every}th frame; 'rel - PSM': ORPSM + reliability "
           "minus vision-only")
-    print(f"{'case':<22} {'format':<12} {'PSM':>7} {'ORPSM':>7} {'ORPSM+rel':>9} {'rel - PSM':>9}")
+    prev = any("mpjpe_orpsm_rel_prev" in r for r in rows)
+    print(f"{'case':<22} {'format':<12} {'PSM':>7} {'ORPSM':>7} {'ORPSM+rel':>9} {'rel - PSM':>9}"
+          + (f" {'previous rel':>12}" if prev else ""))
     for r in rows:
         print(f"{r['case']:<22} {r['format']:<12} {r['mpjpe_psm']:7.1f} {r['mpjpe_orpsm']:7.1f} "
-              f"{r['mpjpe_orpsm_rel']:9.1f} {r['mpjpe_orpsm_rel'] - r['mpjpe_psm']:+9.1f}")
+              f"{r['mpjpe_orpsm_rel']:9.1f} {r['mpjpe_orpsm_rel'] - r['mpjpe_psm']:+9.1f}"
+              + (f" {r['mpjpe_orpsm_rel_prev']:12.1f}" if "mpjpe_orpsm_rel_prev" in r else ""))
     for r in rows:
         if "global_sensor_window_deg" not in r:
             continue
@@ -220,6 +231,8 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--cache", help="folder keeping the vision-only PSM poses between runs")
+    ap.add_argument("--previous", action="store_true", help="also ORPSM + the previous "
+                    "reliability (no vision-jitter threshold, no frozen-sensor gate)")
     args = ap.parse_args()
     frames = 150 if args.quick else args.frames
     formats = ["csv", "mvnx"] if args.quick else args.formats.split(",")
@@ -236,7 +249,8 @@ def main() -> None:
                   (f"long {args.long_frames} faulty", replace(long, **faulty), False, lf)]
     rows = []
     for name, cfg, compare, fmts in cases:
-        rows += run_case(name, cfg, fmts, args.psm_every, args.device, args.cache, compare)
+        rows += run_case(name, cfg, fmts, args.psm_every, args.device, args.cache, compare,
+                         args.previous)
     fps = 60.0
     print(f"\nclip 002_07 at {fps:g} fps (quarter frame = {250 / fps:.1f} ms; the long "
           "sessions play it forward and back), IMU 100 Hz, offset 2.345 s, drift +80 ppm. "

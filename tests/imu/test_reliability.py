@@ -209,3 +209,151 @@ def test_suit_noise_pool_ignores_a_failed_sensor():
     w, w_bad = (reliability_weights(x, vision, cfg) for x in (imu, flipped))
     assert np.median(w_bad[:, :3]) < 0.02
     np.testing.assert_allclose(np.median(w_bad[:, 3:]), np.median(w[:, 3:]), atol=0.1)
+
+
+# --------------------------------------------------------------------------- IMU fault vs
+# vision failure (module docstring: vision jitter threshold, frozen-sensor gate)
+
+PREVIOUS = ReliabilityConfig(vision_jump_gain=0.0, stuck_speed_deg=None)
+
+
+def _bursts(N, L, rng, length=12, share=0.35):
+    """``(N, L)`` bool: runs of ``length`` frames covering about ``share`` of each limb."""
+    bad = np.zeros((N, L), dtype=bool)
+    for li in range(L):
+        while bad[:, li].mean() < share:
+            s = int(rng.integers(0, N - length))
+            bad[s:s + length, li] = True
+    return bad
+
+
+def _tilted(dirs, angle_deg, rng, jitter_deg=0.0):
+    """Each direction of ``(..., 3)`` turned by ``angle_deg`` about a fixed axis normal to
+    it, plus ``jitter_deg`` per-frame noise."""
+    axis = np.cross(dirs, np.array([0.3, 0.5, 0.8]))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    rot = quat_wxyz_to_matrix(rotvec_to_quat_wxyz(axis * np.radians(angle_deg)))
+    out = np.einsum("...ij,...j->...i", rot, dirs)
+    out = out + rng.normal(0, np.radians(jitter_deg), out.shape)
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("failure", ["random", "biased"])
+def test_healthy_imu_keeps_its_weight_through_vision_failures(failure):
+    bone, dirs, rng = _motion(F=240, L=6, seed=11)
+    imu = simulate_imus(bone, dirs, 1 / 30, ImuNoiseConfig(white_noise_deg=3.0), rng).limb_dirs
+    vision = _vision(dirs, rng, noise=0.05, outliers=0.0)
+    bad = _bursts(*dirs.shape[:2], rng)
+    if failure == "random":  # a detector confusing the joint with anything, frame by frame
+        wrong = rng.normal(size=(bad.sum(), 3))
+    else:  # a detector placing the limb 45 deg off for a while, with its jitter
+        wrong = _tilted(dirs[bad], 45.0, rng, jitter_deg=8.0)
+    vision[bad] = wrong / np.linalg.norm(wrong, axis=-1, keepdims=True)
+    w = reliability_weights(imu, vision)
+    assert np.mean(w > 0.9) > 0.97 and np.median(w) > 0.98
+    # The previous 30-deg, 9-frame detector blamed the IMU for vision's failures.
+    assert np.mean(reliability_weights(imu, vision, PREVIOUS) < 0.5) > 0.15
+
+
+@pytest.mark.parametrize("mode", ["stuck", "flipped", "mounted 90"])
+def test_faulty_sensor_dropped_within_frames(mode):
+    """With a good vision (5 deg noise, 10 % gross outliers): a stuck sensor is ~0 within
+    N = 2 frames of the limb being 25 deg away from the frozen reading; a flipped or 90-deg
+    mis-mounted one within N = 1 frame of the onset (the 9-frame median's half width
+    ahead: from the onset frame itself)."""
+    bone, dirs, rng = _motion(F=240, L=4, seed=3)
+    imu = simulate_imus(bone, dirs, 1 / 30, ImuNoiseConfig(white_noise_deg=3.0), rng).limb_dirs
+    vision = _vision(dirs, rng)
+    s, li = 80, 2
+    bad = imu.copy()
+    if mode == "stuck":
+        bad[s:, li] = imu[s, li]
+        away = vector_angle_deg(bad[:, li], dirs[:, li]) > 25
+        # Frames whose whole 9-frame window (and 2 frames before) is 25 deg away.
+        ok = np.array([away[max(t - 6, 0):t + 5].all() for t in range(len(away))])
+        check = ok & (np.arange(len(away)) >= s)
+    else:
+        angle = 180.0 if mode == "flipped" else 90.0
+        bad[s:, li] = _tilted(imu[s:, li], angle, rng)
+        check = np.arange(len(imu)) >= s + 1
+    assert check.sum() > 40
+    w = reliability_weights(bad, vision)
+    assert w[check, li].max() < 0.05
+    healthy = np.delete(w, li, axis=1)
+    assert np.median(healthy) > 0.95 and np.median(w[: s - 6, li]) > 0.95
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_dtypes_and_missing_readings(dtype):
+    bone, dirs, rng = _motion(F=120, L=4, seed=5)
+    imu = simulate_imus(bone, dirs, 1 / 30, ImuNoiseConfig(white_noise_deg=3.0), rng).limb_dirs
+    vision = _vision(dirs, rng)
+    ref = reliability_weights(imu, vision)
+    w = reliability_weights(imu.astype(dtype), vision.astype(dtype))
+    assert w.dtype == np.float64
+    np.testing.assert_allclose(w, ref, atol=1e-3 if dtype == np.float32 else 0)
+    holes_imu, holes_vis = rng.random(imu.shape[:2]) < 0.15, rng.random(imu.shape[:2]) < 0.15
+    imu_n, vis_n = imu.astype(dtype), vision.astype(dtype)
+    imu_n[holes_imu] = np.nan
+    vis_n[holes_vis] = np.nan
+    w = reliability_weights(imu_n, vis_n)
+    assert np.isfinite(w).all() and np.all((w >= 0) & (w <= 1))
+    assert np.all(w[holes_imu] == 0) and np.median(w[~holes_imu]) > 0.95
+    # A frozen reading needs consecutive equal readings: holes never make one.
+    from imupose.imu.reliability import frozen_sensor
+    assert not frozen_sensor(imu_n).any()
+
+
+def _angle(a, b):
+    c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def _roughness_naive(d, seg):
+    N, L = d.shape[:2]
+    out = np.full((N, L), np.nan)
+    for t in range(N):
+        for li in range(L):
+            devs = []
+            for u, v, pred in ((t - 1, t + 1, lambda u, v: d[u, li] + d[v, li]),
+                               (t - 1, t - 2, lambda u, v: 2 * d[u, li] - d[v, li]),
+                               (t + 1, t + 2, lambda u, v: 2 * d[u, li] - d[v, li])):
+                if not (0 <= u < N and 0 <= v < N and seg[u] == seg[t] == seg[v]):
+                    continue
+                p = pred(u, v)
+                if np.isfinite(p).all() and np.isfinite(d[t, li]).all():
+                    devs.append(_angle(d[t, li], p))
+            if devs:
+                out[t, li] = min(devs)
+    return out
+
+
+def _step_naive(d, seg):
+    N, L = d.shape[:2]
+    out = np.full((N, L), np.nan)
+    for t in range(N):
+        u = t - 1 if t > 0 and seg[t - 1] == seg[t] else t + 1
+        if u >= N or seg[u] != seg[t]:
+            continue
+        for li in range(L):
+            c = np.dot(d[t, li], d[u, li]) / (np.linalg.norm(d[t, li]) * np.linalg.norm(d[u, li]))
+            out[t, li] = np.degrees(np.arccos(np.clip(c, -1, 1)))
+    return out
+
+
+def test_roughness_and_step_match_naive_loops():
+    from imupose.imu.reliability import roughness_deg, soft_threshold, soft_threshold_at, step_deg
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(30, 3, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    d[7, 1] = np.nan
+    seg = np.r_[[0] * 10, [1] * 1, [2] * 19]
+    np.testing.assert_allclose(roughness_deg(d, seg), _roughness_naive(d, seg), atol=1e-6)
+    np.testing.assert_allclose(step_deg(d, seg), _step_naive(d, seg), atol=1e-6)
+    x = rng.uniform(0, 90, 50)
+    np.testing.assert_allclose(soft_threshold_at(x, np.full(50, 30.0), 4.0),
+                               soft_threshold(x, 30.0, 4.0))
+    with pytest.raises(ShapeError):
+        roughness_deg(d, seg[:-1])
+    with pytest.raises(ImuposeError):
+        ReliabilityConfig(vision_jump_gain=-1.0)

@@ -56,9 +56,10 @@ from imupose.imu.calibration_from_video import limb_dirs_from_poses, vector_angl
 
 FILTERS = ("median", "ema")
 # Measured by ``python benchmarks/imu_beyond.py --tune`` (training clips, PSM vision).
-NOISE_VISION_DEG = 5.6
+NOISE_VISION_DEG = 3.5
 NOISE_SCALE_DEG = 3.0
-VISION_JUMP_GAIN = 8.0
+NOISE_QUANTILE = 0.25
+SPREAD_GAIN = 8.0
 
 
 @dataclass(frozen=True)
@@ -94,10 +95,12 @@ class ReliabilityConfig:
     noise_softness_deg: float = 1.5
     noise_window: int = 61
     noise_pooling: str = "suit"
+    noise_quantile: float = NOISE_QUANTILE
     noise_vision_deg: float = NOISE_VISION_DEG
     noise_scale_deg: float | None = NOISE_SCALE_DEG
-    vision_jump_gain: float = VISION_JUMP_GAIN
-    jump_window: int = 15
+    spread_gain: float = SPREAD_GAIN
+    spread_window: int = 41
+    stuck_window: int = 15
     stuck_speed_deg: float | None = 0.01
     stuck_threshold_deg: float = 15.0
 
@@ -112,13 +115,16 @@ class ReliabilityConfig:
                 and (self.noise_threshold_deg is None or self.noise_threshold_deg > 0)
                 and self.noise_vision_deg >= 0
                 and (self.noise_scale_deg is None or self.noise_scale_deg > 0)
-                and self.vision_jump_gain >= 0 and self.jump_window >= 1
+                and 0 < self.noise_quantile < 1
+                and self.spread_gain >= 0 and self.spread_window >= 1
+                and self.stuck_window >= 1
                 and (self.stuck_speed_deg is None or self.stuck_speed_deg >= 0)
                 and self.stuck_threshold_deg > 0):
             raise ImuposeError("ReliabilityConfig: threshold_deg, softness_deg > 0, window >= 1, "
                                "0 < ema_alpha <= 1, 0 <= no_vision_weight <= 1, "
-                               "noise_* > 0 (noise_vision_deg >= 0), vision_jump_gain >= 0, "
-                               "jump_window >= 1, stuck_speed_deg >= 0, "
+                               "noise_* > 0 (noise_vision_deg >= 0), 0 < noise_quantile < 1, "
+                               "spread_gain >= 0, "
+                               "spread_window, stuck_window >= 1, stuck_speed_deg >= 0, "
                                "stuck_threshold_deg > 0 required")
 
 
@@ -191,8 +197,9 @@ def filter_angles(angles_deg: np.ndarray, config: ReliabilityConfig | None = Non
 
 
 def _pooled_running_median(angles: np.ndarray, window: int,
-                           segments: np.ndarray | None) -> np.ndarray:
-    """``(N, L)``: the running median over ``window`` frames of all sensors together."""
+                           segments: np.ndarray | None, q: float = 0.5) -> np.ndarray:
+    """``(N, L)``: the running ``q``-quantile (0.5: median) over ``window`` frames of all
+    sensors together."""
     N, L = angles.shape
     starts = np.r_[segment_starts(segments, N), N]
     out = np.empty((N, 1))
@@ -203,7 +210,7 @@ def _pooled_running_median(angles: np.ndarray, window: int,
         win = np.lib.stride_tricks.sliding_window_view(pad, window, axis=0)[: e - s]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            out[s:e, 0] = np.nanmedian(win.reshape(e - s, -1), axis=-1)  # (T, L * window)
+            out[s:e, 0] = np.nanquantile(win.reshape(e - s, -1), q, axis=-1)  # (T, L * window)
     return np.repeat(out, L, axis=1)
 
 
@@ -241,23 +248,6 @@ def _same_segment(segments: np.ndarray | None, N: int) -> np.ndarray:
     return seg
 
 
-def roughness_deg(dirs: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:
-    """``(N, L)`` degrees: how far each direction of ``(N, L, 3)`` ``dirs`` jumps off the
-    mean of its two neighbours, ``angle(d_t, d_{t-1} + d_{t+1})`` (the discrete second
-    difference of a unit vector); NaN at segment ends and next to missing directions."""
-    d = np.asarray(dirs, dtype=np.float64)
-    N = len(d)
-    seg = _same_segment(segments, N)
-    out = np.full(d.shape[:2], np.nan)
-    if N < 3:
-        return out
-    mid = d[:-2] + d[2:]  # (N-2, L, 3); its direction is the neighbours' mean direction
-    inner = vector_angle_deg(d[1:-1], mid)
-    same = (seg[:-2] == seg[1:-1]) & (seg[2:] == seg[1:-1])
-    out[1:-1] = np.where(same[:, None], inner, np.nan)
-    return out
-
-
 def step_deg(dirs: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray:
     """``(N, L)`` degrees: the angle each direction turned since the previous frame (the
     first frame of a segment takes its next step; NaN next to missing directions)."""
@@ -274,29 +264,67 @@ def step_deg(dirs: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray
     return out
 
 
-def vision_jitter_deg(imu_dirs: np.ndarray, vision_dirs: np.ndarray,
-                      config: ReliabilityConfig | None = None,
-                      segments: np.ndarray | None = None) -> np.ndarray:
-    """``(N, L)`` degrees: the vision track's roughness beyond the IMU's, ``j_v`` of the
-    module docstring (running medians over ``jump_window`` frames; 0 where unknown)."""
+def _side_deviation(x: np.ndarray, W: int, chunk: int = 2048) -> tuple[np.ndarray, ...]:
+    """``(trailing, leading, centred)`` ``(n, L)``: median over the window of ``|x_u - x_t|``
+    for the ``W`` frames up to ``t``, from ``t`` on, and centred on ``t`` (windows cut at the
+    ends; the one-sided ones NaN with fewer than half a window of values). Frames in
+    chunks, so memory does not grow with ``n``."""
+    n = len(x)
+    pad = np.full((W - 1,) + x.shape[1:], np.nan)
+    padded = np.concatenate((pad, x, pad))  # padded[i] = x[i - W + 1]
+    h = (W - 1) // 2
+    out = [np.full(x.shape, np.nan) for _ in range(3)]
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        # start of each window in padded coordinates: trailing t, leading t + W - 1,
+        # centred t + h (window i covers x[i - W + 1 .. i])
+        for k, first in enumerate((s, s + W - 1, s + h)):
+            win = np.lib.stride_tricks.sliding_window_view(
+                padded[first:first + (e - s) + W - 1], W, axis=0)  # (e - s, L, W)
+            dev = np.abs(win - x[s:e, ..., None])
+            with warnings.catch_warnings():  # all-NaN windows are NaN on purpose
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(dev, axis=-1)
+            if k < 2:
+                med[np.isfinite(win).sum(-1) < (W + 1) // 2] = np.nan
+            out[k][s:e] = med
+    return tuple(out)
+
+
+def disagreement_spread_deg(theta_f: np.ndarray, config: ReliabilityConfig | None = None,
+                            segments: np.ndarray | None = None) -> np.ndarray:
+    """``(N, L)`` degrees: how far the filtered disagreement ``(N, L)`` strays from its
+    value at ``t`` around ``t`` (``s_theta`` of the module docstring): ``1.4826 x`` the
+    median of ``|theta_f(u) - theta_f(t)|`` over the ``spread_window`` frames up to ``t``
+    and over those from ``t`` on, the lesser of the two (a fault lasts: it stays at its
+    level on at least one side); a side counts with at least half a window of values,
+    where neither does (short segments) the centred window. Inside each segment; 0 where
+    unknown."""
     config = config or ReliabilityConfig()
-    win = replace(config, filter="median", window=config.jump_window)
-    r_v = filter_angles(roughness_deg(vision_dirs, segments), win, segments)
-    r_o = filter_angles(roughness_deg(imu_dirs, segments), win, segments)
-    excess = np.maximum(np.nan_to_num(r_v) ** 2 - np.nan_to_num(r_o) ** 2, 0.0)
-    return np.sqrt(excess)
+    a = np.asarray(theta_f, dtype=np.float64)
+    if a.ndim != 2:
+        raise ShapeError(f"theta_f: expected (N, L), got {a.shape}")
+    starts = np.r_[segment_starts(segments, len(a)), len(a)]
+    out = np.zeros_like(a)
+    for s, e in zip(starts[:-1], starts[1:]):
+        trailing, leading, centred = _side_deviation(a[s:e], config.spread_window)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            one_sided = np.fmin(trailing, leading)
+        out[s:e] = 1.4826 * np.nan_to_num(np.where(np.isfinite(one_sided), one_sided, centred))
+    return out
 
 
 def frozen_sensor(imu_dirs: np.ndarray, config: ReliabilityConfig | None = None,
                   segments: np.ndarray | None = None) -> np.ndarray:
     """``(N, L)`` bool: the IMU reading stood still (running median of its frame-to-frame
-    turn over ``jump_window`` frames at most ``stuck_speed_deg``): a stuck sensor's
+    turn over ``stuck_window`` frames at most ``stuck_speed_deg``): a stuck sensor's
     signature, the IMU's alone (a worn sensor's noise moves it even at rest)."""
     config = config or ReliabilityConfig()
     o = np.asarray(imu_dirs, dtype=np.float64)
     if config.stuck_speed_deg is None:
         return np.zeros(o.shape[:2], dtype=bool)
-    win = replace(config, filter="median", window=config.jump_window)
+    win = replace(config, filter="median", window=config.stuck_window)
     speed = filter_angles(step_deg(o, segments), win, segments)
     return np.isfinite(speed) & (speed <= config.stuck_speed_deg)
 
@@ -324,9 +352,9 @@ def reliability_weights(
     _same_segment(segments, len(o))
     theta = vector_angle_deg(o, v)  # (N, L), NaN where either is missing
     theta_f = filter_angles(theta, config, segments)
-    # The vision's own error scale, from how much more its track jumps than the IMU's.
-    sigma_v = (config.vision_jump_gain * vision_jitter_deg(o, v, config, segments)
-               if config.vision_jump_gain > 0 else np.zeros_like(theta))
+    # A disagreement that comes and goes is vision's; an IMU fault's is steady.
+    sigma_v = (config.spread_gain * disagreement_spread_deg(theta_f, config, segments)
+               if config.spread_gain > 0 else np.zeros_like(theta))
     threshold = np.sqrt(config.threshold_deg ** 2 + sigma_v ** 2)
     w = soft_threshold_at(theta_f, threshold, config.softness_deg)
     frozen = frozen_sensor(o, config, segments)
@@ -335,16 +363,14 @@ def reliability_weights(
                                             config.softness_deg), w)
     if config.noise_threshold_deg is not None or config.noise_scale_deg is not None:
         long = replace(config, filter="median", window=config.noise_window)
-        # The IMU's share of each sample: vision's own error scale taken out.
-        theta_c = np.sqrt(np.maximum(theta ** 2 - sigma_v ** 2, 0.0))
-        theta_c = np.where(np.isfinite(theta), theta_c, np.nan)
         if config.noise_pooling == "suit":
             # Samples the failure detector rejects say nothing about the suit's noise: a
             # flipped sensor would otherwise raise the pooled median of all the others.
-            healthy = np.where((theta_f <= threshold) & ~frozen, theta_c, np.nan)
-            theta_n = _pooled_running_median(healthy, config.noise_window, segments)
+            healthy = np.where((theta_f <= threshold) & ~frozen, theta, np.nan)
+            theta_n = _pooled_running_median(healthy, config.noise_window, segments,
+                                             config.noise_quantile)
         else:
-            theta_n = filter_angles(theta_c, long, segments)
+            theta_n = filter_angles(theta, long, segments)
         factor = np.ones_like(w)
         if config.noise_scale_deg is not None:
             factor = factor * noise_weight(theta_n, config.noise_vision_deg,
