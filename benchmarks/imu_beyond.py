@@ -385,7 +385,9 @@ WEAK_VISION = 2.5  # --tune's second vision: the simulated detector's failures x
 def previous_reliability() -> ReliabilityConfig:
     """The method before the spread threshold, the frozen gate and the quantile pool."""
     return ReliabilityConfig(spread_gain=0.0, stuck_speed_deg=None, noise_quantile=0.5,
-                             noise_vision_deg=5.6)
+                             noise_vision_deg=5.6, noise_scale_deg=3.0,
+                             noise_threshold_deg=13.0, noise_softness_deg=1.5,
+                             noise_sample_max_deg=None)
 
 
 def tune_experiment(frames: int, step: int, seed: int, device: str, clips=TRAIN_CLIPS[::2]):

@@ -119,7 +119,10 @@ def _errors(imu, truth) -> dict:
 
 
 # The reliability before the vision-jitter threshold and the frozen gate (--previous).
-PREVIOUS = ReliabilityConfig(vision_jump_gain=0.0, stuck_speed_deg=None)
+PREVIOUS = ReliabilityConfig(spread_gain=0.0, stuck_speed_deg=None, noise_quantile=0.5,
+                             noise_vision_deg=5.6, noise_scale_deg=3.0,
+                             noise_threshold_deg=13.0, noise_softness_deg=1.5,
+                             noise_sample_max_deg=None)
 
 
 def run_case(name: str, config: SessionConfig, formats: list[str], psm_every: int,

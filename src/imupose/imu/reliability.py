@@ -57,8 +57,14 @@ from imupose.imu.calibration_from_video import limb_dirs_from_poses, vector_angl
 FILTERS = ("median", "ema")
 # Measured by ``python benchmarks/imu_beyond.py --tune`` (training clips, PSM vision).
 NOISE_VISION_DEG = 3.5
-NOISE_SCALE_DEG = 3.0
 NOISE_QUANTILE = 0.25
+# sigma_0 = 3 deg and the gate's 13 / 1.5 deg were tuned on the pooled median; a q-quantile
+# of a Rayleigh-distributed angle is sqrt(-2 ln(1 - q)) sigma, so the same weights at the
+# 0.25-quantile need them x q25 / q50 = 0.644.
+_TO_QUANTILE = float(np.sqrt(-2 * np.log(1 - NOISE_QUANTILE)) / np.sqrt(2 * np.log(2)))
+NOISE_SCALE_DEG = round(3.0 * _TO_QUANTILE, 2)
+NOISE_THRESHOLD_DEG = round(13.0 * _TO_QUANTILE, 2)
+NOISE_SOFTNESS_DEG = round(1.5 * _TO_QUANTILE, 2)
 SPREAD_GAIN = 8.0
 
 
@@ -91,11 +97,12 @@ class ReliabilityConfig:
     window: int = 9
     ema_alpha: float = 0.3
     no_vision_weight: float = 1.0
-    noise_threshold_deg: float | None = 13.0
-    noise_softness_deg: float = 1.5
+    noise_threshold_deg: float | None = NOISE_THRESHOLD_DEG
+    noise_softness_deg: float = NOISE_SOFTNESS_DEG
     noise_window: int = 61
     noise_pooling: str = "suit"
     noise_quantile: float = NOISE_QUANTILE
+    noise_sample_max_deg: float | None = 30.0
     noise_vision_deg: float = NOISE_VISION_DEG
     noise_scale_deg: float | None = NOISE_SCALE_DEG
     spread_gain: float = SPREAD_GAIN
@@ -366,7 +373,12 @@ def reliability_weights(
         if config.noise_pooling == "suit":
             # Samples the failure detector rejects say nothing about the suit's noise: a
             # flipped sensor would otherwise raise the pooled median of all the others.
-            healthy = np.where((theta_f <= threshold) & ~frozen, theta, np.nan)
+            # Nor do the vision failures the steadiness threshold forgave (above T), nor
+            # the single frames of one (a 9-frame median hides a short one).
+            below = theta_f <= config.threshold_deg
+            if config.noise_sample_max_deg is not None:
+                below &= ~(theta > config.noise_sample_max_deg)
+            healthy = np.where(below & ~frozen, theta, np.nan)
             theta_n = _pooled_running_median(healthy, config.noise_window, segments,
                                              config.noise_quantile)
         else:
