@@ -29,6 +29,7 @@ picks ``sigma_0``; the defaults of :class:`~imupose.imu.reliability.ReliabilityC
 plot. Results: docs/imu_beyond.md.
 
     python benchmarks/imu_beyond.py [--frames 12] [--trials 8] [--device cpu] [--skip A,B]
+        [--previous]
     python benchmarks/imu_beyond.py --tune
 """
 
@@ -359,9 +360,11 @@ def _gain_and_weights(err, weights, name):
     print("| mean weight (healthy / failed sensor) | " + " | ".join(ws) + " |")
 
 
-def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg):
+def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg,
+                     previous: bool = False):
+    cfgs = {"rel": rel_cfg, **({"prev": previous_reliability()} if previous else {})}
     poses, gt, segs, skeleton, weights, theta_v, info = _orpsm_runs(
-        TEST_CLIPS[:2] if QUICK else TEST_CLIPS, frames, step, seed, device, {"rel": rel_cfg})
+        TEST_CLIPS[:2] if QUICK else TEST_CLIPS, frames, step, seed, device, cfgs)
     err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
     noise = (f"noise weight theta_v {rel_cfg.noise_vision_deg:g} deg, sigma_0 "
              f"{rel_cfg.noise_scale_deg} deg" if rel_cfg.noise_scale_deg else "no noise weight")
@@ -372,9 +375,14 @@ def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg):
           f"softness {rel_cfg.softness_deg:g} deg; {rel_cfg.noise_pooling}-pooled "
           f"{rel_cfg.noise_window}-frame median, {noise}, {gate}; measured theta_v of "
           f"noise-free IMUs vs PSM here {theta_v:.1f} deg")
-    worst = _mpjpe_table(err, ["rel"], {"rel": "ORPSM + reliability"})["rel"]
+    labels = {"rel": "ORPSM + reliability", "prev": "ORPSM + previous reliability"}
+    worst = _mpjpe_table(err, list(cfgs), labels)
     _gain_and_weights(err, weights, "rel")
-    print(f"worst weighted - vision-only: {worst:+.2f} mm")
+    if previous:
+        print("previous reliability (no steadiness threshold, no frozen gate, median pool):")
+        _gain_and_weights(err, weights, "prev")
+        print(f"previous: worst weighted - vision-only: {worst['prev']:+.2f} mm")
+    print(f"worst weighted - vision-only: {worst['rel']:+.2f} mm")
     return poses, gt, segs, skeleton
 
 
@@ -485,6 +493,8 @@ def main() -> None:
                         help="save the calibration-vs-length plot of A here (.png)")
     parser.add_argument("--tune", action="store_true",
                         help="only the noise-weight sweep on training clips (sets defaults)")
+    parser.add_argument("--previous", action="store_true", help="C also with the previous "
+                        "reliability (before the steadiness threshold and the frozen gate)")
     parser.add_argument("--quick", action="store_true", help="1 calibration trial on 200 "
                         "frames, 2 test clips x 2 frames: a check that it runs (CI)")
     args = parser.parse_args()
@@ -512,7 +522,7 @@ def main() -> None:
     if not {"C", "D"} <= skip:
         rel_cfg = ReliabilityConfig(threshold_deg=args.threshold)
         poses, gt, segs, sk = mpjpe_experiment(args.frames, args.step, args.seed, args.device,
-                                               rel_cfg)
+                                               rel_cfg, args.previous)
         if "D" not in skip:
             temporal_experiment(poses, gt, segs, sk, args.seed, args.device, rel_cfg)
     print(f"\ntotal {time.perf_counter() - start:.0f} s")

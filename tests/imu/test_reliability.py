@@ -395,8 +395,20 @@ def test_spread_and_step_match_naive_loops():
         ReliabilityConfig(spread_gain=-1.0)
 
 
+def test_nanquantile_matches_numpy():
+    from imupose.imu.reliability import _nanquantile_last
+    x = np.random.default_rng(6).uniform(0, 90, (40, 7))
+    x[x < 20] = np.nan
+    x[3] = np.nan
+    for q in (0.25, 0.5, 0.9):
+        with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+            ref = np.nanquantile(x, q, axis=-1)
+        np.testing.assert_allclose(_nanquantile_last(x, q), ref, atol=1e-12)
+
+
 def test_spread_chunks_equal_one_block():
     from imupose.imu.reliability import _side_deviation
     x = np.random.default_rng(4).uniform(0, 90, (500, 3))
-    for a, b in zip(_side_deviation(x, 41, chunk=64), _side_deviation(x, 41, chunk=10_000)):
-        np.testing.assert_array_equal(a, b)
+    x[100:103, 1] = np.nan
+    np.testing.assert_array_equal(_side_deviation(x, 41, chunk=64),
+                                  _side_deviation(x, 41, chunk=10_000))

@@ -1,42 +1,76 @@
 r"""Per-sensor, per-frame reliability of IMU limb directions from the vision evidence.
 
 The paper's future work: "a reliability indicator for each sensor to guide the fusion".
-A sensor is trusted where it agrees with what the cameras see::
+A sensor is trusted where it agrees with what the cameras see -- unless the way it
+disagrees says the cameras are the ones failing::
 
     theta(t, l)  = angle(o_l(t), v_l(t))           IMU direction o, vision direction v
                                                    (triangulated or PSM limb), degrees
     theta_f      = robust temporal filter of theta  (centred running median over
                    ``window`` frames, NaN-aware; or a zero-phase exponential filter)
-    theta_n      = centred running median of theta over ``noise_window`` frames, pooled
-                   over all sensors (``noise_pooling="suit"``: one suit, one noise level,
-                   estimated from L times more samples; samples with theta_f above
-                   ``threshold_deg``, failures, left out) or per sensor
+    s_theta(t)   = 1.4826 min(med_{u in [t-W+1, t]} |theta_f(u) - theta_f(t)|,
+                              med_{u in [t, t+W-1]} |theta_f(u) - theta_f(t)|)
+                   steadiness of the disagreement, W = ``spread_window`` (a side counts
+                   with >= W/2 values; where neither does, the centred window)
+    T(t, l)      = sqrt(T_0^2 + (g s_theta)^2)      T_0 = ``threshold_deg``,
+                                                   g = ``spread_gain``
+    F(t, l)      = frozen IMU reading: running median over ``stuck_window`` frames of
+                   angle(o(t), o(t-1)) <= ``stuck_speed_deg``
+    theta_n      = running ``noise_quantile`` of theta over ``noise_window`` frames,
+                   pooled over all sensors (``noise_pooling="suit"``: one suit, one noise
+                   level; samples with theta_f > T_0, theta > ``noise_sample_max_deg`` or
+                   F left out) or the running median per sensor
     sigma^2      = max(theta_n^2 - theta_v^2, 0)     IMU share of the disagreement:
                    theta_v (``noise_vision_deg``) is what vision error alone produces
-    w(t, l)      = S(theta_f; threshold, softness)                       failure detector
+    w(t, l)      = S(theta_f; T(t, l), softness)                         failure detector
+                   * [F: S(theta_f; ``stuck_threshold_deg``, softness)]  frozen gate
                    * sigma_0^2 / (sigma_0^2 + sigma^2)                   noise weight
                    * S(theta_n; noise_threshold, noise_softness)         noise gate
     S(x; T, s)   = g(x) / g(0),  g(x) = 1 / (1 + exp((x - T) / s))
 
-The first factor is the failure detector: ~1 for an IMU that agrees with vision, 0.5 at
-``threshold_deg`` and ~0 for a stuck or flipped sensor, within a few frames. The other two
-act on the sensor's typical disagreement over a long window. The orientation term
-``kappa cos`` is a von Mises-Fisher log-likelihood whose right concentration is inversely
-proportional to the sensor's angular noise variance; ORPSM's ``kappa`` is set for good
-sensors, so the noise weight scales it by ``sigma_0^2 / (sigma_0^2 + sigma^2)`` (1 for a
-perfect IMU, ~1/sigma^2 for a noisy one; the disagreement variances of independent IMU and
-vision errors add, approximately also for medians). The noise gate additionally cuts off
-sensors far noisier than vision (~20 deg white noise), which only hurt at any weight. The
-medians let a good sensor keep its weight through the isolated frames where vision itself
-fails (exactly the frames where the IMU helps). ``noise_vision_deg`` and
-``noise_scale_deg`` come from ``python benchmarks/imu_beyond.py --tune`` on the synthetic
-*training* clips with PSM poses (4 views) as the vision evidence: ``theta_v`` is the
-pooled median disagreement of noise-free IMUs with those poses, ``sigma_0`` the best of a
-sweep. Other vision evidence (fewer views, triangulation, a worse detector) needs its own
-``noise_vision_deg`` (measure the median disagreement of trusted sensors);
-``noise_scale_deg=None`` and ``noise_threshold_deg=None`` disable the two factors. Windows
-never cross segment boundaries (clips). Missing IMU readings get weight 0 (their term is
-absent anyway); frames whose window holds no vision evidence get ``no_vision_weight``.
+**Telling an IMU fault from a vision failure.** Both raise theta; what differs is how the
+disagreement lives in time. An IMU fault lasts: a flipped or mis-mounted sensor is off
+by a constant rotation in its own frame, so its angle to the limb is constant
+(``angle(R(t) C a, R(t) a) = angle(C a, a)``); a heading drift grows slowly; a stuck
+sensor stops. Each *starts* (or ends) once, so theta_f is steady on at least one side of
+every frame: ``s_theta`` ~ vision's jitter after the median, a few degrees, and the
+threshold stays ~T_0 -- such a sensor gets ~0 within 2 frames of the onset (tests).
+A detector failure comes and goes: a confused joint, a swapped side, a network that
+places the elbow 20-80 deg off for some frames and right for others; theta_f then
+strays from its current value on both sides, ``s_theta`` is large and the threshold
+rises with it, so an unsure vision cannot veto an IMU: the evidence that would blame the
+sensor is exactly the evidence that the vision is unstable there. ``g`` sets how many
+"vision spreads" a disagreement must exceed; it is tuned (below). A stuck sensor has an
+IMU-only signature besides: its reading stands still (a worn sensor's noise moves it
+even at rest), and a frozen reading that vision sees more than ``stuck_threshold_deg``
+away is dropped whatever vision's spread. The two together keep the failure detector's
+old job (stuck, flipped, mis-mounted: weight ~0) without blaming good sensors for the
+demo's persistent but unsteady elbow failures.
+
+**Noise.** The last two factors act on the sensor's typical disagreement over a long
+window. The orientation term ``kappa cos`` is a von Mises-Fisher log-likelihood whose
+right concentration is inversely proportional to the sensor's angular noise variance;
+ORPSM's ``kappa`` is set for good sensors, so the noise weight scales it by
+``sigma_0^2 / (sigma_0^2 + sigma^2)`` (1 for a perfect IMU, ~1/sigma^2 for a noisy one;
+the disagreement variances of independent IMU and vision errors add: for isotropic
+Gaussian errors the angle is Rayleigh, and every quantile of a Rayleigh scales with its
+sigma, so ``q(theta)^2 = q(vision)^2 + q(IMU)^2`` for any quantile q). The suit's level
+is a low quantile (0.25) of the pooled disagreement: limbs that vision sees badly (the
+arms of a weak detector) then do not pass for noisy sensors, and the samples the failure
+detector rejects or forgave are left out. ``sigma_0`` and the gate (13 / 1.5 deg, tuned
+on the median) are rescaled by ``q25 / q50 = 0.644`` of the Rayleigh. The noise gate
+cuts off sensors far noisier than vision (~20 deg white noise), which only hurt at any
+weight. ``noise_vision_deg`` (theta_v, the pooled 0.25-quantile of the disagreement of
+noise-free IMUs with PSM) and ``spread_gain`` come from
+``python benchmarks/imu_beyond.py --tune`` on the synthetic *training* clips with PSM poses
+(4 views) as the vision evidence, with the SN-like simulated detector and one failing
+2.5x as often. Other vision evidence (fewer views, triangulation, a worse detector)
+needs its own ``noise_vision_deg`` (measure the 0.25-quantile disagreement of trusted
+sensors); ``noise_scale_deg=None`` and ``noise_threshold_deg=None`` disable the two
+factors, ``spread_gain=0`` and ``stuck_speed_deg=None`` the steadiness threshold and the
+frozen gate. Windows never cross segment boundaries (clips). Missing IMU readings get
+weight 0 (their term is absent anyway); frames whose window holds no vision evidence get
+``no_vision_weight``.
 
 The weights scale the IMU terms: the ``weights`` of the
 :class:`~imupose.imu.directions.LimbDirections` that :func:`imupose.psm.psm_poses` takes,
@@ -80,15 +114,25 @@ class ReliabilityConfig:
         window: frames of the running median (odd is centred).
         ema_alpha: smoothing factor of the exponential filter (0 < alpha <= 1).
         no_vision_weight: weight where the window has no vision direction.
-        noise_threshold_deg: long-window median disagreement at which the noise gate is
-            0.5 (None: no gate).
+        noise_threshold_deg: long-window disagreement (``theta_n``) at which the noise
+            gate is 0.5 (None: no gate).
         noise_softness_deg: width of the noise gate.
-        noise_window: frames of the long running median.
+        noise_window: frames of the long running quantile.
         noise_pooling: ``"suit"`` (pool the sensors) or ``"sensor"``.
-        noise_vision_deg: long-window median disagreement of a noise-free IMU with the
-            vision evidence (``theta_v``).
-        noise_scale_deg: IMU noise (``sigma_0``) at which the noise weight is 0.5 (None:
-            no noise weight).
+        noise_quantile: the quantile ``theta_n`` is (0.5: the median).
+        noise_sample_max_deg: samples disagreeing more than this are left out of the
+            suit pool (None: all whose ``theta_f`` is at most ``threshold_deg``).
+        noise_vision_deg: the same quantile of the disagreement of a noise-free IMU with
+            the vision evidence (``theta_v``).
+        noise_scale_deg: IMU share of ``theta_n`` (``sigma_0``) at which the noise weight
+            is 0.5 (None: no noise weight).
+        spread_gain: ``g``, how many spreads of the disagreement raise the failure
+            threshold (0: a fixed ``threshold_deg``, the method before).
+        spread_window: frames of each one-sided window of the steadiness ``s_theta``.
+        stuck_window: frames of the running median of the IMU's frame-to-frame turn.
+        stuck_speed_deg: that median at or below which the reading is frozen (None: no
+            frozen gate).
+        stuck_threshold_deg: ``theta_f`` at which a frozen sensor's weight is 0.5.
     """
 
     threshold_deg: float = 30.0
@@ -217,7 +261,7 @@ def _pooled_running_median(angles: np.ndarray, window: int,
         win = np.lib.stride_tricks.sliding_window_view(pad, window, axis=0)[: e - s]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            out[s:e, 0] = np.nanquantile(win.reshape(e - s, -1), q, axis=-1)  # (T, L * window)
+            out[s:e, 0] = _nanquantile_last(win.reshape(e - s, -1), q)  # (T, L * window)
     return np.repeat(out, L, axis=1)
 
 
@@ -271,31 +315,66 @@ def step_deg(dirs: np.ndarray, segments: np.ndarray | None = None) -> np.ndarray
     return out
 
 
-def _side_deviation(x: np.ndarray, W: int, chunk: int = 2048) -> tuple[np.ndarray, ...]:
-    """``(trailing, leading, centred)`` ``(n, L)``: median over the window of ``|x_u - x_t|``
-    for the ``W`` frames up to ``t``, from ``t`` on, and centred on ``t`` (windows cut at the
-    ends; the one-sided ones NaN with fewer than half a window of values). Frames in
-    chunks, so memory does not grow with ``n``."""
+def _nanquantile_last(a: np.ndarray, q: float) -> np.ndarray:
+    """``np.nanquantile(a, q, axis=-1)`` (linear interpolation) by one sort: NaN sort last,
+    so the ``k`` finite values of a row are its first ``k``; all-NaN rows are NaN. (numpy's
+    own falls back to a Python loop over rows once any NaN is present.)"""
+    srt = np.sort(a, axis=-1)
+    k = np.isfinite(a).sum(-1)
+    pos = q * np.maximum(k - 1, 0)
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, np.maximum(k - 1, 0))
+    v_lo = np.take_along_axis(srt, lo[..., None], -1)[..., 0]
+    v_hi = np.take_along_axis(srt, hi[..., None], -1)[..., 0]
+    out = v_lo + (pos - lo) * (v_hi - v_lo)
+    return np.where(k > 0, out, np.nan)
+
+
+def _nanmedian_last(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=-1)``, with the plain (much faster) median where a row has no
+    NaN; all-NaN rows are NaN."""
+    flat = a.reshape(-1, a.shape[-1])
+    out = np.empty(len(flat))
+    holes = np.isnan(flat).any(-1)
+    out[~holes] = np.median(flat[~holes], axis=-1)
+    if holes.any():
+        with warnings.catch_warnings():  # all-NaN windows are NaN on purpose
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out[holes] = np.nanmedian(flat[holes], axis=-1)
+    return out.reshape(a.shape[:-1])
+
+
+def _side_deviation(x: np.ndarray, W: int, chunk: int = 2048) -> np.ndarray:
+    """``(n, L)``: ``min`` of the median over the window of ``|x_u - x_t|`` for the ``W``
+    frames up to ``t`` and for those from ``t`` on (a side with fewer than half a window
+    of values does not count); where neither counts, over the window centred on ``t``
+    (windows cut at the ends). Frames in chunks, so memory does not grow with ``n``."""
     n = len(x)
     pad = np.full((W - 1,) + x.shape[1:], np.nan)
     padded = np.concatenate((pad, x, pad))  # padded[i] = x[i - W + 1]
     h = (W - 1) // 2
-    out = [np.full(x.shape, np.nan) for _ in range(3)]
+    out = np.full(x.shape, np.nan)
+
+    def deviation(first: int, s: int, e: int, one_sided: bool) -> np.ndarray:
+        # window i of padded covers x[i - W + 1 .. i]; rows s..e-1 start at padded[first]
+        win = np.lib.stride_tricks.sliding_window_view(
+            padded[first:first + (e - s) + W - 1], W, axis=0)  # (e - s, L, W)
+        med = _nanmedian_last(np.abs(win - x[s:e, ..., None]))
+        if one_sided:
+            med[np.isfinite(win).sum(-1) < (W + 1) // 2] = np.nan
+        return med
+
     for s in range(0, n, chunk):
         e = min(s + chunk, n)
-        # start of each window in padded coordinates: trailing t, leading t + W - 1,
-        # centred t + h (window i covers x[i - W + 1 .. i])
-        for k, first in enumerate((s, s + W - 1, s + h)):
-            win = np.lib.stride_tricks.sliding_window_view(
-                padded[first:first + (e - s) + W - 1], W, axis=0)  # (e - s, L, W)
-            dev = np.abs(win - x[s:e, ..., None])
-            with warnings.catch_warnings():  # all-NaN windows are NaN on purpose
-                warnings.simplefilter("ignore", RuntimeWarning)
-                med = np.nanmedian(dev, axis=-1)
-            if k < 2:
-                med[np.isfinite(win).sum(-1) < (W + 1) // 2] = np.nan
-            out[k][s:e] = med
-    return tuple(out)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            best = np.fmin(deviation(s, s, e, True), deviation(s + W - 1, s, e, True))
+        rows = np.flatnonzero(np.isnan(best).any(-1))
+        for r in rows:  # neither side counts (short segments): the centred window
+            t = s + r
+            best[r] = np.where(np.isnan(best[r]), deviation(t + h, t, t + 1, False)[0], best[r])
+        out[s:e] = best
+    return out
 
 
 def disagreement_spread_deg(theta_f: np.ndarray, config: ReliabilityConfig | None = None,
@@ -314,11 +393,7 @@ def disagreement_spread_deg(theta_f: np.ndarray, config: ReliabilityConfig | Non
     starts = np.r_[segment_starts(segments, len(a)), len(a)]
     out = np.zeros_like(a)
     for s, e in zip(starts[:-1], starts[1:]):
-        trailing, leading, centred = _side_deviation(a[s:e], config.spread_window)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            one_sided = np.fmin(trailing, leading)
-        out[s:e] = 1.4826 * np.nan_to_num(np.where(np.isfinite(one_sided), one_sided, centred))
+        out[s:e] = 1.4826 * np.nan_to_num(_side_deviation(a[s:e], config.spread_window))
     return out
 
 
@@ -369,7 +444,6 @@ def reliability_weights(
     w = np.where(frozen, w * soft_threshold(theta_f, config.stuck_threshold_deg,
                                             config.softness_deg), w)
     if config.noise_threshold_deg is not None or config.noise_scale_deg is not None:
-        long = replace(config, filter="median", window=config.noise_window)
         if config.noise_pooling == "suit":
             # Samples the failure detector rejects say nothing about the suit's noise: a
             # flipped sensor would otherwise raise the pooled median of all the others.
@@ -382,7 +456,9 @@ def reliability_weights(
             theta_n = _pooled_running_median(healthy, config.noise_window, segments,
                                              config.noise_quantile)
         else:
-            theta_n = filter_angles(theta, long, segments)
+            theta_n = np.concatenate([_pooled_running_median(
+                theta[:, li:li + 1], config.noise_window, segments, config.noise_quantile)
+                for li in range(theta.shape[1])], axis=1)
         factor = np.ones_like(w)
         if config.noise_scale_deg is not None:
             factor = factor * noise_weight(theta_n, config.noise_vision_deg,
