@@ -22,11 +22,15 @@ C. MPJPE (mm) of PSM (vision only), ORPSM with the raw IMUs and ORPSM with relia
 D. Temporal smoothing (:mod:`imupose.temporal`): MPJPE with and without, on the outputs of
    C (7.5 fps) and on a 30 fps pass of triangulation, PSM and weighted ORPSM (5° IMUs).
 
-``--tune`` runs only the noise-weight sweep on training clips (every second clip of
-:data:`imupose.synthetic.splits.TRAIN_CLIPS`, never a test clip): it measures ``theta_v`` and
-picks ``sigma_0``; the defaults of :class:`~imupose.imu.reliability.ReliabilityConfig`
-(``NOISE_VISION_DEG``, ``NOISE_SCALE_DEG``) are its output. ``--figure PATH`` saves A as a
-plot. Results: docs/imu_beyond.md.
+``--tune`` runs only the reliability sweep on training clips (every second clip of
+:data:`imupose.synthetic.splits.TRAIN_CLIPS`, never a test clip): it measures ``theta_v``
+(the pooled 0.25-quantile disagreement of noise-free IMUs with PSM) and picks the
+steadiness gain ``g`` over C's conditions with the simulated SN detector and with one
+failing 2.5x as often; the defaults of :class:`~imupose.imu.reliability.ReliabilityConfig`
+(``NOISE_VISION_DEG``, ``SPREAD_GAIN``) are its output (``sigma_0`` and the noise gate come
+from the earlier median-pool sweep, rescaled). ``--previous`` adds the reliability before
+the steadiness threshold to C. ``--figure PATH`` saves A as a plot. Results:
+docs/imu_beyond.md.
 
     python benchmarks/imu_beyond.py [--frames 12] [--trials 8] [--device cpu] [--skip A,B]
         [--previous]
@@ -372,9 +376,12 @@ def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg,
             if rel_cfg.noise_threshold_deg else "no noise gate")
     print(f"\nC. MPJPE (mm, all 16 joints) on the synthetic test clips ({info}; reliability: "
           f"median over {rel_cfg.window} frames, threshold {rel_cfg.threshold_deg:g} deg, "
-          f"softness {rel_cfg.softness_deg:g} deg; {rel_cfg.noise_pooling}-pooled "
-          f"{rel_cfg.noise_window}-frame median, {noise}, {gate}; measured theta_v of "
-          f"noise-free IMUs vs PSM here {theta_v:.1f} deg")
+          f"softness {rel_cfg.softness_deg:g} deg, steadiness gain {rel_cfg.spread_gain:g} "
+          f"over {rel_cfg.spread_window} frames, frozen gate "
+          f"{'off' if rel_cfg.stuck_speed_deg is None else 'on'}; {rel_cfg.noise_pooling}-"
+          f"pooled {rel_cfg.noise_window}-frame {rel_cfg.noise_quantile:g}-quantile, {noise}, "
+          f"{gate}; measured theta_v (that quantile) of noise-free IMUs vs PSM here "
+          f"{theta_v:.1f} deg")
     labels = {"rel": "ORPSM + reliability", "prev": "ORPSM + previous reliability"}
     worst = _mpjpe_table(err, list(cfgs), labels)
     _gain_and_weights(err, weights, "rel")
@@ -492,7 +499,7 @@ def main() -> None:
     parser.add_argument("--figure", default=None,
                         help="save the calibration-vs-length plot of A here (.png)")
     parser.add_argument("--tune", action="store_true",
-                        help="only the noise-weight sweep on training clips (sets defaults)")
+                        help="only the reliability sweep on training clips (sets defaults)")
     parser.add_argument("--previous", action="store_true", help="C also with the previous "
                         "reliability (before the steadiness threshold and the frozen gate)")
     parser.add_argument("--quick", action="store_true", help="1 calibration trial on 200 "

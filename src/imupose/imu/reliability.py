@@ -90,7 +90,7 @@ from imupose.imu.calibration_from_video import limb_dirs_from_poses, vector_angl
 
 FILTERS = ("median", "ema")
 # Measured by ``python benchmarks/imu_beyond.py --tune`` (training clips, PSM vision).
-NOISE_VISION_DEG = 3.5
+NOISE_VISION_DEG = 3.2
 NOISE_QUANTILE = 0.25
 # sigma_0 = 3 deg and the gate's 13 / 1.5 deg were tuned on the pooled median; a q-quantile
 # of a Rayleigh-distributed angle is sqrt(-2 ln(1 - q)) sigma, so the same weights at the
