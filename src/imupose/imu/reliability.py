@@ -99,7 +99,7 @@ _TO_QUANTILE = float(np.sqrt(-2 * np.log(1 - NOISE_QUANTILE)) / np.sqrt(2 * np.l
 NOISE_SCALE_DEG = round(3.0 * _TO_QUANTILE, 2)
 NOISE_THRESHOLD_DEG = round(13.0 * _TO_QUANTILE, 2)
 NOISE_SOFTNESS_DEG = round(1.5 * _TO_QUANTILE, 2)
-SPREAD_GAIN = 8.0
+SPREAD_GAIN = 12.0
 
 
 @dataclass(frozen=True)
