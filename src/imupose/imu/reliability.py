@@ -34,7 +34,7 @@ by a constant rotation in its own frame, so its angle to the limb is constant
 (``angle(R(t) C a, R(t) a) = angle(C a, a)``); a heading drift grows slowly; a stuck
 sensor stops. Each *starts* (or ends) once, so theta_f is steady on at least one side of
 every frame: ``s_theta`` ~ vision's jitter after the median, a few degrees, and the
-threshold stays ~T_0 -- such a sensor gets ~0 within 2 frames of the onset (tests).
+threshold stays ~T_0 -- such a sensor gets ~0 within 3 frames of the onset (tests).
 A detector failure comes and goes: a confused joint, a swapped side, a network that
 places the elbow 20-80 deg off for some frames and right for others; theta_f then
 strays from its current value on both sides, ``s_theta`` is large and the threshold
