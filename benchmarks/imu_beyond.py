@@ -22,13 +22,18 @@ C. MPJPE (mm) of PSM (vision only), ORPSM with the raw IMUs and ORPSM with relia
 D. Temporal smoothing (:mod:`imupose.temporal`): MPJPE with and without, on the outputs of
    C (7.5 fps) and on a 30 fps pass of triangulation, PSM and weighted ORPSM (5° IMUs).
 
-``--tune`` runs only the noise-weight sweep on training clips (every second clip of
-:data:`imupose.synthetic.splits.TRAIN_CLIPS`, never a test clip): it measures ``theta_v`` and
-picks ``sigma_0``; the defaults of :class:`~imupose.imu.reliability.ReliabilityConfig`
-(``NOISE_VISION_DEG``, ``NOISE_SCALE_DEG``) are its output. ``--figure PATH`` saves A as a
-plot. Results: docs/imu_beyond.md.
+``--tune`` runs only the reliability sweep on training clips (every second clip of
+:data:`imupose.synthetic.splits.TRAIN_CLIPS`, never a test clip): it measures ``theta_v``
+(the pooled 0.25-quantile disagreement of noise-free IMUs with PSM) and picks the
+steadiness gain ``g`` over C's conditions with the simulated SN detector and with one
+failing 2.5x as often; the defaults of :class:`~imupose.imu.reliability.ReliabilityConfig`
+(``NOISE_VISION_DEG``, ``SPREAD_GAIN``) are its output (``sigma_0`` and the noise gate come
+from the earlier median-pool sweep, rescaled). ``--previous`` adds the reliability before
+the steadiness threshold to C. ``--figure PATH`` saves A as a plot. Results:
+docs/imu_beyond.md.
 
     python benchmarks/imu_beyond.py [--frames 12] [--trials 8] [--device cpu] [--skip A,B]
+        [--previous]
     python benchmarks/imu_beyond.py --tune
 """
 
@@ -78,9 +83,11 @@ LENGTHS = (50, 100, 200, 500, 1000)
 QUICK = False  # --quick: a check that every part runs (CI), on a few frames; no measurement
 
 
-def scene(clips, step, frames, seed, noise=REALISTIC_NOISE):
+def scene(clips, step, frames, seed, noise=REALISTIC_NOISE, failure_scale=1.0):
+    heatmaps = None if failure_scale == 1.0 else synthetic.HeatmapSimConfig(
+        failure_scale=failure_scale)
     cfg = synthetic.SceneConfig(clips=tuple(clips), mocap_dir=MOCAP, rig="h36m:S9", step=step,
-                                max_frames=frames, seed=seed, imu=noise)
+                                max_frames=frames, seed=seed, imu=noise, heatmaps=heatmaps)
     return synthetic.build_synthetic_dataset(cfg, progress=False)
 
 
@@ -269,15 +276,17 @@ def imu_condition(name, bone, dirs, dt, rng):
     return imu.limb_dirs, failed
 
 
-def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True):
+def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True, failure_scale=1.0):
     """PSM, raw ORPSM and one weighted ORPSM per entry of ``rel_cfgs`` on ``clips``.
 
     Returns ``(poses, gt (N, J, 3), segments (N,), skeleton, weights, theta_v, info)``:
     ``poses[key]`` ``(N, J, 3)``, ``weights[(name, condition)] = (w, failed)`` ``(N, L)``,
-    ``theta_v`` the pooled median disagreement of the noise-free (0°) IMUs with PSM;
-    ``raw=False`` skips the raw ORPSM runs.
+    ``theta_v`` the pooled ``noise_quantile`` of the disagreement of the noise-free (0°)
+    IMUs with PSM;
+    ``raw=False`` skips the raw ORPSM runs; ``failure_scale`` scales the simulated
+    detector's failure rates and jitter (a weaker detector).
     """
-    data = scene(clips, step, frames, seed)
+    data = scene(clips, step, frames, seed, failure_scale=failure_scale)
     cfg = PSMConfig()
     rng = np.random.default_rng(seed + 1)
     out = {"PSM": []}
@@ -315,9 +324,11 @@ def _orpsm_runs(clips, frames, step, seed, device, rel_cfgs, raw=True):
                     bc, True, cfg, limb_lengths=lengths, device=device, limb_weights=w))
     poses = {k: np.concatenate(v) for k, v in out.items() if v}
     weights = {k: tuple(np.concatenate(x) for x in zip(*v)) for k, v in weights.items()}
-    theta_v = float(np.nanmedian(np.concatenate(clean_theta)))
+    # The suit's noise level is a pooled quantile (ReliabilityConfig.noise_quantile).
+    theta_v = float(np.nanquantile(np.concatenate(clean_theta), ReliabilityConfig().noise_quantile))
     info = (f"{', '.join(data.clips)}; every {step}th frame, <= {frames} per clip: "
-            f"{sum(len(g) for g in gts)} frames, 4 views H36M S9, simulated SN heatmaps); PSM "
+            f"{sum(len(g) for g in gts)} frames, 4 views H36M S9, simulated SN heatmaps"
+            + (f" with failures x {failure_scale:g}" if failure_scale != 1.0 else "") + "); PSM "
             f"{cfg.num_bins}^3 bins + refinement, kappa {cfg.orientation_weight}; "
             f"{time.perf_counter() - t0:.0f} s")
     return (poses, np.concatenate(gts), np.concatenate(segs), data.bundle.skeleton, weights,
@@ -353,9 +364,11 @@ def _gain_and_weights(err, weights, name):
     print("| mean weight (healthy / failed sensor) | " + " | ".join(ws) + " |")
 
 
-def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg):
+def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg,
+                     previous: bool = False):
+    cfgs = {"rel": rel_cfg, **({"prev": previous_reliability()} if previous else {})}
     poses, gt, segs, skeleton, weights, theta_v, info = _orpsm_runs(
-        TEST_CLIPS[:2] if QUICK else TEST_CLIPS, frames, step, seed, device, {"rel": rel_cfg})
+        TEST_CLIPS[:2] if QUICK else TEST_CLIPS, frames, step, seed, device, cfgs)
     err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
     noise = (f"noise weight theta_v {rel_cfg.noise_vision_deg:g} deg, sigma_0 "
              f"{rel_cfg.noise_scale_deg} deg" if rel_cfg.noise_scale_deg else "no noise weight")
@@ -363,44 +376,78 @@ def mpjpe_experiment(frames: int, step: int, seed: int, device: str, rel_cfg):
             if rel_cfg.noise_threshold_deg else "no noise gate")
     print(f"\nC. MPJPE (mm, all 16 joints) on the synthetic test clips ({info}; reliability: "
           f"median over {rel_cfg.window} frames, threshold {rel_cfg.threshold_deg:g} deg, "
-          f"softness {rel_cfg.softness_deg:g} deg; {rel_cfg.noise_pooling}-pooled "
-          f"{rel_cfg.noise_window}-frame median, {noise}, {gate}; measured theta_v of "
-          f"noise-free IMUs vs PSM here {theta_v:.1f} deg")
-    worst = _mpjpe_table(err, ["rel"], {"rel": "ORPSM + reliability"})["rel"]
+          f"softness {rel_cfg.softness_deg:g} deg, steadiness gain {rel_cfg.spread_gain:g} "
+          f"over {rel_cfg.spread_window} frames, frozen gate "
+          f"{'off' if rel_cfg.stuck_speed_deg is None else 'on'}; {rel_cfg.noise_pooling}-"
+          f"pooled {rel_cfg.noise_window}-frame {rel_cfg.noise_quantile:g}-quantile, {noise}, "
+          f"{gate}; measured theta_v (that quantile) of noise-free IMUs vs PSM here "
+          f"{theta_v:.1f} deg")
+    labels = {"rel": "ORPSM + reliability", "prev": "ORPSM + previous reliability"}
+    worst = _mpjpe_table(err, list(cfgs), labels)
     _gain_and_weights(err, weights, "rel")
-    print(f"worst weighted - vision-only: {worst:+.2f} mm")
+    if previous:
+        print("previous reliability (no steadiness threshold, no frozen gate, median pool):")
+        _gain_and_weights(err, weights, "prev")
+        print(f"previous: worst weighted - vision-only: {worst['prev']:+.2f} mm")
+    print(f"worst weighted - vision-only: {worst['rel']:+.2f} mm")
     return poses, gt, segs, skeleton
 
 
-TUNE_SCALES = (2.0, 3.0, 4.0, 6.0, None)
+TUNE_GAINS = (4.0, 8.0, 12.0)
+WEAK_VISION = 2.5  # --tune's second vision: the simulated detector's failures x 2.5
+
+
+def previous_reliability() -> ReliabilityConfig:
+    """The method before the spread threshold, the frozen gate and the quantile pool."""
+    return ReliabilityConfig(spread_gain=0.0, stuck_speed_deg=None, noise_quantile=0.5,
+                             noise_vision_deg=5.6, noise_scale_deg=3.0,
+                             noise_threshold_deg=13.0, noise_softness_deg=1.5,
+                             noise_sample_max_deg=None)
 
 
 def tune_experiment(frames: int, step: int, seed: int, device: str, clips=TRAIN_CLIPS[::2]):
-    """Noise weight on training clips: theta_v measured, sigma_0 swept (TUNE_SCALES).
+    """``theta_v`` and the spread gain on training clips, with the SN detector and a weaker one.
 
-    Pick: least mean weighted MPJPE over the conditions among the sigma_0 whose weighted
-    ORPSM is nowhere worse than vision-only; the defaults of ReliabilityConfig come from here.
+    ``theta_v`` (``NOISE_VISION_DEG``): the pooled ``noise_quantile`` of the disagreement of
+    noise-free IMUs with PSM. The weighted ORPSM must tell an IMU fault from a vision
+    failure: the gain sweep runs every IMU condition twice, with the simulated SN heatmaps
+    and with their failures x ``WEAK_VISION`` (vision failing often, IMUs healthy or
+    faulty). Pick: least mean weighted MPJPE over both tables among the gains whose
+    weighted ORPSM is nowhere worse than vision-only (``SPREAD_GAIN``). The previous method
+    is printed beside it; ``sigma_0`` stays at the earlier sweep's 3 deg.
     """
     probe = _orpsm_runs(clips, frames, step, seed + 100, device, {}, raw=False)
     theta_v = round(probe[5], 1)
     del probe
-    cfgs = {f"s{k}": ReliabilityConfig(noise_vision_deg=theta_v, noise_scale_deg=s)
-            for k, s in enumerate(TUNE_SCALES)}
-    poses, gt, _, _, weights, _, info = _orpsm_runs(clips, frames, step, seed + 100, device,
-                                                    cfgs)
-    err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
-    labels = {k: f"weighted, sigma_0 = {c.noise_scale_deg}" for k, c in cfgs.items()}
-    print(f"\nTUNE. Noise weight on TRAINING clips ({info}; measured theta_v (noise-free IMUs "
-          f"vs PSM, pooled median) {theta_v:g} deg; other reliability settings default")
-    worst = _mpjpe_table(err, list(cfgs), labels)
-    mean = {k: np.mean([err[f"ORPSM {k} {c}"] for c in CONDITIONS]) for k in cfgs}
+    cfgs = {"prev": previous_reliability()}
+    cfgs.update({f"g{k}": ReliabilityConfig(spread_gain=g, noise_vision_deg=theta_v)
+                 for k, g in enumerate(TUNE_GAINS)})
+    labels = {"prev": "weighted, previous method"}
+    labels.update({f"g{k}": f"weighted, gain {g:g}" for k, g in enumerate(TUNE_GAINS)})
+    worst, mean = {k: -np.inf for k in cfgs}, {k: 0.0 for k in cfgs}
+    for scale in (1.0, WEAK_VISION):
+        poses, gt, _, _, weights, _, info = _orpsm_runs(
+            clips, frames, step, seed + 100, device, cfgs, failure_scale=scale)
+        err = {k: float(np.linalg.norm(v - gt, axis=-1).mean()) for k, v in poses.items()}
+        print(f"\nTUNE. Spread gain on TRAINING clips ({info}; measured theta_v (noise-free "
+              f"IMUs vs PSM, pooled {ReliabilityConfig().noise_quantile:g}-quantile, SN "
+              f"detector) {theta_v:g} deg, sigma_0 {ReliabilityConfig().noise_scale_deg:g} deg")
+        w = _mpjpe_table(err, list(cfgs), labels)
+        for k in cfgs:
+            worst[k] = max(worst[k], w[k])
+            mean[k] += np.mean([err[f"ORPSM {k} {c}"] for c in CONDITIONS]) / 2
+        for k in cfgs:
+            ws = []
+            for c in CONDITIONS:
+                wk, f = weights[(k, c)]
+                ws.append(f"{wk[~f].mean():.2f}" + (f" / {wk[f].mean():.2f}" if f.any() else ""))
+            print(f"| mean weight (healthy / failed), {labels[k]} | " + " | ".join(ws) + " |")
     for k in cfgs:
         print(f"{labels[k]}: worst - vision-only {worst[k]:+.2f} mm, mean over conditions "
-              f"{mean[k]:.2f} mm")
-    ok = [k for k in cfgs if worst[k] <= 0] or list(cfgs)
+              f"and both detectors {mean[k]:.2f} mm")
+    ok = [k for k in cfgs if k != "prev" and worst[k] <= 0] or [k for k in cfgs if k != "prev"]
     best = min(ok, key=lambda k: mean[k])
-    _gain_and_weights(err, weights, best)
-    print(f"chosen: noise_vision_deg={theta_v:g}, noise_scale_deg={cfgs[best].noise_scale_deg}")
+    print(f"chosen: noise_vision_deg={theta_v:g}, spread_gain={cfgs[best].spread_gain:g}")
 
 
 def temporal_experiment(poses, gt, segments, skeleton, seed, device, rel_cfg):
@@ -458,7 +505,9 @@ def main() -> None:
     parser.add_argument("--figure", default=None,
                         help="save the calibration-vs-length plot of A here (.png)")
     parser.add_argument("--tune", action="store_true",
-                        help="only the noise-weight sweep on training clips (sets defaults)")
+                        help="only the reliability sweep on training clips (sets defaults)")
+    parser.add_argument("--previous", action="store_true", help="C also with the previous "
+                        "reliability (before the steadiness threshold and the frozen gate)")
     parser.add_argument("--quick", action="store_true", help="1 calibration trial on 200 "
                         "frames, 2 test clips x 2 frames: a check that it runs (CI)")
     args = parser.parse_args()
@@ -486,7 +535,7 @@ def main() -> None:
     if not {"C", "D"} <= skip:
         rel_cfg = ReliabilityConfig(threshold_deg=args.threshold)
         poses, gt, segs, sk = mpjpe_experiment(args.frames, args.step, args.seed, args.device,
-                                               rel_cfg)
+                                               rel_cfg, args.previous)
         if "D" not in skip:
             temporal_experiment(poses, gt, segs, sk, args.seed, args.device, rel_cfg)
     print(f"\ntotal {time.perf_counter() - start:.0f} s")
