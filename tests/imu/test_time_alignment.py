@@ -305,3 +305,31 @@ def test_joint_clock_weights_and_config_are_checked():
     a = joint_clock(t, d, ti, q, weights=w)
     b = joint_clock(t, d[:, :3], ti, q[:, :3])
     assert a[0] == pytest.approx(b[0], abs=1e-9) and a[2] == pytest.approx(b[2], abs=1e-12)
+
+
+def _unrelated_take(seed):
+    """The IMUs of one motion and clean vision directions of another."""
+    n = 8 + 4 * (seed % 2)
+    t, d, ti, q = _weak_session(1.2345, n, 0.3, seed=seed)
+    return t, d, ti, q, quat_rotate(_many_bones(t, n, 100 + seed), DIR_IN_BONE)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_sensors_of_an_unrelated_motion_agreeing_by_chance_give_no_clock(seed):
+    """Without the joint check two to four sensors agree by chance on a wrong offset in 8
+    of these 20 takes; with it the clock is NaN with the reason; the true motion's
+    vision keeps its clock."""
+    t, d, ti, q, unrelated = _unrelated_take(seed)
+    r = align_imu_clock(t, unrelated, ti, q)
+    assert np.isnan(r.offset_s) and not r.used.any()
+    assert abs(align_imu_clock(t, d, ti, q).offset_s - 1.2345) < 0.25 / FPS
+
+
+def test_without_the_joint_check_unrelated_sensors_do_agree_by_chance():
+    """The case the check exists for (seed 2 above: sensors agree on -2.5 s)."""
+    t, _, ti, q, unrelated = _unrelated_take(2)
+    unchecked = align_imu_clock(t, unrelated, ti, q, AlignmentConfig(verify_joint=False))
+    assert np.isfinite(unchecked.offset_s) and abs(unchecked.offset_s - 1.2345) > 1.0
+    checked = align_imu_clock(t, unrelated, ti, q)
+    assert np.isnan(checked.offset_s)
+    assert any("not confirmed by the joint correlation" in n for n in checked.notes)

@@ -37,7 +37,12 @@ Steps (:func:`align_imu_clock`):
    per-sensor curves of the total rotation angle, averaged over the sensors and over
    several baselines (0.08-0.67 s: the longer ones see slow motion above the vision
    pass's frame-to-frame noise), have one peak that weak evidence builds together; it
-   is taken only when it stands clear of every other shift by ``joint_margin``.
+   is taken only when it stands clear of every other shift by ``joint_margin``. The
+   same joint curve must also confirm the offset that the sensors of step 3 agree on
+   (``verify_joint``: its highest peak there, every baseline's too): on 20 synthetic
+   takes with clean vision of an *unrelated* motion, two to four sensors agreed by
+   chance in 8, the joint curve confirmed none of them, and it confirmed all 20 true
+   ones (``tests/imu/test_time_alignment.py``).
 
 Everything is arrays in, arrays out; NaN directions or readings are masked. A result
 the evidence cannot support (no sensor correlates) is NaN with the reason in ``notes``.
@@ -88,6 +93,10 @@ class AlignmentConfig:
             motion moves with the baseline; the true shift does not (on 60 pairs of
             unrelated synthetic motions, 8 chance peaks passed the margin alone, none
             passed both).
+        verify_joint: the agreeing sensors' offset (step 3) stands only where the joint
+            correlation's highest peak (``joint_baselines_s`` not empty; no margin) lies
+            within ``joint_exclusion_s`` of it and the baselines agree (``joint_agree``):
+            sensors of an unrelated motion agree by chance.
     """
 
     baseline_s: float = 0.08
@@ -102,6 +111,7 @@ class AlignmentConfig:
     joint_margin: float = 0.25
     joint_exclusion_s: float = 0.2
     joint_agree: float = 1.0
+    verify_joint: bool = True
 
     def __post_init__(self) -> None:
         if not all(b > 0 for b in self.joint_baselines_s) or not (
@@ -587,6 +597,23 @@ def align_imu_clock(
         return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan), used, axes, np.nan,
                               notes)
     start = float(np.median(own[used]))
+    if config.joint_baselines_s and config.verify_joint:
+        # Sensors of an unrelated motion agree by chance (two of eight within two frames
+        # in 9 of 20 synthetic takes); the joint curve of all sensors over all baselines
+        # never confirmed such an agreement there, and confirmed every true one.
+        # No margin here: periodic motion has runners-up near the true peak (0.51 vs 0.67),
+        # but the baselines' own peaks agree only at the true shift.
+        off_j, _, peak_j, runner_j, frac_j = joint_clock(
+            t, d, ti, q, replace(config, joint_margin=1e-9))
+        if not (np.isfinite(off_j) and abs(off_j - start) <= config.joint_exclusion_s):
+            notes.append(
+                f"the offset {start:+.3f} s of {int(used.sum())} agreeing sensors is not "
+                f"confirmed by the joint correlation of all sensors (peak {peak_j:.3f}, next "
+                f"{runner_j:.3f} elsewhere, {frac_j:.0%} of the baselines' peaks there"
+                + ("" if not np.isfinite(off_j) else f", at {off_j:+.3f} s")
+                + "): a chance agreement or another take; clock unknown")
+            return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan),
+                                  np.zeros(L, bool), axes, np.nan, notes)
 
     # 3. joint continuous fit of (offset, drift) on the used sensors
     fit_drift = config.fit_drift and video_span >= config.drift_min_span_s
