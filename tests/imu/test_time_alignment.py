@@ -26,14 +26,16 @@ FPS = 50.0
 DIR_IN_BONE = np.array([0.0, 0.0, -1.0])
 
 
-def _bones(times, seed=3):
-    """``(T, L, 4)`` smooth random bone orientations (sums of sinusoids of rotvecs)."""
+def _bones(times, seed=3, n=None):
+    """``(T, n, 4)`` smooth random bone orientations (sums of sinusoids of rotvecs) of
+    ``n`` limbs (None: ``L``)."""
+    n = L if n is None else n
     rng = np.random.default_rng(seed)
-    rv = np.zeros((len(times), L, 3))
+    rv = np.zeros((len(times), n, 3))
     for _ in range(4):
-        amp = rng.normal(0, 0.6, (L, 3))
-        freq = rng.uniform(0.2, 1.5, L)
-        phase = rng.uniform(0, 2 * np.pi, (L, 3))
+        amp = rng.normal(0, 0.6, (n, 3))
+        freq = rng.uniform(0.2, 1.5, n)
+        phase = rng.uniform(0, 2 * np.pi, (n, 3))
         rv += amp * np.sin(2 * np.pi * freq[:, None] * times[:, None, None] + phase)
     return rotvec_to_quat_wxyz(rv)
 
@@ -233,14 +235,7 @@ def test_consensus_of_two_equal_groups_is_one_of_them_not_their_median():
 
 def _many_bones(times, n, seed=3):
     """``(T, n, 4)`` as :func:`_bones`, for ``n`` limbs."""
-    rng = np.random.default_rng(seed)
-    rv = np.zeros((len(times), n, 3))
-    for _ in range(4):
-        amp = rng.normal(0, 0.6, (n, 3))
-        freq = rng.uniform(0.2, 1.5, n)
-        phase = rng.uniform(0, 2 * np.pi, (n, 3))
-        rv += amp * np.sin(2 * np.pi * freq[:, None] * times[:, None, None] + phase)
-    return rotvec_to_quat_wxyz(rv)
+    return _bones(times, seed, n)
 
 
 def _weak_session(offset, n, noise, seed, vision_seed=3, frames=500, rate=100.0):
