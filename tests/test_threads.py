@@ -86,9 +86,45 @@ def test_configure_sets_torch_numba_and_the_environment(restore_threads):
     assert threads.configure(1) == 1
     assert torch.get_num_threads() == 1
     assert numba.get_num_threads() == 1
-    assert all(os.environ[k] == "1" for k in threads._ENV)
+    assert os.environ["OMP_NUM_THREADS"] == os.environ["MKL_NUM_THREADS"] == "1"
+    # numba loaded: the variable keeps its pool's size (numba re-reads it when compiling)
+    assert os.environ["NUMBA_NUM_THREADS"] == str(numba.config.NUMBA_NUM_THREADS)
     with pytest.raises(ValueError, match="threads"):
         threads.configure(0)
+
+
+def test_a_new_count_after_numba_started_its_threads_still_compiles():
+    """A second configure with another count (the load changed between two commands of
+    one process) must not break numba's next compilation: it refuses a
+    NUMBA_NUM_THREADS other than its launched pool's. Fresh interpreter: the pool."""
+    pytest.importorskip("numba")
+    code = """if True:
+        from imupose import threads
+        threads.configure(1)
+        import numpy as np
+        from numba import njit, prange
+
+        @njit(parallel=True)
+        def total(x):
+            s = 0.0
+            for i in prange(len(x)):
+                s += x[i]
+            return s
+
+        total(np.ones(8))  # launches the pool
+        threads.configure(2)
+
+        @njit
+        def inc(x):
+            return x + 1
+
+        print(inc(1), threads.configure(1))
+    """
+    env = {k: v for k, v in os.environ.items() if k not in threads._ENV}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-600:]
+    assert r.stdout.split() == ["2", "1"]
 
 
 def test_cli_threads_option_before_or_after_the_command(restore_threads, tmp_path, capsys):

@@ -100,9 +100,14 @@ def configure(threads: int | None = None) -> int:
         _CHOSEN = None
     if n < 1:
         raise ValueError(f"threads: expected a positive integer, got {threads!r}")
+    torch, numba = sys.modules.get("torch"), sys.modules.get("numba")  # None: not loaded
     for name in _ENV:
         os.environ[name] = str(n)
-    torch, numba = sys.modules.get("torch"), sys.modules.get("numba")  # None: not loaded
+    if numba is not None:
+        # numba re-reads NUMBA_NUM_THREADS at every compilation and refuses a value other
+        # than its launched pool's ("Cannot set NUMBA_NUM_THREADS to a different value
+        # once the threads have been launched"): the variable keeps the pool's size.
+        os.environ["NUMBA_NUM_THREADS"] = str(numba.config.NUMBA_NUM_THREADS)
     if numba is not None:
         # numba's pool was sized at its import (NUMBA_NUM_THREADS then): never above it.
         # First: starting its OpenMP layer can reset the OpenMP count torch shares.
