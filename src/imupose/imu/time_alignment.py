@@ -39,7 +39,7 @@ Steps (:func:`align_imu_clock`):
    pass's frame-to-frame noise), have one peak that weak evidence builds together; it
    is taken only when it stands clear of every other shift by ``joint_margin``. The
    same joint curve must also confirm the offset that the sensors of step 3 agree on
-   (``verify_joint``: its highest peak there, every baseline's too): on 20 synthetic
+   (``verify_joint``: its highest peak there, half of the baselines' too): on 20 synthetic
    takes with clean vision of an *unrelated* motion, two to four sensors agreed by
    chance in 8, the joint curve confirmed none of them, and it confirmed all 20 true
    ones (``tests/imu/test_time_alignment.py``).
@@ -59,6 +59,8 @@ from imupose.imu.quaternion import quat_conjugate, quat_multiply, quat_rotate, q
 from imupose.imu.resample import default_max_gap_s, resample_quats
 
 DRIFT_PRIOR = 1e-3  # cost of a drift that moves the clip's ends by one frame
+# Share of the joint baselines whose own peak must confirm the sensors' agreed offset.
+VERIFY_AGREE = 0.5
 
 
 @dataclass(frozen=True)
@@ -95,8 +97,8 @@ class AlignmentConfig:
             passed both).
         verify_joint: the agreeing sensors' offset (step 3) stands only where the joint
             correlation's highest peak (``joint_baselines_s`` not empty; no margin) lies
-            within ``joint_exclusion_s`` of it and the baselines agree (``joint_agree``):
-            sensors of an unrelated motion agree by chance.
+            within ``joint_exclusion_s`` of it, as do the own peaks of half of the
+            baselines: sensors of an unrelated motion agree by chance.
     """
 
     baseline_s: float = 0.08
@@ -602,9 +604,11 @@ def align_imu_clock(
         # in 9 of 20 synthetic takes); the joint curve of all sensors over all baselines
         # never confirmed such an agreement there, and confirmed every true one.
         # No margin here: periodic motion has runners-up near the true peak (0.51 vs 0.67),
-        # but the baselines' own peaks agree only at the true shift.
+        # and on a clip of a few seconds the longest baseline may peak elsewhere; but at
+        # a chance agreement at most a quarter of the baselines' own peaks lie there.
         off_j, _, peak_j, runner_j, frac_j = joint_clock(
-            t, d, ti, q, replace(config, joint_margin=1e-9))
+            t, d, ti, q, replace(config, joint_margin=1e-9,
+                                 joint_agree=min(config.joint_agree, VERIFY_AGREE)))
         if not (np.isfinite(off_j) and abs(off_j - start) <= config.joint_exclusion_s):
             notes.append(
                 f"the offset {start:+.3f} s of {int(used.sum())} agreeing sensors is not "
