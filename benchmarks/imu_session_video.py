@@ -53,8 +53,9 @@ CHECKPOINT = REPO / "src" / "imupose" / "assets" / "models" / "orn_small.pt"
 OFFSET_S, DRIFT_PPM = 2.345, 80.0
 
 
-def _imupose(args: list[str], log: Path) -> float:
-    """Run ``python -m imupose ARGS`` with this checkout's sources; seconds taken."""
+def run_imupose(args: list[str], log: Path) -> tuple[int, float]:
+    """Run ``python -m imupose ARGS`` with this checkout's sources, its output into ``log``;
+    its exit status and the seconds taken (``benchmarks/pose2sim_imu.py`` uses it too)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(REPO / "src")] + ([os.environ["PYTHONPATH"]] if "PYTHONPATH" in os.environ
                                else [])))
@@ -62,10 +63,16 @@ def _imupose(args: list[str], log: Path) -> float:
     with open(log, "w") as fh:
         r = subprocess.run([sys.executable, "-m", "imupose", *args], stdout=fh,
                            stderr=subprocess.STDOUT, env=env, cwd=REPO)
-    if r.returncode != 0:
-        raise SystemExit(f"imupose {' '.join(args[:2])} failed (exit {r.returncode}); its "
+    return r.returncode, time.perf_counter() - t0
+
+
+def _imupose(args: list[str], log: Path) -> float:
+    """:func:`run_imupose` that stops the benchmark when the command fails; seconds taken."""
+    rc, secs = run_imupose(args, log)
+    if rc != 0:
+        raise SystemExit(f"imupose {' '.join(args[:2])} failed (exit {rc}); its "
                          f"output: {log}\n" + log.read_text()[-2000:])
-    return time.perf_counter() - t0
+    return secs
 
 
 def make_sessions(root: Path, formats: list[str], frames: int, seed: int, logs: Path

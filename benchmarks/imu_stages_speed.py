@@ -426,8 +426,8 @@ def main() -> None:
               f"{f['heading_max_deg']:.2f} deg, limb axis max {f['axis_max_deg']:.2f} deg, "
               f"mean reliability {by['reliability']['mean_weight']:.2f}")
     if not all(r["exact"] for _, _, rows in results for r in rows):
-        print("note: /proc/self/clear_refs not writable: +MB is over the process's peak "
-              "before the stage (a lower bound)")
+        print("note: this kernel did not let the process reset its peak RSS (clear_refs): "
+              "+MB is over the process's peak before the stage (a lower bound)")
 
 
 if __name__ == "__main__":

@@ -35,9 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -60,6 +58,9 @@ from imupose.imu import (
 from imupose.skeleton import TOTALCAPTURE16 as SKELETON
 from imupose.synthetic import sensor_map_yaml, write_recording
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from imu_session_video import run_imupose  # noqa: E402  (the one subprocess runner)
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data" / "real" / "pose2sim-demo"
 UP = np.array([0.0, 0.0, 1.0])  # Qualisys world: z up (checked on the poses below)
@@ -69,17 +70,6 @@ NAMES = {("rhip", "rknee"): "R_UpLeg", ("rknee", "rankle"): "R_LowLeg",
          ("lhip", "lknee"): "L_UpLeg", ("lknee", "lankle"): "L_LowLeg",
          ("lshoulder", "lelbow"): "L_UpArm", ("lelbow", "lwrist"): "L_LowArm",
          ("rshoulder", "relbow"): "R_UpArm", ("relbow", "rwrist"): "R_LowArm"}
-
-
-def _imupose(args: list[str], log: Path) -> tuple[int, float]:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(REPO / "src")] + ([os.environ["PYTHONPATH"]] if "PYTHONPATH" in os.environ
-                               else [])))
-    t0 = time.perf_counter()
-    with open(log, "w") as fh:
-        r = subprocess.run([sys.executable, "-m", "imupose", *args], stdout=fh,
-                           stderr=subprocess.STDOUT, env=env, cwd=REPO)
-    return r.returncode, time.perf_counter() - t0
 
 
 VIDEOS = sorted(str(p) for p in (DATA / "videos").glob("cam*.mp4"))
@@ -233,7 +223,7 @@ def main() -> None:
         if v0.exists():
             shutil.rmtree(v0)
         v0.mkdir(parents=True)
-        rc, secs = _imupose(_video_args(v0) + ["--method", "psm"], root / "vision.log")
+        rc, secs = run_imupose(_video_args(v0) + ["--method", "psm"], root / "vision.log")
         if rc != 0:
             raise SystemExit(f"the vision pass failed (needs the mediapipe extra): "
                              f"{root / 'vision.log'}\n" + (root / "vision.log").read_text()[-1500:])
@@ -265,7 +255,7 @@ def main() -> None:
         for how, extra in clocks:
             out = d / f"out_{how}"
             out.mkdir()
-            rc, secs = _imupose(_video_args(out) + [
+            rc, secs = run_imupose(_video_args(out) + [
                 "--method", "orpsm", "--imu-raw", *files, "--imu-map", str(d / "sensor_map.yaml"),
                 "--imu-calibration", str(out / "suit.json"), *extra], d / f"video_{how}.log")
             log = (d / f"video_{how}.log").read_text()
