@@ -75,12 +75,13 @@ def _imupose(args: list[str], log: Path) -> float:
     return secs
 
 
-def make_sessions(root: Path, formats: list[str], frames: int, seed: int, logs: Path
-                  ) -> dict[str, Path]:
+def make_sessions(root: Path, formats: list[str], frames: int, seed: int, logs: Path,
+                  clip: str = "002_07", loop: bool = False) -> dict[str, Path]:
     """One rendered session written in each of ``formats`` (module doc, step 1)."""
     sessions = {}
-    common = ["--frames", str(frames), "--imu-offset", str(OFFSET_S), "--imu-drift-ppm",
-              str(DRIFT_PPM), "--seed", str(seed)]
+    common = ["--clips", clip, "--frames", str(frames), "--imu-offset", str(OFFSET_S),
+              "--imu-drift-ppm", str(DRIFT_PPM), "--seed", str(seed)] + (
+                  ["--loop"] if loop else [])
     for i, fmt in enumerate(formats):
         d = root / fmt
         sessions[fmt] = d
@@ -144,7 +145,11 @@ def scores(session: Path, out: Path) -> dict:
     healthy = [i for i, m in enumerate(truth["failure_mode"]) if not str(m)]
     sensors = [str(s) for s in imu["sensors"]]  # per IMU limb ("" = none)
     axes = {e["name"]: np.asarray(e["limb_axis_in_sensor"]) for e in suit["sensors"]}
-    heading, axis = [], []
+    heading, axis, direction = [], [], []
+    joint = {str(n): j for j, n in enumerate(truth["joint_names"])}
+    parents, children = (np.array([joint[str(p)] for p, _ in truth["imu_limbs"]]),
+                         np.array([joint[str(c)] for _, c in truth["imu_limbs"]]))
+    true_dirs = truth["joints_3d"][frames][:, children] - truth["joints_3d"][frames][:, parents]
     for i in healthy:
         L = sensors.index(names[i])
         # each frame's true rotation (heading drift and bias walk) where the truth has it
@@ -152,6 +157,9 @@ def scores(session: Path, out: Path) -> dict:
                   else truth["world_from_global"][i][None])
         heading.append(np.nanmedian(rotation_angle_deg(imu["world_from_global"][:, L], true_g)))
         axis.append(float(vector_angle_deg(axes[names[i]], truth["limb_axis_in_sensor"][i])))
+        # what the calibration is for: the IMU's limb direction against the true limb
+        direction.append(float(np.nanmedian(vector_angle_deg(imu["limb_dirs"][:, L],
+                                                             true_dirs[:, i]))))
     t = imu["frame_times_s"]
     true_tau = float(truth["imu_offset_s"]) + (1 + float(truth["imu_drift"])) * t
     tau = float(imu["offset_s"]) + (1 + float(imu["drift"])) * t
@@ -162,6 +170,7 @@ def scores(session: Path, out: Path) -> dict:
         "clock_max_ms": float(1e3 * np.max(np.abs(tau - true_tau))),
         "estimated": bool(imu["clock_estimated"]),
         "heading": np.array(heading), "axis": np.array(axis),
+        "direction": np.array(direction),
         "psm": mpjpe(imu["vision_poses_3d"], joints), "result": mpjpe(poses, joints),
         "frame_ms": 1e3 / float(truth["fps"]), "frames": len(frames),
     }
@@ -173,6 +182,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=500)
     ap.add_argument("--formats", default="csv,mvnx,sto")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--clip", default="002_07", help="held-out test clip of the session")
+    ap.add_argument("--loop", action="store_true", help="play the clip forward and back "
+                    "until --frames (clips shorter than the session)")
     ap.add_argument("--cache", default=None, help="keep the sessions and outputs here "
                     "(reused when present)")
     ap.add_argument("--jobs", type=int, default=1, help="imupose video runs at once")
@@ -195,7 +207,8 @@ def main() -> None:
     logs = root / "logs"
     logs.mkdir(exist_ok=True)
     t0 = time.perf_counter()
-    sessions = make_sessions(root / "sessions", formats, frames, args.seed, logs)
+    sessions = make_sessions(root / "sessions", formats, frames, args.seed, logs,
+                             args.clip, args.loop)
     norel = formats if args.norel_formats is None else args.norel_formats.split(",")
     jobs = [(fmt, True) for fmt in formats] + [(fmt, False) for fmt in formats if fmt in norel]
 
@@ -210,7 +223,9 @@ def main() -> None:
     with ThreadPoolExecutor(max(1, args.jobs)) as pool:
         results = dict(pool.map(one, jobs))
     r0 = results[(formats[0], True)]
-    print(f"\nsession: clip 002_07, {r0['frames']} frames at {1e3 / r0['frame_ms']:.0f} fps "
+    looped = " (looped)" if args.loop else ""
+    print(f"\nsession: clip {args.clip}{looped}, {r0['frames']} frames at "
+          f"{1e3 / r0['frame_ms']:.0f} fps "
           f"(a quarter frame is {r0['frame_ms'] / 4:.1f} ms), 4 rendered views 320x240, IMU "
           f"100 Hz, offset {OFFSET_S} s, drift {DRIFT_PPM:+g} ppm; backend imupose "
           f"(shipped orn_small.pt)" + ("; clock GIVEN (--imu-offset)" if offset else ""))
@@ -226,7 +241,8 @@ def main() -> None:
               f"{np.median(r['axis']):7.2f} / {np.max(r['axis']):5.2f} {r['psm']:6.1f} "
               f"{orpsm} {r['result']:9.1f}")
     print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
-          "axis deg", np.round(r0["axis"], 1).tolist())
+          "axis deg", np.round(r0["axis"], 1).tolist(), "IMU limb direction vs true limb "
+          "deg (median over frames)", np.round(r0["direction"], 1).tolist())
     beat = all(results[(f, True)]["result"] < results[(f, True)]["psm"] for f in formats)
     print(f"ORPSM + reliability beats PSM in every format: {'yes' if beat else 'NO'}; "
           f"total {time.perf_counter() - t0:.0f} s")

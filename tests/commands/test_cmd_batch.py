@@ -172,3 +172,49 @@ def test_without_dask_the_error_names_the_extra(bundles, tmp_path, capsys, monke
     assert main(["batch", str(bundles), "--out", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "imupose[batch]" in err[0], err
+
+
+def test_smooth_from_the_command_line_and_per_manifest_row(tmp_path, capsys):
+    """``--smooth`` / ``--smooth-option`` reach every session, a manifest row's ``smooth``
+    and ``smooth_options`` override them, and the output equals ``imupose estimate``'s."""
+    pytest.importorskip("distributed")
+    from imupose.pipelines.session import estimate_file
+    from imupose.temporal import TemporalConfig
+
+    folder = tmp_path / "in"
+    folder.mkdir()
+    b = clean_bundle(TOTALCAPTURE16, toy_poses(TOTALCAPTURE16, 12, seed=5),
+                     h36m_cameras("S9"), (16, 16), 1.0)
+    save_bundle(folder / "s.npz", b)
+    out = tmp_path / "out"
+    rc = main(["batch", str(folder), "--out", str(out), "--workers", "1", "--no-progress",
+               "--smooth", "--smooth-option", "window=5"])
+    assert rc == 0 and _counts(capsys.readouterr().out) == (1, 0, 0)
+    estimate_file(folder / "s.npz", tmp_path / "want.npz", "triangulate",
+                  smooth=TemporalConfig(window=5))
+    with np.load(out / "s.npz") as f, np.load(tmp_path / "want.npz") as w:
+        assert "poses_3d_raw" in f.files and "smooth_status" in f.files
+        np.testing.assert_array_equal(f["poses_3d"], w["poses_3d"])
+
+    manifest = tmp_path / "m.yaml"
+    manifest.write_text(f"- {{bundle: {folder / 's.npz'}, name: plain, smooth: false}}\n"
+                        f"- {{bundle: {folder / 's.npz'}, name: w3, smooth: true,\n"
+                        "   smooth_options: {window: 3}}\n")
+    rc = main(["batch", str(manifest), "--out", str(out), "--workers", "1", "--no-progress",
+               "--smooth"])
+    assert rc == 0 and _counts(capsys.readouterr().out) == (2, 0, 0)
+    estimate_file(folder / "s.npz", tmp_path / "w3.npz", "triangulate",
+                  smooth=TemporalConfig(window=3))
+    with np.load(out / "plain.npz") as f:
+        assert "poses_3d_raw" not in f.files
+    with np.load(out / "w3.npz") as f, np.load(tmp_path / "w3.npz") as w:
+        np.testing.assert_array_equal(f["poses_3d"], w["poses_3d"])
+
+    manifest.write_text(f"- {{bundle: {folder / 's.npz'}, smooth: true,\n"
+                        "   smooth_options: {window: 4}}\n")
+    rc = main(["batch", str(manifest), "--out", str(tmp_path / "o2"), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "session 1" in err[0] and "window" in err[0], err
+    assert main(["batch", str(folder), "--out", str(tmp_path / "o3"), "--no-progress",
+                 "--smooth-option", "window=5"]) == 2
+    assert "--smooth as well" in capsys.readouterr().err

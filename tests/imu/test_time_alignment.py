@@ -152,7 +152,7 @@ def test_refinement_against_a_calibration_reaches_a_small_fraction_of_a_frame():
     from dataclasses import replace
 
     from imupose.imu.quaternion import quat_wxyz_to_matrix
-    from imupose.imu.time_alignment import refine_offset_with_calibration
+    from imupose.imu.time_alignment import refine_clock_with_calibration
 
     t, d, ti, q, mount = _session(0.9, 0.0, seed=3)
     # the same draws as _session(seed=3): mountings first, then headings
@@ -164,8 +164,8 @@ def test_refinement_against_a_calibration_reaches_a_small_fraction_of_a_frame():
     a = quat_rotate(quat_conjugate(mount), DIR_IN_BONE)
     r = align_imu_clock(t, d, ti, q)
     off = replace(r, offset_s=0.9 + 1.0 / FPS)  # one frame off
-    refined = refine_offset_with_calibration(off, t, d, ti, q, G, a)
-    assert abs(refined.offset_s - 0.9) < 0.05 / FPS
+    refined = refine_clock_with_calibration(off, t, d, ti, q, G, a)
+    assert abs(refined.offset_s - 0.9) < 0.05 / FPS and refined.drift == 0.0
 
 
 def _calibration_of(seed):

@@ -6,9 +6,10 @@ manifest, one session per row, whose fields override those settings:
 
 * YAML (``.yaml`` / ``.yml``): a list of mappings, or ``{sessions: [...]}``, each with
   ``bundle`` (required), ``output``, ``name``, ``method``, ``fuse``, ``reliability``,
-  ``options`` and ``fuse_options`` (a mapping, or a list of ``KEY=VALUE``);
-* CSV (``.csv``): a header row naming the same columns, ``options`` / ``fuse_options`` as
-  space-separated ``KEY=VALUE`` and ``fuse`` / ``reliability`` as true/false.
+  ``smooth``, ``options``, ``fuse_options`` and ``smooth_options`` (a mapping, or a list
+  of ``KEY=VALUE``; ``smooth_options`` as ``--smooth-option``);
+* CSV (``.csv``): a header row naming the same columns, the options as space-separated
+  ``KEY=VALUE`` and ``fuse`` / ``reliability`` / ``smooth`` as true/false.
 
 Relative paths are relative to the manifest's folder; a row without ``output`` writes
 ``DIR/<name>.npz``; missing output folders are created. Every row is checked (and its
@@ -32,12 +33,13 @@ from pathlib import Path
 from imupose.errors import ImuposeError, InputFileError
 
 HELP = "estimate many sessions in parallel on Dask (a folder of bundles or a manifest)"
-FIELDS = ("name", "bundle", "output", "method", "fuse", "reliability", "options",
-          "fuse_options")
+FIELDS = ("name", "bundle", "output", "method", "fuse", "reliability", "smooth", "options",
+          "fuse_options", "smooth_options")
 MAX_SESSIONS = 100_000
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from imupose.commands.estimate import add_smooth_arguments
     from imupose.options import arg_number
     from imupose.pipelines.estimate import available_methods
 
@@ -54,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fusion option for sessions that give none (repeatable)")
     parser.add_argument("--no-reliability", action="store_true",
                         help="do not weight IMU terms by sensor reliability")
+    add_smooth_arguments(parser)
     parser.add_argument("--workers", type=arg_number(int, 1, 4096), default=None,
                         metavar="N", help="local Dask worker processes, one thread each "
                         "(default: the CPUs this process may use, at most one per session)")
@@ -118,7 +121,7 @@ def _rows(path: Path) -> list[dict]:
 
 def _session_from_row(row: dict, where: str, base: Path, out_dir: Path, defaults: dict,
                       path: Path):
-    from imupose.commands.estimate import fuser_options, method_options
+    from imupose.commands.estimate import fuser_options, method_options, temporal_config
     from imupose.pipelines.batch import Session
 
     unknown = sorted(set(row) - set(FIELDS))
@@ -136,16 +139,21 @@ def _session_from_row(row: dict, where: str, base: Path, out_dir: Path, defaults
     method = str(row.get("method") or defaults["method"]).strip()
     items = _items(row.get("options"), path, f"{where}: options")
     fuse_items = _items(row.get("fuse_options"), path, f"{where}: fuse_options")
+    smooth_items = _items(row.get("smooth_options"), path, f"{where}: smooth_options")
+    smooth = _flag(row.get("smooth", defaults["smooth"]), path, f"{where}: smooth")
     try:
         options = method_options(method, items or defaults["option"])
         fuse_options = fuser_options(fuse_items or defaults["fuse_option"])
+        temporal = temporal_config(smooth, smooth_items or
+                                   (defaults["smooth_option"] if smooth else []))
     except ImuposeError as e:
-        raise InputFileError(path, where, "valid method and fusion options", str(e)) from None
+        raise InputFileError(path, where, "valid method, fusion and smoothing options",
+                             str(e)) from None
     fuse = _flag(row.get("fuse", defaults["fuse"]), path, f"{where}: fuse")
     reliability = _flag(row.get("reliability", defaults["reliability"]), path,
                         f"{where}: reliability")
     return Session(name, str(bundle_path), str(output_path), method, fuse, reliability,
-                   options, fuse_options)
+                   options, fuse_options, temporal)
 
 
 def sessions_from_source(source: str, out_dir: str, defaults: dict) -> list:
@@ -187,14 +195,17 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm.auto import tqdm
 
+    from imupose.commands.estimate import temporal_config
     from imupose.io_safety import ensure_output_dir
     from imupose.pipelines.batch import DONE, FAILED, SKIPPED, run_sessions
     from imupose.threads import available_cpus
 
     if args.fuse_option and not args.fuse:
         raise ImuposeError("--fuse-option: expected --fuse as well, got no --fuse")
+    temporal_config(args.smooth, args.smooth_option)  # --smooth-option without --smooth
     defaults = {"method": args.method, "fuse": args.fuse, "option": args.option,
-                "fuse_option": args.fuse_option, "reliability": not args.no_reliability}
+                "fuse_option": args.fuse_option, "reliability": not args.no_reliability,
+                "smooth": args.smooth, "smooth_option": args.smooth_option}
     sessions = sessions_from_source(args.source, args.out, defaults)
     for folder in sorted({str(Path(s.output).parent) for s in sessions} | {args.out}):
         ensure_output_dir(folder)  # a manifest's output folders too, before any work

@@ -77,7 +77,7 @@ def temporal_config(smooth: bool, items: list[str]):
 
 
 def add_smooth_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--smooth`` and ``--smooth-option`` (``imupose estimate`` and ``imupose video``)."""
+    """``--smooth`` and ``--smooth-option`` (``imupose estimate``, ``video`` and ``batch``)."""
     parser.add_argument("--smooth", action="store_true",
                         help="temporal stage after the per-frame 3D: outliers replaced, gaps "
                         "of at most max_gap frames interpolated (longer ones stay NaN), "

@@ -675,61 +675,6 @@ def align_imu_clock(
 # --------------------------------------------------------------------------- refinement
 
 
-def refine_offset_with_calibration(
-    clock: ClockAlignment,
-    video_times_s: np.ndarray,
-    vision_dirs: np.ndarray,
-    imu_times_s: np.ndarray,
-    imu_quats: np.ndarray,
-    world_from_global: np.ndarray,
-    limb_axis_in_sensor: np.ndarray,
-    search_frames: float = 2.0,
-    robust_scale_deg: float = 10.0,
-    max_gap_s: float | None = None,
-) -> ClockAlignment:
-    """The offset that best explains the vision directions with a calibration.
-
-    With the calibration ``(G(t), a)`` fitted at ``clock`` (:mod:`.calibration_from_video`),
-    the directions ``G(t) R(tau(t) + delta) a`` are compared with the vision ones over every
-    frame and sensor: ``delta`` minimises the Cauchy cost of the angles (Brent, within
-    ``+-search_frames`` video frames; the drift is kept). Speeds (the first stages) see
-    only the magnitude of the motion; the directions see all of it, so this step is the
-    sub-frame one; alternate it with the calibration to converge.
-
-    Args:
-        world_from_global: ``(F, L, 3, 3)`` or ``(L, 3, 3)``. limb_axis_in_sensor: ``(L, 3)``.
-        other arguments as in :func:`align_imu_clock`.
-    Returns:
-        a copy of ``clock`` with the refined ``offset_s`` (unchanged when it is NaN).
-    """
-    from scipy.optimize import minimize_scalar
-
-    if not np.isfinite(clock.offset_s):
-        return clock
-    t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
-    dt = float(np.median(np.diff(t)))
-    G = np.asarray(world_from_global, dtype=np.float64)
-    a = np.asarray(limb_axis_in_sensor, dtype=np.float64)
-    c = np.radians(robust_scale_deg)
-    tau0 = clock.imu_time(t)
-
-    def cost(delta):
-        qs = resample_quats(ti, q, tau0 + delta, max_gap_s)
-        u = quat_rotate(qs, np.broadcast_to(a, qs.shape[:-1] + (3,)))  # (F, L, 3) global
-        pred = (G @ u[..., None])[..., 0]
-        r = _angle(pred, d)
-        ok = np.isfinite(r)
-        if not ok.any():
-            return np.inf
-        return float(np.mean(np.log1p((r[ok] / c) ** 2)))
-
-    span = search_frames * dt
-    best = minimize_scalar(cost, bounds=(-span, span), method="bounded",
-                           options={"xatol": 1e-3 * dt})
-    out = replace(clock, offset_s=float(clock.offset_s + best.x), notes=list(clock.notes))
-    return out
-
-
 @dataclass(frozen=True)
 class DriftConfig:
     """Settings of :func:`refine_clock_with_calibration`.
@@ -820,8 +765,11 @@ def refine_clock_with_calibration(
 ) -> ClockAlignment:
     """Offset and drift from the directions, segment by segment.
 
-    As :func:`refine_offset_with_calibration`, but the clip is cut into segments of
-    ``segment_s``: each gets its own offset correction ``delta_k`` (Brent on the Cauchy
+    With the calibration ``(G(t), a)`` fitted at ``clock`` (:mod:`.calibration_from_video`),
+    the directions ``G(t) R(tau(t) + delta) a`` are compared with the vision ones. Speeds
+    (the first stages) see only the magnitude of the motion; the directions see all of
+    it, so this step is the sub-frame one; alternate it with the calibration to converge.
+    The clip is cut into segments of ``segment_s``: each gets its own offset correction ``delta_k`` (Brent on the Cauchy
     cost of the angles between ``G(t) R(tau(t) + delta_k) a`` and the vision directions)
     and its weight, the cost's curvature at the minimum times its residual count (the
     inverse variance of ``delta_k`` for a locally quadratic cost). A weighted line

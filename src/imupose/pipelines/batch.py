@@ -30,6 +30,7 @@ from pathlib import Path
 
 from imupose.errors import ImuposeError
 from imupose.formats.estimate_file import load_estimate
+from imupose.temporal import TemporalConfig
 
 SKIPPED, DONE, FAILED = "skipped", "done", "failed"
 
@@ -39,7 +40,8 @@ class Session:
     """One ``imupose estimate`` run: ``bundle`` -> ``output`` with these settings.
 
     ``options`` / ``fuse_options`` are typed already (``imupose estimate -O`` /
-    ``--fuse-option``, :mod:`imupose.options`).
+    ``--fuse-option``, :mod:`imupose.options`); ``smooth`` the temporal stage
+    (``--smooth``), None: off.
     """
 
     name: str
@@ -50,6 +52,7 @@ class Session:
     reliability: bool = True
     options: dict = dataclasses.field(default_factory=dict)
     fuse_options: dict = dataclasses.field(default_factory=dict)
+    smooth: TemporalConfig | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +105,7 @@ def run_session(session: Session, threads: int = 1) -> SessionOutcome:
         done = estimate_file(session.bundle, session.output, session.method,
                              fuse=session.fuse, fuse_options=dict(session.fuse_options),
                              reliability=session.reliability, progress=False,
-                             options=dict(session.options))
+                             options=dict(session.options), smooth=session.smooth)
     except Exception as e:  # one failed session must not stop the others
         return SessionOutcome(session.name, FAILED, time.perf_counter() - tic,
                               error=one_line(e))
