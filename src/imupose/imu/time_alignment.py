@@ -772,10 +772,10 @@ def refine_clock_with_calibration(
     The clip is cut into segments of ``segment_s``: each gets its own offset correction
     ``delta_k`` (Brent on the Cauchy cost of the angles between ``G(t) R(tau(t) + delta_k)
     a`` and the vision directions) and its weight, the cost's curvature at the minimum
-    times its residual count (the inverse variance of ``delta_k`` for a locally quadratic cost). A weighted line
-    ``delta_k = delta_0 + e (t_k - t_mid)`` through them corrects the offset
-    (``delta_0``) and the drift (``e``), the standard error of ``e`` from the scatter
-    of the segments about the line.
+    times its residual count (the inverse variance of ``delta_k`` for a locally quadratic
+    cost). A weighted line ``delta_k = delta_0 + e (t_k - t_mid)`` through them corrects
+    the offset (``delta_0``) and the drift (``e``), the standard error of ``e`` from the
+    scatter of the segments about the line.
 
     Why not a fixed minimum duration: the drift shows only as the difference between the
     offsets at the two ends, ``drift x duration``, to be compared with how precisely an
