@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,12 @@ from imupose.synthetic.session import (
     write_recording,
 )
 from imupose.video import VideoConfig
-from imupose.video.imu_raw import ImuRawConfig, run_video_imu_raw, write_imu_outputs
+from imupose.video.imu_raw import (
+    ImuRawConfig,
+    imu_summary_text,
+    run_video_imu_raw,
+    write_imu_outputs,
+)
 
 
 def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
@@ -50,11 +56,17 @@ def test_imu_raw_path_runs_writes_and_reuses_its_calibration(tmp_path):
     assert run.result.method == "orpsm+reliability" and run.weights.shape == (len(joints), 8)
     assert np.isfinite(run.truth["mpjpe_mm"]) and run.truth["mpjpe_mm"] < 80
     assert abs(run.truth["offset_error_ms"]) < 1e-6
+    text = imu_summary_text(run)  # with a truth: each sensor's own calibration errors
+    assert "heading err" in text and "axis err" in text
+    row = next(ln for ln in text.splitlines() if ln.startswith(run.truth["truth_sensors"][0]))
+    assert float(row.split()[-2]) == pytest.approx(run.truth["global_deg"][0], abs=0.006)
     paths = write_imu_outputs(run, tmp_path)
     with np.load(paths["imu"], allow_pickle=False) as z:
         assert z["limb_dirs"].shape == (len(joints), 8, 3) and float(z["offset_s"]) == 1.25
         # the vision-only pass is kept, so PSM can be scored against ORPSM from the files
         np.testing.assert_array_equal(z["vision_poses_3d"], run.vision.poses_3d)
+    png = Path(paths["imu_stages"]).read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000
     made.clear()
     again = run_video_imu_raw(cams, videos, cfg, [str(rec[0])], None, str(tmp_path / "map.yaml"),
                               raw, str(calib), backend_factory=factory)

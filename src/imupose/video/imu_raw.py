@@ -452,15 +452,25 @@ def imu_summary_text(run: ImuRawRun) -> str:
     how = "estimated" if imu.clock_estimated else "given"
     lines = [f"IMU clock ({how}): offset {c.offset_s:+.4f} s, drift {c.drift_ppm:+.1f} ppm"
              + (f", correlation {c.correlation:.3f}" if imu.clock_estimated else ""),
-             f"IMU calibration: from {imu.calibration_source}",
-             f"{'sensor':<12} {'limb':<20} {'clock':>6} {'resid deg':>9} {'reliab':>7}"]
+             f"IMU calibration: from {imu.calibration_source}"]
+    # with a truth file, each sensor's own calibration errors beside its residual
+    truth_of = ({n: (g, a) for n, g, a in zip(run.truth["truth_sensors"],
+                                               run.truth["global_deg"],
+                                               run.truth["limb_axis_deg"], strict=True)}
+                if run.truth else {})
+    lines.append(f"{'sensor':<12} {'limb':<20} {'clock':>6} {'resid deg':>9} {'reliab':>7}"
+                 + (f" {'heading err':>11} {'axis err':>8}" if truth_of else ""))
     has = [i for i, n in enumerate(imu.sensors) if n is not None]
     for j, i in enumerate(has):
         limb = "-".join(run.result.skeleton.imu_limbs[i])
         used = "used" if c.used[j] else "-"
         w = np.nanmean(run.weights[:, i]) if run.weights is not None else np.nan
-        lines.append(f"{imu.sensors[i]:<12} {limb:<20} {used:>6} {imu.residual_deg[i]:9.2f} "
-                     f"{w:7.2f}")
+        row = (f"{imu.sensors[i]:<12} {limb:<20} {used:>6} {imu.residual_deg[i]:9.2f} "
+               f"{w:7.2f}")
+        if truth_of:
+            g, a = truth_of.get(imu.sensors[i], (np.nan, np.nan))
+            row += f" {g:11.2f} {a:8.2f}"
+        lines.append(row)
     if run.result.fused_heatmaps is not None:
         n_dirs = int(np.isfinite(imu.limb_dirs).all(-1).any(0).sum())
         how = (f"reliability-weighted (mean weight {np.nanmean(run.weights[:, has]):.2f})"
@@ -485,7 +495,7 @@ def imu_summary_text(run: ImuRawRun) -> str:
     return "\n".join(lines)
 
 
-IMU_OUTPUT_NAMES = ("imu.npz", "imu_summary.txt")
+IMU_OUTPUT_NAMES = ("imu.npz", "imu_summary.txt", "imu_stages.png")
 
 
 def run_command(args, config) -> int:
@@ -513,14 +523,38 @@ def run_command(args, config) -> int:
     return 0
 
 
+def imu_stages_png(run: ImuRawRun) -> bytes:
+    """The figure of :mod:`imupose.viz.imu_figure` for this run: per sensor, the angle
+    between its calibrated direction and the vision pass's at every instant, and its
+    reliability weight; the clock."""
+    from imupose.viz.imu_figure import imu_stages_figure
+
+    imu = run.imu
+    has = [i for i, n in enumerate(imu.sensors) if n is not None]
+    vision = limb_dirs_from_poses(run.vision.poses_3d, run.result.skeleton.imu_limb_indices)
+    with np.errstate(all="ignore"):
+        residual = vector_angle_deg(imu.limb_dirs[:, has], vision[:, has])  # (N, S)
+    c = imu.clock
+    how = "estimated" if imu.clock_estimated else "given"
+    title = (f"IMU clock ({how}): offset {c.offset_s:+.4f} s, drift {c.drift_ppm:+.1f} ppm; "
+             f"calibration from {imu.calibration_source}\nblue: angle between the IMU and "
+             "the vision limb direction (dashed: median)"
+             + ("; orange: reliability weight" if run.weights is not None else ""))
+    return imu_stages_figure(
+        run.imu_times, residual, None if run.weights is None else run.weights[:, has],
+        [imu.sensors[i] for i in has],
+        ["-".join(run.result.skeleton.imu_limbs[i]) for i in has],
+        c.imu_time(run.imu_times), title)
+
+
 def write_imu_outputs(run: ImuRawRun, out_dir) -> dict[str, str]:
     """``OUT/imu.npz`` (clock, readings at the instants, limb directions, weights, the
-    vision-only poses) and
-    ``OUT/imu_summary.txt``, atomically."""
+    vision-only poses), ``OUT/imu_summary.txt`` and the figure ``OUT/imu_stages.png``
+    (:func:`imu_stages_png`), atomically."""
     from pathlib import Path
 
     from imupose.formats.bundle import write_npz
-    from imupose.io_safety import write_text
+    from imupose.io_safety import write_bytes, write_text
 
     out = Path(out_dir)
     imu = run.imu
@@ -536,4 +570,6 @@ def write_imu_outputs(run: ImuRawRun, out_dir) -> dict[str, str]:
         arrays["limb_weights"] = run.weights
     write_npz(out / "imu.npz", arrays)
     write_text(out / "imu_summary.txt", imu_summary_text(run) + "\n")
-    return {"imu": str(out / "imu.npz"), "imu_summary": str(out / "imu_summary.txt")}
+    write_bytes(out / "imu_stages.png", imu_stages_png(run))
+    return {"imu": str(out / "imu.npz"), "imu_summary": str(out / "imu_summary.txt"),
+            "imu_stages": str(out / "imu_stages.png")}
