@@ -683,6 +683,80 @@ def calibrate_with_heading_drift(
     return cal, G_t
 
 
+def calibration_sensitivity(
+    sensor_quats: np.ndarray,
+    vision_dirs: np.ndarray,
+    world_from_global: np.ndarray,
+    limb_axis_in_sensor: np.ndarray,
+    config: VideoCalibrationConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""How far a vision error can move each sensor's calibration: degrees per degree.
+
+    The calibration of a sensor is the ``(G, a)`` that best explains the vision directions
+    ``d(t) = G(t) R(t) a``. Linearised at the solution, a change ``x`` of the parameters
+    (the heading angle, or three rotation angles with ``global_dof="full"``, and the two
+    tangent angles of ``a``) moves each predicted direction ``p(t)`` by ``J(t) x``, with
+    ``J`` the columns ``up x p`` (or ``e_k x p``) and ``G R e_1``, ``G R e_2``, projected
+    orthogonal to ``p``. With the mean information ``I = sum w J^T J / sum w`` (``w``
+    the robust weights of the residuals against ``vision_dirs``, as in the fit;
+    ``config.global_dof`` and ``config.up`` as there), a vision error that is *the same in every frame* and
+    ``epsilon`` in size can move the parameters by up to ``epsilon sqrt(I^-1)``: the
+    returned factors are ``sqrt((I^-1)_gg)`` of the global block (for ``"full"`` the
+    largest marginal) and ``sqrt(tr((I^-1)_aa))`` of the axis.
+
+    Why the mean and not the sum: vision's limb errors persist over many frames (a
+    detector's bias on a limb lasts), so frames do not average them away; the factor is
+    the conditioning of the motion, not a standard error. A limb that keeps one
+    orientation (a thigh in a lunge held for the clip, or standing straight) cannot
+    separate its heading from its axis: the factor is large (10 and more), and
+    ``factor x residual`` bounds the calibration's error where its residual is vision's.
+
+    Args:
+        sensor_quats: ``(F, L, 4)`` readings at the video instants (NaN = none).
+        vision_dirs: ``(F, L, 3)`` the vision directions the calibration was fitted to.
+        world_from_global: ``(F, L, 3, 3)`` or ``(L, 3, 3)``. limb_axis_in_sensor: ``(L, 3)``.
+    Returns:
+        ``(L,)`` global and ``(L,)`` axis factors (NaN where a sensor has fewer than
+        three frames or the information is singular: nothing to tell them apart).
+    """
+    config = config or VideoCalibrationConfig()
+    Rs, d, valid = _check_inputs(sensor_quats, vision_dirs)
+    F, L = Rs.shape[:2]
+    a = _unit(np.asarray(limb_axis_in_sensor, dtype=np.float64))
+    check_shape("limb_axis_in_sensor", a, (L, 3))
+    G = np.asarray(world_from_global, dtype=np.float64)
+    G = np.broadcast_to(G, (F, L, 3, 3)) if G.shape == (L, 3, 3) else G
+    check_shape("world_from_global", G, (F, L, 3, 3))
+    ok = valid & np.isfinite(G).all((-1, -2))
+    G = np.where(ok[..., None, None], G, 0.0)
+    GR = G @ Rs  # (F, L, 3, 3)
+    p = _matvec(GR, a[None])  # (F, L, 3)
+    with np.errstate(invalid="ignore"):
+        r = np.radians(vector_angle_deg(p, d))
+    w = np.where(ok, _robust_weight(np.nan_to_num(r), np.radians(config.robust_scale_deg),
+                                    config.robust), 0.0)
+    basis = _tangent_basis(a)  # (L, 3, 2)
+    if config.global_dof == "heading":
+        up = _unit(np.asarray(config.up, dtype=np.float64))
+        rot = np.cross(up, p)[..., None]  # (F, L, 3, 1)
+    else:
+        rot = np.stack([np.cross(e, p) for e in np.eye(3)], -1)  # (F, L, 3, 3)
+    J = np.concatenate((rot, GR @ basis[None]), -1)  # (F, L, 3, K)
+    J = J - p[..., None] * np.einsum("fli,flik->flk", p, J)[..., None, :]
+    total = w.sum(0)  # (L,)
+    info = np.einsum("fl,flik,flim->lkm", w, J, J) / np.where(total > 0, total, 1.0)[:, None,
+                                                                                       None]
+    g_out, a_out = np.full(L, np.nan), np.full(L, np.nan)
+    n_rot = rot.shape[-1]
+    for s in np.flatnonzero((w > 0).sum(0) >= 3):
+        if np.linalg.cond(info[s]) > 1e12:
+            continue
+        cov = np.linalg.inv(info[s])
+        g_out[s] = np.sqrt(max(np.linalg.eigvalsh(cov[:n_rot, :n_rot]).max(), 0.0))
+        a_out[s] = np.sqrt(max(np.trace(cov[n_rot:, n_rot:]), 0.0))
+    return g_out, a_out
+
+
 # --------------------------------------------------------------------------- hinge axes
 
 

@@ -41,6 +41,7 @@ from imupose.imu.calibration_from_video import (
     VideoCalibration,
     VideoCalibrationConfig,
     calibrate_with_heading_drift,
+    calibration_sensitivity,
     limb_dirs_from_poses,
     track_heading,
     vector_angle_deg,
@@ -114,6 +115,10 @@ class ImuRawResult:
         sensor_quats: ``(N, L, 4)`` readings at the instants (NaN: none).
         limb_dirs: ``(N, L, 3)`` calibrated world limb directions (NaN: none).
         residual_deg: ``(L,)`` median angle between ``limb_dirs`` and the vision pass.
+        heading_bound_deg: ``(L,)`` how far a lasting vision error of the residual's size
+            can move the sensor's heading (:func:`~imupose.imu.calibration_from_video.
+            calibration_sensitivity` x ``residual_deg``; NaN: no sensor or undetermined).
+        axis_bound_deg: ``(L,)`` the same for its limb axis.
         notes: what was dropped and why.
     """
 
@@ -126,8 +131,17 @@ class ImuRawResult:
     sensor_quats: np.ndarray
     limb_dirs: np.ndarray
     residual_deg: np.ndarray
+    heading_bound_deg: np.ndarray
+    axis_bound_deg: np.ndarray
     notes: list[str] = field(default_factory=list)
 
+
+# A calibration whose heading a lasting vision error of its residual's size could move by
+# more than this is named in the notes (the benchmark's rendered sessions: every sensor
+# whose bound passed 20 deg was 3-62 deg off; below it, 0.4-10.6 deg).
+DOUBTFUL_BOUND_DEG = 20.0
+# sensitivity above which the limb's own motion is the reason (it barely turns)
+STILL_LIMB_FACTOR = 6.0
 
 # --------------------------------------------------------------------------- calibration file
 
@@ -293,8 +307,21 @@ def imu_from_raw(
         ang = vector_angle_deg(dirs, vision)
     residual = np.array([np.nanmedian(ang[:, i]) if np.isfinite(ang[:, i]).any() else np.nan
                          for i in range(L)])
+    g_factor, a_factor = np.full(L, np.nan), np.full(L, np.nan)
+    g_factor[has], a_factor[has] = calibration_sensitivity(
+        q, vision[:, has], G_t, cal.limb_axis_in_sensor, config.calibration)
+    heading_bound, axis_bound = g_factor * residual, a_factor * residual
+    for i in has:
+        if heading_bound[i] > DOUBTFUL_BOUND_DEG or not np.isfinite(g_factor[i]):
+            why = ("the limb barely turns in this clip, so its heading and axis trade off"
+                   if not g_factor[i] <= STILL_LIMB_FACTOR else
+                   "its residual against the vision pass is large")
+            notes.append(f"IMU calibration of {names[i]} is doubtful: a lasting vision error "
+                         f"of its residual ({residual[i]:.1f} deg) could move its heading by "
+                         f"up to {heading_bound[i]:.0f} deg ({why}); for a calibration file, "
+                         "prefer a session where every limb moves")
     return ImuRawResult(names, clock, config.offset_s is None, cal, source, world, quats,
-                        dirs, residual, notes)
+                        dirs, residual, heading_bound, axis_bound, notes)
 
 
 # --------------------------------------------------------------------------- the command
@@ -458,7 +485,8 @@ def imu_summary_text(run: ImuRawRun) -> str:
                                                run.truth["global_deg"],
                                                run.truth["limb_axis_deg"], strict=True)}
                 if run.truth else {})
-    lines.append(f"{'sensor':<12} {'limb':<20} {'clock':>6} {'resid deg':>9} {'reliab':>7}"
+    lines.append(f"{'sensor':<12} {'limb':<20} {'clock':>6} {'resid deg':>9} {'reliab':>7} "
+                 f"{'head bound':>10} {'axis bound':>10}"
                  + (f" {'heading err':>11} {'axis err':>8}" if truth_of else ""))
     has = [i for i, n in enumerate(imu.sensors) if n is not None]
     for j, i in enumerate(has):
@@ -466,11 +494,14 @@ def imu_summary_text(run: ImuRawRun) -> str:
         used = "used" if c.used[j] else "-"
         w = np.nanmean(run.weights[:, i]) if run.weights is not None else np.nan
         row = (f"{imu.sensors[i]:<12} {limb:<20} {used:>6} {imu.residual_deg[i]:9.2f} "
-               f"{w:7.2f}")
+               f"{w:7.2f} {imu.heading_bound_deg[i]:10.1f} {imu.axis_bound_deg[i]:10.1f}")
         if truth_of:
             g, a = truth_of.get(imu.sensors[i], (np.nan, np.nan))
             row += f" {g:11.2f} {a:8.2f}"
         lines.append(row)
+    lines.append("(head / axis bound: how far a lasting vision error of the residual's size "
+                 "could move the sensor's heading / limb axis, deg; large where the limb "
+                 "barely turns)")
     if run.result.fused_heatmaps is not None:
         n_dirs = int(np.isfinite(imu.limb_dirs).all(-1).any(0).sum())
         how = (f"reliability-weighted (mean weight {np.nanmean(run.weights[:, has]):.2f})"
@@ -564,6 +595,7 @@ def write_imu_outputs(run: ImuRawRun, out_dir) -> dict[str, str]:
         "sensors": np.array(["" if n is None else n for n in imu.sensors]),
         "sensor_quats": imu.sensor_quats, "limb_dirs": imu.limb_dirs,
         "world_from_global": imu.world_from_global, "residual_deg": imu.residual_deg,
+        "heading_bound_deg": imu.heading_bound_deg, "axis_bound_deg": imu.axis_bound_deg,
         "vision_poses_3d": run.vision.poses_3d,  # (N, J, 3) the vision-only pass (PSM)
     }
     if run.weights is not None:
