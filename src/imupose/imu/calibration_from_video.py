@@ -699,8 +699,9 @@ def calibration_sensitivity(
     ``J`` the columns ``up x p`` (or ``e_k x p``) and ``G R e_1``, ``G R e_2``, projected
     orthogonal to ``p``. With the mean information ``I = sum w J^T J / sum w`` (``w``
     the robust weights of the residuals against ``vision_dirs``, as in the fit;
-    ``config.global_dof`` and ``config.up`` as there), a vision error that is *the same in every frame* and
-    ``epsilon`` in size can move the parameters by up to ``epsilon sqrt(I^-1)``: the
+    ``config.global_dof`` and ``config.up`` as there), a vision error that is *the same
+    in every frame* and ``epsilon`` in size can move the parameters by up to
+    ``epsilon sqrt(I^-1)``: the
     returned factors are ``sqrt((I^-1)_gg)`` of the global block (for ``"full"`` the
     largest marginal) and ``sqrt(tr((I^-1)_aa))`` of the axis.
 
