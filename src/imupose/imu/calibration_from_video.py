@@ -701,9 +701,8 @@ def calibration_sensitivity(
     the robust weights of the residuals against ``vision_dirs``, as in the fit;
     ``config.global_dof`` and ``config.up`` as there), a vision error that is *the same
     in every frame* and ``epsilon`` in size can move the parameters by up to
-    ``epsilon sqrt(I^-1)``: the
-    returned factors are ``sqrt((I^-1)_gg)`` of the global block (for ``"full"`` the
-    largest marginal) and ``sqrt(tr((I^-1)_aa))`` of the axis.
+    ``epsilon sqrt(I^-1)``: the returned factors are ``sqrt((I^-1)_gg)`` of the global
+    block (for ``"full"`` the largest marginal) and ``sqrt(tr((I^-1)_aa))`` of the axis.
 
     Why the mean and not the sum: vision's limb errors persist over many frames (a
     detector's bias on a limb lasts), so frames do not average them away; the factor is
