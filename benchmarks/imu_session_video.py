@@ -100,6 +100,30 @@ def make_sessions(root: Path, formats: list[str], frames: int, seed: int, logs: 
     return sessions
 
 
+FAULTS = ["--imu-flip", "L_UpArm", "--imu-stuck", "R_LowLeg", "--imu-dropout", "0.2"]
+
+
+def make_faulty_session(root: Path, first: Path, frames: int, seed: int, logs: Path,
+                        clip: str, loop: bool) -> Path:
+    """The first session's videos with an IMU recording (csv) in which L_UpArm is flipped,
+    R_LowLeg stuck from 40 % of the video on and 20 % of the samples dropped."""
+    d = root / "csv-faulty"
+    if (d / "truth.npz").exists() and (d / "videos").exists():
+        return d
+    if d.exists():
+        shutil.rmtree(d)
+    args = ["synth", "--session", str(d), "--imu-format", "csv", "--clips", clip, "--frames",
+            str(frames), "--imu-offset", str(OFFSET_S), "--imu-drift-ppm", str(DRIFT_PPM),
+            "--seed", str(seed), "--no-render", *FAULTS] + (["--loop"] if loop else [])
+    secs = _imupose(args, logs / "synth_csv-faulty.log")
+    print(f"synth --session csv (faulty): {secs:.0f} s", flush=True)
+    shutil.copytree(first / "videos", d / "videos")
+    with np.load(first / "truth.npz") as za, np.load(d / "truth.npz") as zb:
+        if not np.array_equal(za["joints_3d"], zb["joints_3d"]):
+            raise SystemExit(f"{d}: joints_3d differs from {first}: not the same motion")
+    return d
+
+
 def _check_same_truth(a: Path, b: Path) -> None:
     with np.load(a, allow_pickle=False) as za, np.load(b, allow_pickle=False) as zb:
         for k in za.files:
@@ -193,6 +217,9 @@ def main() -> None:
     ap.add_argument("--norel-formats", default=None, help="formats also run with "
                     "--no-reliability (default: all; the ORPSM column is '-' for the others)")
     ap.add_argument("--threads", type=int, default=1, help="--threads of each run")
+    ap.add_argument("--faulty", action="store_true", help="also the same videos with a "
+                    "csv recording in which L_UpArm is flipped, R_LowLeg stuck and 20 %% of "
+                    "the samples dropped (with and without reliability)")
     args = ap.parse_args()
     frames = 16 if args.quick else args.frames
     formats = ["csv"] if args.quick else args.formats.split(",")
@@ -211,6 +238,11 @@ def main() -> None:
                              args.clip, args.loop)
     norel = formats if args.norel_formats is None else args.norel_formats.split(",")
     jobs = [(fmt, True) for fmt in formats] + [(fmt, False) for fmt in formats if fmt in norel]
+    if args.faulty:
+        sessions["csv-faulty"] = make_faulty_session(
+            root / "sessions", sessions[formats[0]], frames, args.seed, logs, args.clip,
+            args.loop)
+        jobs += [("csv-faulty", True), ("csv-faulty", False)]
 
     def one(job):
         fmt, rel = job
@@ -232,7 +264,7 @@ def main() -> None:
     print(f"{'format':<8} {'offset ms':>9} {'drift ppm':>9} {'clock max ms':>12} "
           f"{'global deg med/max':>18} {'axis deg med/max':>16} {'PSM':>6} {'ORPSM':>6} "
           f"{'ORPSM+rel':>9}")
-    for fmt in formats:
+    for fmt in formats + (["csv-faulty"] if args.faulty else []):
         r = results[(fmt, True)]
         orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
             f"{'-':>6}"
@@ -244,8 +276,14 @@ def main() -> None:
           "axis deg", np.round(r0["axis"], 1).tolist(), "IMU limb direction vs true limb "
           "deg (median over frames)", np.round(r0["direction"], 1).tolist())
     beat = all(results[(f, True)]["result"] < results[(f, True)]["psm"] for f in formats)
-    print(f"ORPSM + reliability beats PSM in every format: {'yes' if beat else 'NO'}; "
-          f"total {time.perf_counter() - t0:.0f} s")
+    print(f"ORPSM + reliability beats PSM in every format: {'yes' if beat else 'NO'}")
+    if args.faulty:
+        r = results[("csv-faulty", True)]
+        print(f"faulty (L_UpArm flipped, R_LowLeg stuck, 20 % dropped; healthy sensors "
+              f"scored): ORPSM + reliability {r['result']:.1f} mm vs vision-only (PSM) "
+              f"{r['psm']:.1f} mm: {r['result'] - r['psm']:+.1f} mm (goal <= +1), without "
+              f"reliability {results[('csv-faulty', False)]['result']:.1f} mm")
+    print(f"total {time.perf_counter() - t0:.0f} s")
     if tmp is not None:
         tmp.cleanup()
 

@@ -264,7 +264,7 @@ def test_joint_clock_found_where_every_sensor_is_too_weak_alone():
     assert r.drift == 0.0 and r.used.all()
     assert any("joint correlation of 12 sensors" in n for n in r.notes)
     assert not any("not used for the clock" in n for n in r.notes)  # every one is used
-    off, corr, peak, runner, frac = joint_clock(t, d, ti, q)
+    off, corr, peak, runner, _, frac = joint_clock(t, d, ti, q)
     assert off == r.offset_s and frac == 1.0 and runner < 0.75 * peak
     assert np.all(corr > 0) and corr.shape == (12,)
 
@@ -276,7 +276,7 @@ def test_joint_clock_of_unrelated_motion_is_nan_not_a_guess(seed):
     # vision of another motion: any peak is chance, and it moves with the baseline
     t, d, ti, q = _weak_session(1.2345, 8 + 4 * (seed % 2), 0.3, seed=seed,
                                 vision_seed=100 + seed)
-    off, corr, peak, runner, frac = joint_clock(t, d, ti, q)
+    off, corr, peak, runner, _, frac = joint_clock(t, d, ti, q)
     assert np.isnan(off)
     assert corr.shape == (len(corr),)
 
@@ -328,3 +328,30 @@ def test_without_the_joint_check_unrelated_sensors_do_agree_by_chance():
     checked = align_imu_clock(t, unrelated, ti, q)
     assert np.isnan(checked.offset_s)
     assert any("not confirmed by the joint correlation" in n for n in checked.notes)
+
+
+def test_a_motion_that_repeats_exactly_gives_no_clock_and_says_why():
+    """Played back and forth (a loop, a treadmill), the motion correlates as well one
+    period away: the clock is refused, not guessed; the same motion without the loop
+    keeps its clock."""
+    period, offset = 1.5, 0.8
+    rng = np.random.default_rng(5)
+
+    def tri(x):  # forward and back with period 2 * ``period``
+        return period - np.abs(np.mod(x, 2 * period) - period)
+
+    t = np.arange(500) / FPS
+    ti = np.arange(int((10 + offset + 2) * 100)) / 100.0 - 1.0
+    mount = rotvec_to_quat_wxyz(rng.normal(0, 1.5, (L, 3)))
+    for loop, fold in ((True, tri), (False, lambda x: x)):
+        bones = _bones(fold(ti - offset))
+        q = quat_multiply(bones, mount)
+        d = quat_rotate(_bones(fold(t)), DIR_IN_BONE) + rng.normal(0, 0.01, (len(t), L, 3))
+        r = align_imu_clock(t, d, ti, q)
+        if loop:
+            assert np.isnan(r.offset_s) and not r.used.any()
+            assert any("the motion repeats" in n and "ambiguous by" in n for n in r.notes)
+        else:
+            assert abs(r.offset_s - offset) < 0.25 / FPS, r.notes
+    with pytest.raises(ImuposeError, match="ambiguous_ratio"):
+        AlignmentConfig(ambiguous_ratio=0.0)

@@ -99,17 +99,23 @@ def test_bad_calibration_file_names_the_field(tmp_path, change, field):
 
 
 def test_long_session_drift_estimated_and_heading_steady():
-    """40 s (the clip played forward and back): the drift is measured, not assumed 0."""
+    """40 s (the clip played forward and back): the drift is measured, not assumed 0.
+
+    250 ppm (a camera clock against an IMU's can differ by that much): some six standard
+    errors (43 ppm) here; a true 120 ppm is 2.8, which the t-test on 15 segments (3.7
+    standard errors for 3 sigma) cannot tell from 0 (the clock then errs 2.4 ms at the
+    ends, under a quarter frame).
+    """
     s = build_session(SessionConfig(clip="002_07", frames=2400, render=False, loop=True,
-                                    imu_offset_s=1.7, imu_drift_ppm=120, seed=3),
+                                    imu_offset_s=1.7, imu_drift_ppm=250, seed=3),
                       progress=False)
     tr = s.truth
     r = imu_from_raw(s.recording, np.arange(8), _poses(s), tr["video_times_s"], LIMBS)
     # 10 mm joint noise on every frame: a 2.5 s segment times the clock to a few ms, so
     # the drift's standard error is some tens of ppm here; the estimate lies within it.
     assert r.clock.drift != 0.0 and r.clock.drift_std < 60e-6
-    assert abs(r.clock.drift - 120e-6) < 3 * r.clock.drift_std
-    true_tau = 1.7 + (1 + 120e-6) * tr["video_times_s"]
+    assert abs(r.clock.drift - 250e-6) < 3 * r.clock.drift_std
+    true_tau = 1.7 + (1 + 250e-6) * tr["video_times_s"]
     assert np.abs(r.clock.imu_time(tr["video_times_s"]) - true_tau).max() < 0.25 / 60
     assert not any("drift not estimated" in n or "taken as 0" in n for n in r.notes)
     g = np.nanmedian(rotation_angle_deg(r.world_from_global, tr["world_from_global"][None]), 0)

@@ -51,6 +51,7 @@ the evidence cannot support (no sensor correlates) is NaN with the reason in ``n
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -99,6 +100,10 @@ class AlignmentConfig:
             correlation's highest peak (``joint_baselines_s`` not empty; no margin) lies
             within ``joint_exclusion_s`` of it, as do the own peaks of half of the
             baselines: sensors of an unrelated motion agree by chance.
+        ambiguous_ratio: with ``verify_joint``, the clock is refused (NaN, said why)
+            when the joint curve's runner-up reaches this fraction of its peak: the
+            motion repeats, and the clock is ambiguous by its period (a 1.4 s run played
+            back and forth: 0.99; the other held-out rendered sessions: 0.38-0.74).
     """
 
     baseline_s: float = 0.08
@@ -114,8 +119,11 @@ class AlignmentConfig:
     joint_exclusion_s: float = 0.2
     joint_agree: float = 1.0
     verify_joint: bool = True
+    ambiguous_ratio: float = 0.9
 
     def __post_init__(self) -> None:
+        if not 0 < self.ambiguous_ratio <= 1:
+            raise ImuposeError("AlignmentConfig.ambiguous_ratio must be in (0, 1]")
         if not all(b > 0 for b in self.joint_baselines_s) or not (
                 0 < self.joint_margin < 1 and self.joint_exclusion_s > 0
                 and 0 <= self.joint_agree <= 1):
@@ -404,27 +412,45 @@ def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray,
     return float(np.median(o[close[best[0]]]))
 
 
+class JointCorrelation(NamedTuple):
+    """:func:`joint_clock`'s answer: the offset (NaN unless its peak stands clear), each
+    sensor's ``(L,)`` mean correlation there, the peak's value, the best value further
+    than ``joint_exclusion_s`` from it (the runner-up) and where that lies, and the
+    fraction of the baselines whose own peak agrees."""
+
+    offset_s: float
+    sensor_corr: np.ndarray
+    peak: float
+    runner: float
+    runner_offset_s: float
+    agree: float
+
+
 def _distinct_peak(offsets: np.ndarray, curves: np.ndarray, dt: float, exclusion_s: float,
-                   margin: float, agree: float) -> tuple[float, float, float, float]:
+                   margin: float, agree: float) -> tuple[float, float, float, float, float]:
     """The peak of the mean of ``curves (B, K)`` (parabola refined), its value, the best
-    value further than ``exclusion_s`` from it and the fraction of the ``B`` curves whose
-    own peak lies within ``exclusion_s`` of it; the offset is NaN unless the peak is
-    positive, that runner-up below ``(1 - margin)`` times it and the fraction at least
-    ``agree``."""
+    value further than ``exclusion_s`` from it and that value's offset, and the fraction
+    of the ``B`` curves whose own peak lies within ``exclusion_s`` of it; the offset is
+    NaN unless the peak is positive, that runner-up below ``(1 - margin)`` times it and
+    the fraction at least ``agree``."""
     with np.errstate(all="ignore"):
         count = np.isfinite(curves).sum(0)
         curve = np.where(count > 0, np.nansum(curves, 0) / np.maximum(count, 1), np.nan)
     if not np.isfinite(curve).any():
-        return np.nan, np.nan, np.nan, 0.0
+        return np.nan, np.nan, np.nan, np.nan, 0.0
     i = int(np.nanargmax(curve))
     far = np.abs(offsets - offsets[i]) > exclusion_s
-    runner = float(np.nanmax(curve[far])) if np.isfinite(curve[far]).any() else -np.inf
+    if np.isfinite(curve[far]).any():
+        j = int(np.nanargmax(np.where(far, curve, -np.inf)))
+        runner, runner_off = float(curve[j]), float(offsets[j])
+    else:
+        runner, runner_off = -np.inf, np.nan
     peak = float(curve[i])
     own = [offsets[int(np.nanargmax(c))] for c in curves if np.isfinite(c).any()]
     frac = float(np.mean([abs(o - offsets[i]) <= exclusion_s for o in own]))
     ok = peak > 0 and runner < (1.0 - margin) * peak and frac >= agree
     off = offsets[0] + _parabola_peak(curve, i) * dt
-    return (float(off) if ok else np.nan), peak, runner, frac
+    return (float(off) if ok else np.nan), peak, runner, runner_off, frac
 
 
 def joint_clock(
@@ -434,7 +460,7 @@ def joint_clock(
     imu_quats: np.ndarray,
     config: AlignmentConfig | None = None,
     weights: np.ndarray | None = None,
-) -> tuple[float, np.ndarray, float, float]:
+) -> JointCorrelation:
     """The offset of the joint cross-correlation of all sensors (module doc, step 4).
 
     For each baseline of ``config.joint_baselines_s`` and each sensor, the NaN-masked NCC
@@ -447,10 +473,9 @@ def joint_clock(
         weights: ``(L,)`` non-negative weight of each sensor (None: equal).
         other arguments as in :func:`align_imu_clock`.
     Returns:
-        ``offset_s`` (NaN when the peak does not stand clear by ``joint_margin`` or the
-        baselines disagree, ``joint_agree``), the ``(L,)`` per-sensor mean correlation
-        at the peak's shift (NaN where none), the peak value, the best value away from
-        the peak and the fraction of the baselines whose own peak agrees.
+        a :class:`JointCorrelation`: ``offset_s`` NaN when the peak does not stand clear
+        by ``joint_margin`` or the baselines disagree (``joint_agree``); ``sensor_corr``
+        NaN where a sensor has no curve.
     """
     config = config or AlignmentConfig()
     t, d, ti, q = _check(video_times_s, vision_dirs, imu_times_s, imu_quats)
@@ -467,27 +492,27 @@ def joint_clock(
             offsets, ncc, _ = _grid_curves(t, ti, q, swing_from_dirs(d, k), None, k,
                                            replace(config, baseline_s=b))
         except _NoMotion:
-            return np.nan, np.full(L, np.nan), np.nan, np.nan, 0.0
+            return JointCorrelation(np.nan, np.full(L, np.nan), np.nan, np.nan, np.nan, 0.0)
         ok = np.isfinite(ncc)
         ws = np.where(ok, w[None], 0.0)
         means.append(np.where(ws.sum(1) > 0, np.sum(np.where(ok, ncc, 0) * ws, 1)
                               / np.maximum(ws.sum(1), 1e-300), np.nan))
         per = ncc if per is None else per + ncc
     if not means:
-        return np.nan, np.full(L, np.nan), np.nan, np.nan, 0.0
+        return JointCorrelation(np.nan, np.full(L, np.nan), np.nan, np.nan, np.nan, 0.0)
     curves = np.stack(means)
     per = per / len(means)
-    off, peak, runner, frac = _distinct_peak(offsets, curves, dt, config.joint_exclusion_s,
-                                             config.joint_margin, config.joint_agree)
+    off, peak, runner, runner_off, frac = _distinct_peak(
+        offsets, curves, dt, config.joint_exclusion_s, config.joint_margin, config.joint_agree)
     count = np.isfinite(curves).sum(0)
     mean = np.where(count > 0, np.nansum(curves, 0) / np.maximum(count, 1), np.nan)
     j = int(np.nanargmax(mean)) if np.isfinite(mean).any() else 0
-    return off, per[j], peak, runner, frac
+    return JointCorrelation(off, per[j], peak, runner, runner_off, frac)
 
 
 def _joint_fallback(t, d, ti, q, config, L, own, axes, notes, why):
     """Step 4 of the module doc: the clock from the joint curve, or NaN with a note."""
-    off, corr, peak, runner, frac = joint_clock(t, d, ti, q, config)
+    off, corr, peak, runner, _, frac = joint_clock(t, d, ti, q, config)
     if not np.isfinite(off):
         notes.append(f"{why}; the joint correlation of all sensors does not stand clear "
                      f"either (peak {peak:.3f}, next {runner:.3f} elsewhere, {frac:.0%} of "
@@ -606,9 +631,20 @@ def align_imu_clock(
         # No margin here: periodic motion has runners-up near the true peak (0.51 vs 0.67),
         # and on a clip of a few seconds the longest baseline may peak elsewhere; but at
         # a chance agreement at most a quarter of the baselines' own peaks lie there.
-        off_j, _, peak_j, runner_j, frac_j = joint_clock(
+        off_j, _, peak_j, runner_j, runner_at, frac_j = joint_clock(
             t, d, ti, q, replace(config, joint_margin=1e-9,
                                  joint_agree=min(config.joint_agree, VERIFY_AGREE)))
+        if np.isfinite(off_j) and runner_j >= config.ambiguous_ratio * peak_j:
+            # A motion that repeats exactly (a loop, a treadmill) correlates as well one
+            # period away: which period the recording started in, motion cannot tell.
+            notes.append(
+                f"the motion repeats: the joint correlation peaks at {off_j:+.3f} s "
+                f"({peak_j:.3f}) and almost as high at {runner_at:+.3f} s ({runner_j:.3f}, "
+                f"{runner_j / peak_j:.0%}): the clock is ambiguous by "
+                f"{abs(runner_at - off_j):.2f} s; clock unknown (a few distinct moves "
+                "that do not repeat, at the start of a take, fix it)")
+            return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan),
+                                  np.zeros(L, bool), axes, np.nan, notes)
         if not (np.isfinite(off_j) and abs(off_j - start) <= config.joint_exclusion_s):
             notes.append(
                 f"the offset {start:+.3f} s of {int(used.sum())} agreeing sensors is not "
@@ -686,8 +722,12 @@ class DriftConfig:
             robust line needs points to spare: through fewer, its scatter says nothing);
             a clip shorter than ``min_segments * segment_s`` is cut into
             ``min_segments`` shorter ones, down to ``min_segment_s`` each.
-        significance: the drift is kept when ``|drift| > significance * drift_std``;
-            otherwise the data cannot tell it from 0 and the previous drift stays.
+        significance: the drift is kept when it is further from 0 than a normal
+            variable's ``significance`` standard errors are likely to stray (two-sided),
+            judged with Student's t on the line's ``segments - 2`` degrees of freedom
+            (6 segments: 6.6 standard errors for 3; 40: 3.2): the scatter of a few
+            segments is itself a rough estimate of the error. Otherwise the data cannot
+            tell the drift from 0 and it is taken as 0.
         search_frames: each segment's offset is searched within this many video frames.
         robust_scale_deg: Cauchy scale of the direction residuals.
     """
@@ -728,6 +768,13 @@ def _imu_window(ti: np.ndarray, q: np.ndarray, tau: np.ndarray, margin: float):
     (which made the refinement quadratic in the recording's length)."""
     i0, i1 = np.searchsorted(ti, [np.nanmin(tau) - margin, np.nanmax(tau) + margin])
     return ti[max(i0 - 1, 0):i1 + 1], q[max(i0 - 1, 0):i1 + 1]
+
+
+def _t_critical(sigmas: float, dof: int) -> float:
+    """Student's t value with the two-sided tail of ``sigmas`` normal standard errors."""
+    from scipy.stats import norm, t
+
+    return float(t.ppf(norm.cdf(sigmas), max(dof, 1)))
 
 
 def _robust_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, iters: int = 10):
@@ -841,7 +888,8 @@ def refine_clock_with_calibration(
         e, e_std = float(beta[1]), float(np.sqrt(max(cov[1, 1], 0.0)))
         t_mid = 0.5 * (t[0] + t[-1])
         total = clock.drift + e
-        if abs(total) > config.significance * e_std:
+        critical = _t_critical(config.significance, len(y_k) - 2)
+        if abs(total) > critical * e_std:
             out.drift = total
             out.offset_s = float(clock.offset_s + beta[0] - e * t_mid)
         else:
@@ -849,8 +897,9 @@ def refine_clock_with_calibration(
             out.drift = 0.0
             out.offset_s = float(clock.offset_s + clock.drift * t_mid + beta[0])
             out.notes.append(f"drift {1e6 * total:+.1f} +- {1e6 * e_std:.1f} ppm is within "
-                             f"{config.significance:g} standard errors of 0 on this "
-                             f"{span:.1f} s clip: taken as 0")
+                             f"{critical:.1f} standard errors of 0 on this {span:.1f} s clip "
+                             f"({len(y_k)} segments; the {config.significance:g}-sigma test "
+                             "with Student's t): taken as 0")
         out.drift_std = e_std
     else:
         out.offset_s = float(clock.offset_s + np.sum(w_k * y_k) / np.sum(w_k))
