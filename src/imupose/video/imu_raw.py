@@ -499,9 +499,9 @@ def imu_summary_text(run: ImuRawRun) -> str:
             g, a = truth_of.get(imu.sensors[i], (np.nan, np.nan))
             row += f" {g:11.2f} {a:8.2f}"
         lines.append(row)
-    lines.append("(head / axis bound: how far a lasting vision error of the residual's size "
-                 "could move the sensor's heading / limb axis, deg; large where the limb "
-                 "barely turns)")
+    lines.append("(head / axis bound: about how far a lasting vision error of the residual's "
+                 "size could move the sensor's heading / limb axis, deg, linearised; large "
+                 "where the limb barely turns)")
     if run.result.fused_heatmaps is not None:
         n_dirs = int(np.isfinite(imu.limb_dirs).all(-1).any(0).sum())
         how = (f"reliability-weighted (mean weight {np.nanmean(run.weights[:, has]):.2f})"
