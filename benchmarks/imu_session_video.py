@@ -3,7 +3,8 @@
 Where ``benchmarks/imu_session.py`` feeds the IMU stages simulated heatmaps, this one runs
 what a user runs, as subprocesses:
 
-1. ``imupose synth --session DIR/<format>`` (held-out test clip ``002_07``, a ring of 4
+1. ``imupose synth --session DIR/<clip>/sessions/<format>`` (held-out test clips,
+   ``--clips``: ``002_07`` by default, ``test`` for all eight; a ring of 4
    cameras at 320x240 px, focal 370 px, 4.5 m: the person's 2000 mm training box is about
    160 px, more than the network's 128 px input; IMU at 100 Hz with offset 2.345 s and
    drift +80 ppm, unknown mountings and per-sensor headings, the realistic noise model)
@@ -24,7 +25,13 @@ what a user runs, as subprocesses:
    MPJPE (mm) of the vision-only pass (PSM), ORPSM and ORPSM + reliability.
 
     python benchmarks/imu_session_video.py [--quick] [--frames 500] [--formats csv,mvnx,sto]
-        [--cache DIR] [--jobs 2]
+        [--clips 002_07|test|C1,C2] [--loop] [--faulty] [--cache DIR] [--jobs 2]
+
+``--loop`` plays clips shorter than ``--frames`` forward and back (seven of the eight test
+clips are 1.4-5 s long); ``--faulty`` adds, per clip, the same videos with a csv recording
+in which L_UpArm is flipped, R_LowLeg stuck and 20 % of the samples dropped. A run that
+``imupose video`` refuses (exit 2: e.g. a motion that repeats exactly has no clock) is a
+row saying so, not a failure of the benchmark.
 
 ``--quick`` (16 frames, csv, the clock given with ``--imu-offset``: 16 frames do not fix
 it) checks that the path runs.
@@ -136,11 +143,9 @@ def _imu_files(session: Path) -> list[str]:
     return [str(p) for p in files]
 
 
-def run_video(session: Path, out: Path, reliability: bool, offset: float | None,
-              logs: Path, threads: int) -> float:
-    """``imupose video ... --imu-raw`` on ``session`` into ``out`` (module doc, step 2)."""
-    if out.exists():
-        shutil.rmtree(out)
+def video_args(session: Path, out: Path, reliability: bool, offset: float | None,
+               threads: int) -> list[str]:
+    """The ``imupose video ... --imu-raw`` arguments for ``session`` (module doc, step 2)."""
     videos = sorted(str(p) for p in (session / "videos").glob("*.mp4"))
     args = ["video", str(session / "calibration.json"), *videos, "--backend", "imupose",
             "--checkpoint", str(CHECKPOINT), "--imu-raw", *_imu_files(session),
@@ -152,8 +157,7 @@ def run_video(session: Path, out: Path, reliability: bool, offset: float | None,
         args.append("--no-reliability")
     if offset is not None:
         args += ["--imu-offset", str(offset)]
-    out.mkdir(parents=True)
-    return _imupose(args, logs / f"video_{session.name}_{out.name}.log")
+    return args
 
 
 def scores(session: Path, out: Path) -> dict:
@@ -200,17 +204,130 @@ def scores(session: Path, out: Path) -> dict:
     }
 
 
+class Refused(Exception):
+    """``imupose video`` stopped with a one-line error (e.g. no clock): a result, not a crash."""
+
+
+def run_video_or_refusal(session: Path, out: Path, reliability: bool, offset: float | None,
+                         logs: Path, threads: int) -> float:
+    """``imupose video`` with :func:`video_args`, raising :class:`Refused` with its error
+    line when it exits 2 (an input or evidence error: said in one line, nothing written)."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    args = video_args(session, out, reliability, offset, threads)
+    log = logs / f"video_{session.name}_{out.name}.log"
+    rc, secs = run_imupose(args, log)
+    if rc == 2:
+        lines = [ln for ln in log.read_text().splitlines() if ln.strip()]
+        raise Refused(lines[-1] if lines else "exit 2")
+    if rc != 0:
+        raise SystemExit(f"imupose video failed (exit {rc}); its output: {log}\n"
+                         + log.read_text()[-2000:])
+    return secs
+
+
+def run_clip(clip: str, root: Path, args, formats: list[str], frames: int,
+             offset: float | None) -> dict:
+    """Sessions of one clip (every format, the faulty one), the runs, their scores:
+    ``{(format, reliability): scores}``, or ``{"refused": line}``."""
+    logs = root / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    sessions = make_sessions(root / "sessions", formats, frames, args.seed, logs, clip,
+                             args.loop)
+    norel = formats if args.norel_formats is None else args.norel_formats.split(",")
+    jobs = [(fmt, True) for fmt in formats] + [(fmt, False) for fmt in formats if fmt in norel]
+    if args.faulty:
+        sessions["csv-faulty"] = make_faulty_session(
+            root / "sessions", sessions[formats[0]], frames, args.seed, logs, clip, args.loop)
+        jobs += [("csv-faulty", True), ("csv-faulty", False)]
+
+    def one(job):
+        fmt, rel = job
+        out = root / "out" / fmt / ("rel" if rel else "norel")
+        try:
+            secs = run_video_or_refusal(sessions[fmt], out, rel, offset, logs, args.threads)
+        except Refused as e:
+            return job, {"refused": str(e)}
+        print(f"{clip}: imupose video --imu-raw ({fmt}, "
+              f"{'reliability' if rel else 'no reliability'}): {secs:.0f} s", flush=True)
+        return job, scores(sessions[fmt], out)
+
+    with ThreadPoolExecutor(max(1, args.jobs)) as pool:
+        results = dict(pool.map(one, jobs))
+    refused = [r["refused"] for r in results.values() if "refused" in r]
+    return {"refused": refused[0]} if refused else results
+
+
+def print_clip(clip: str, results: dict, formats: list[str], args, offset) -> None:
+    """The table of one clip (every format; the faulty session when run)."""
+    looped = " (looped)" if args.loop else ""
+    if "refused" in results:
+        print(f"\nsession: clip {clip}{looped}: imupose video refused: {results['refused']}")
+        return
+    r0 = results[(formats[0], True)]
+    print(f"\nsession: clip {clip}{looped}, {r0['frames']} frames at "
+          f"{1e3 / r0['frame_ms']:.0f} fps (a quarter frame is {r0['frame_ms'] / 4:.1f} ms), "
+          f"4 rendered views 320x240, IMU 100 Hz, offset {OFFSET_S} s, drift "
+          f"{DRIFT_PPM:+g} ppm; backend imupose (shipped orn_small.pt)"
+          + ("; clock GIVEN (--imu-offset)" if offset else ""))
+    print(f"{'format':<10} {'offset ms':>9} {'drift ppm':>9} {'clock max ms':>12} "
+          f"{'global deg med/max':>18} {'axis deg med/max':>16} {'PSM':>6} {'ORPSM':>6} "
+          f"{'ORPSM+rel':>9}")
+    for fmt in formats + (["csv-faulty"] if args.faulty else []):
+        r = results[(fmt, True)]
+        orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
+            f"{'-':>6}"
+        print(f"{fmt:<10} {r['offset_ms']:+9.2f} {r['drift_ppm']:+9.1f} "
+              f"{r['clock_max_ms']:12.2f} {np.median(r['heading']):8.2f} / "
+              f"{np.max(r['heading']):6.2f} {np.median(r['axis']):7.2f} / "
+              f"{np.max(r['axis']):5.2f} {r['psm']:6.1f} {orpsm} {r['result']:9.1f}")
+    print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
+          "axis deg", np.round(r0["axis"], 1).tolist(), "IMU limb direction vs true limb "
+          "deg (median over frames)", np.round(r0["direction"], 1).tolist())
+    beat = all(results[(f, True)]["result"] < results[(f, True)]["psm"] for f in formats)
+    print(f"ORPSM + reliability beats PSM in every format: {'yes' if beat else 'NO'}")
+    if args.faulty:
+        r = results[("csv-faulty", True)]
+        print(f"faulty (L_UpArm flipped, R_LowLeg stuck, 20 % dropped; healthy sensors "
+              f"scored): ORPSM + reliability {r['result']:.1f} mm vs vision-only (PSM) "
+              f"{r['psm']:.1f} mm: {r['result'] - r['psm']:+.1f} mm (goal <= +1), without "
+              f"reliability {results[('csv-faulty', False)]['result']:.1f} mm")
+
+
+def print_summary(all_results: dict, fmt: str) -> None:
+    """One row per clip (format ``fmt``, reliability on): the figures side by side."""
+    print(f"\nall clips ({fmt}, ORPSM + reliability; heading and axis: median / max over "
+          "the healthy sensors)")
+    print(f"{'clip':<8} {'offset ms':>9} {'clock max ms':>12} {'heading deg':>13} "
+          f"{'axis deg':>13} {'PSM':>6} {'ORPSM':>6} {'ORPSM+rel':>9}")
+    for clip, results in all_results.items():
+        if "refused" in results:
+            print(f"{clip:<8} refused: {results['refused'][:150]}")
+            continue
+        r = results[(fmt, True)]
+        orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
+            f"{'-':>6}"
+        print(f"{clip:<8} {r['offset_ms']:+9.2f} {r['clock_max_ms']:12.2f} "
+              f"{np.median(r['heading']):5.2f} / {np.max(r['heading']):5.2f} "
+              f"{np.median(r['axis']):5.2f} / {np.max(r['axis']):5.2f} {r['psm']:6.1f} "
+              f"{orpsm} {r['result']:9.1f}")
+
+
 def main() -> None:
+    from imupose.synthetic.splits import TEST_CLIPS
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="16 frames, csv, clock given")
     ap.add_argument("--frames", type=int, default=500)
     ap.add_argument("--formats", default="csv,mvnx,sto")
     ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--clip", default="002_07", help="held-out test clip of the session")
-    ap.add_argument("--loop", action="store_true", help="play the clip forward and back "
+    ap.add_argument("--clips", default="002_07", help="held-out test clips, comma "
+                    "separated, or 'test' for all eight")
+    ap.add_argument("--loop", action="store_true", help="play a clip forward and back "
                     "until --frames (clips shorter than the session)")
     ap.add_argument("--cache", default=None, help="keep the sessions and outputs here "
-                    "(reused when present)")
+                    "(sessions reused when present)")
     ap.add_argument("--jobs", type=int, default=1, help="imupose video runs at once")
     ap.add_argument("--clock-given", action="store_true", help="give the true offset "
                     "(--imu-offset) instead of estimating it")
@@ -224,6 +341,10 @@ def main() -> None:
     frames = 16 if args.quick else args.frames
     formats = ["csv"] if args.quick else args.formats.split(",")
     offset = OFFSET_S if args.quick or args.clock_given else None
+    clips = list(TEST_CLIPS) if args.clips == "test" else args.clips.split(",")
+    unknown = [c for c in clips if c not in TEST_CLIPS]
+    if unknown:
+        raise SystemExit(f"--clips: {unknown} are not held-out test clips {list(TEST_CLIPS)}")
     tmp = None
     if args.cache:
         root = Path(args.cache)
@@ -231,58 +352,13 @@ def main() -> None:
     else:
         tmp = tempfile.TemporaryDirectory()
         root = Path(tmp.name)
-    logs = root / "logs"
-    logs.mkdir(exist_ok=True)
     t0 = time.perf_counter()
-    sessions = make_sessions(root / "sessions", formats, frames, args.seed, logs,
-                             args.clip, args.loop)
-    norel = formats if args.norel_formats is None else args.norel_formats.split(",")
-    jobs = [(fmt, True) for fmt in formats] + [(fmt, False) for fmt in formats if fmt in norel]
-    if args.faulty:
-        sessions["csv-faulty"] = make_faulty_session(
-            root / "sessions", sessions[formats[0]], frames, args.seed, logs, args.clip,
-            args.loop)
-        jobs += [("csv-faulty", True), ("csv-faulty", False)]
-
-    def one(job):
-        fmt, rel = job
-        out = root / "out" / fmt / ("rel" if rel else "norel")
-        secs = run_video(sessions[fmt], out, rel, offset, logs, args.threads)
-        print(f"imupose video --imu-raw ({fmt}, {'reliability' if rel else 'no reliability'})"
-              f": {secs:.0f} s", flush=True)
-        return job, scores(sessions[fmt], out)
-
-    with ThreadPoolExecutor(max(1, args.jobs)) as pool:
-        results = dict(pool.map(one, jobs))
-    r0 = results[(formats[0], True)]
-    looped = " (looped)" if args.loop else ""
-    print(f"\nsession: clip {args.clip}{looped}, {r0['frames']} frames at "
-          f"{1e3 / r0['frame_ms']:.0f} fps "
-          f"(a quarter frame is {r0['frame_ms'] / 4:.1f} ms), 4 rendered views 320x240, IMU "
-          f"100 Hz, offset {OFFSET_S} s, drift {DRIFT_PPM:+g} ppm; backend imupose "
-          f"(shipped orn_small.pt)" + ("; clock GIVEN (--imu-offset)" if offset else ""))
-    print(f"{'format':<8} {'offset ms':>9} {'drift ppm':>9} {'clock max ms':>12} "
-          f"{'global deg med/max':>18} {'axis deg med/max':>16} {'PSM':>6} {'ORPSM':>6} "
-          f"{'ORPSM+rel':>9}")
-    for fmt in formats + (["csv-faulty"] if args.faulty else []):
-        r = results[(fmt, True)]
-        orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
-            f"{'-':>6}"
-        print(f"{fmt:<8} {r['offset_ms']:+9.2f} {r['drift_ppm']:+9.1f} {r['clock_max_ms']:12.2f} "
-              f"{np.median(r['heading']):8.2f} / {np.max(r['heading']):6.2f} "
-              f"{np.median(r['axis']):7.2f} / {np.max(r['axis']):5.2f} {r['psm']:6.1f} "
-              f"{orpsm} {r['result']:9.1f}")
-    print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
-          "axis deg", np.round(r0["axis"], 1).tolist(), "IMU limb direction vs true limb "
-          "deg (median over frames)", np.round(r0["direction"], 1).tolist())
-    beat = all(results[(f, True)]["result"] < results[(f, True)]["psm"] for f in formats)
-    print(f"ORPSM + reliability beats PSM in every format: {'yes' if beat else 'NO'}")
-    if args.faulty:
-        r = results[("csv-faulty", True)]
-        print(f"faulty (L_UpArm flipped, R_LowLeg stuck, 20 % dropped; healthy sensors "
-              f"scored): ORPSM + reliability {r['result']:.1f} mm vs vision-only (PSM) "
-              f"{r['psm']:.1f} mm: {r['result'] - r['psm']:+.1f} mm (goal <= +1), without "
-              f"reliability {results[('csv-faulty', False)]['result']:.1f} mm")
+    all_results = {}
+    for clip in clips:
+        all_results[clip] = run_clip(clip, root / clip, args, formats, frames, offset)
+        print_clip(clip, all_results[clip], formats, args, offset)
+    if len(clips) > 1:
+        print_summary(all_results, formats[0])
     print(f"total {time.perf_counter() - t0:.0f} s")
     if tmp is not None:
         tmp.cleanup()
