@@ -259,6 +259,21 @@ def run_clip(clip: str, root: Path, args, formats: list[str], frames: int,
     return {"refused": refused[0]} if refused else results
 
 
+HEADER = ("{:<10} offset ms drift ppm clock max ms global deg med/max axis deg med/max    PSM "
+          " ORPSM ORPSM+rel")
+
+
+def _row(label: str, results: dict, fmt: str) -> str:
+    """One line of the tables: ``fmt``'s run with reliability (ORPSM without, if run)."""
+    r = results[(fmt, True)]
+    orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
+        f"{'-':>6}"
+    return (f"{label:<10} {r['offset_ms']:+9.2f} {r['drift_ppm']:+9.1f} "
+            f"{r['clock_max_ms']:12.2f} {np.median(r['heading']):8.2f} / "
+            f"{np.max(r['heading']):6.2f} {np.median(r['axis']):7.2f} / "
+            f"{np.max(r['axis']):5.2f} {r['psm']:6.1f} {orpsm} {r['result']:9.1f}")
+
+
 def print_clip(clip: str, results: dict, formats: list[str], args, offset) -> None:
     """The table of one clip (every format; the faulty session when run)."""
     looped = " (looped)" if args.loop else ""
@@ -271,17 +286,9 @@ def print_clip(clip: str, results: dict, formats: list[str], args, offset) -> No
           f"4 rendered views 320x240, IMU 100 Hz, offset {OFFSET_S} s, drift "
           f"{DRIFT_PPM:+g} ppm; backend imupose (shipped orn_small.pt)"
           + ("; clock GIVEN (--imu-offset)" if offset else ""))
-    print(f"{'format':<10} {'offset ms':>9} {'drift ppm':>9} {'clock max ms':>12} "
-          f"{'global deg med/max':>18} {'axis deg med/max':>16} {'PSM':>6} {'ORPSM':>6} "
-          f"{'ORPSM+rel':>9}")
+    print(HEADER.format("format"))
     for fmt in formats + (["csv-faulty"] if args.faulty else []):
-        r = results[(fmt, True)]
-        orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
-            f"{'-':>6}"
-        print(f"{fmt:<10} {r['offset_ms']:+9.2f} {r['drift_ppm']:+9.1f} "
-              f"{r['clock_max_ms']:12.2f} {np.median(r['heading']):8.2f} / "
-              f"{np.max(r['heading']):6.2f} {np.median(r['axis']):7.2f} / "
-              f"{np.max(r['axis']):5.2f} {r['psm']:6.1f} {orpsm} {r['result']:9.1f}")
+        print(_row(fmt, results, fmt))
     print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
           "axis deg", np.round(r0["axis"], 1).tolist(), "IMU limb direction vs true limb "
           "deg (median over frames)", np.round(r0["direction"], 1).tolist())
@@ -299,19 +306,12 @@ def print_summary(all_results: dict, fmt: str) -> None:
     """One row per clip (format ``fmt``, reliability on): the figures side by side."""
     print(f"\nall clips ({fmt}, ORPSM + reliability; heading and axis: median / max over "
           "the healthy sensors)")
-    print(f"{'clip':<8} {'offset ms':>9} {'clock max ms':>12} {'heading deg':>13} "
-          f"{'axis deg':>13} {'PSM':>6} {'ORPSM':>6} {'ORPSM+rel':>9}")
+    print(HEADER.format("clip"))
     for clip, results in all_results.items():
         if "refused" in results:
-            print(f"{clip:<8} refused: {results['refused'][:150]}")
-            continue
-        r = results[(fmt, True)]
-        orpsm = f"{results[(fmt, False)]['result']:6.1f}" if (fmt, False) in results else \
-            f"{'-':>6}"
-        print(f"{clip:<8} {r['offset_ms']:+9.2f} {r['clock_max_ms']:12.2f} "
-              f"{np.median(r['heading']):5.2f} / {np.max(r['heading']):5.2f} "
-              f"{np.median(r['axis']):5.2f} / {np.max(r['axis']):5.2f} {r['psm']:6.1f} "
-              f"{orpsm} {r['result']:9.1f}")
+            print(f"{clip:<10} refused: {results['refused'][:150]}")
+        else:
+            print(_row(clip, results, fmt))
 
 
 def main() -> None:
