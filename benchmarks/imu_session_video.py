@@ -209,12 +209,16 @@ class Refused(Exception):
 
 
 def run_video_or_refusal(session: Path, out: Path, reliability: bool, offset: float | None,
-                         logs: Path, threads: int) -> float:
+                         logs: Path, threads: int, calibration: Path | None = None) -> float:
     """``imupose video`` with :func:`video_args`, raising :class:`Refused` with its error
-    line when it exits 2 (an input or evidence error: said in one line, nothing written)."""
+    line when it exits 2 (an input or evidence error: said in one line, nothing written).
+    ``calibration``: an IMU calibration file to reuse (copied to ``OUT/suit.json``, which
+    the command then reads instead of calibrating)."""
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    if calibration is not None:
+        shutil.copy(calibration, out / "suit.json")
     args = video_args(session, out, reliability, offset, threads)
     log = logs / f"video_{session.name}_{out.name}.log"
     rc, secs = run_imupose(args, log)
@@ -241,12 +245,24 @@ def run_clip(clip: str, root: Path, args, formats: list[str], frames: int,
         sessions["csv-faulty"] = make_faulty_session(
             root / "sessions", sessions[formats[0]], frames, args.seed, logs, clip, args.loop)
         jobs += [("csv-faulty", True), ("csv-faulty", False)]
+    reuse = None
+    if args.reuse_calibration and clip != args.reuse_calibration:
+        # the same suit (same seed: mountings and headings) calibrated on another take
+        reuse = root.parent / args.reuse_calibration / "out" / formats[0] / "rel" / "suit.json"
+        if not reuse.exists():
+            raise SystemExit(f"--reuse-calibration: {reuse} does not exist (run that clip "
+                             "first: put it first in --clips)")
+        sessions["csv-reuse"] = sessions[formats[0]]
+        jobs += [("csv-reuse", True), ("csv-reuse", False)]
 
     def one(job):
         fmt, rel = job
         out = root / "out" / fmt / ("rel" if rel else "norel")
+        if args.keep_outputs and (out / "imu.npz").exists() and (out / "poses.npz").exists():
+            return job, scores(sessions[fmt], out)  # a finished run of an earlier call
         try:
-            secs = run_video_or_refusal(sessions[fmt], out, rel, offset, logs, args.threads)
+            secs = run_video_or_refusal(sessions[fmt], out, rel, offset, logs, args.threads,
+                                        reuse if fmt == "csv-reuse" else None)
         except Refused as e:
             return job, {"refused": str(e)}
         print(f"{clip}: imupose video --imu-raw ({fmt}, "
@@ -287,7 +303,7 @@ def print_clip(clip: str, results: dict, formats: list[str], args, offset) -> No
           f"{DRIFT_PPM:+g} ppm; backend imupose (shipped orn_small.pt)"
           + ("; clock GIVEN (--imu-offset)" if offset else ""))
     print(HEADER.format("format"))
-    for fmt in formats + (["csv-faulty"] if args.faulty else []):
+    for fmt in formats + [f for f in ("csv-faulty", "csv-reuse") if (f, True) in results]:
         print(_row(fmt, results, fmt))
     print("per sensor (first format): global deg", np.round(r0["heading"], 1).tolist(),
           "axis deg", np.round(r0["axis"], 1).tolist(), "IMU limb direction vs true limb "
@@ -329,11 +345,17 @@ def main() -> None:
     ap.add_argument("--cache", default=None, help="keep the sessions and outputs here "
                     "(sessions reused when present)")
     ap.add_argument("--jobs", type=int, default=1, help="imupose video runs at once")
+    ap.add_argument("--keep-outputs", action="store_true", help="with --cache: score the "
+                    "outputs of runs that finished in an earlier call instead of rerunning "
+                    "them (only when the code has not changed since)")
     ap.add_argument("--clock-given", action="store_true", help="give the true offset "
                     "(--imu-offset) instead of estimating it")
     ap.add_argument("--norel-formats", default=None, help="formats also run with "
                     "--no-reliability (default: all; the ORPSM column is '-' for the others)")
     ap.add_argument("--threads", type=int, default=1, help="--threads of each run")
+    ap.add_argument("--reuse-calibration", default=None, metavar="CLIP",
+                    help="also run every other clip with the IMU calibration file written "
+                    "for CLIP (the same suit, another take; CLIP must come first in --clips)")
     ap.add_argument("--faulty", action="store_true", help="also the same videos with a "
                     "csv recording in which L_UpArm is flipped, R_LowLeg stuck and 20 %% of "
                     "the samples dropped (with and without reliability)")
@@ -359,6 +381,11 @@ def main() -> None:
         print_clip(clip, all_results[clip], formats, args, offset)
     if len(clips) > 1:
         print_summary(all_results, formats[0])
+        if args.reuse_calibration:
+            print(f"\nthe calibration file of {args.reuse_calibration} reused (heading tracked "
+                  "on each clip, limb axes from the file):")
+            print_summary({c: r for c, r in all_results.items()
+                           if "refused" in r or ("csv-reuse", True) in r}, "csv-reuse")
     print(f"total {time.perf_counter() - t0:.0f} s")
     if tmp is not None:
         tmp.cleanup()
