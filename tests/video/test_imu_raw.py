@@ -166,3 +166,31 @@ def test_refinement_goes_on_until_the_clock_settles(session, monkeypatch):
     imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
                  LIMBS, ImuRawConfig(refine_rounds=0))
     assert calls == []
+
+
+def test_a_calibration_file_still_gets_the_sub_frame_clock(session, monkeypatch):
+    """With ``--imu-calibration`` read from a file, the clock is refined against the
+    file's limb axes (and the heading tracked on this clip) as it is against a fresh
+    calibration: from two frames off (a coarse grid) to within a quarter frame."""
+    import imupose.video.imu_raw as imu_raw
+    from imupose.imu.time_alignment import ClockAlignment
+
+    tr = session.truth
+    fresh = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                         LIMBS)
+    names = [str(n) for n in fresh.sensors]
+    cal = {n: (fresh.world_from_global[len(tr["video_times_s"]) // 2, i],
+               fresh.calibration.limb_axis_in_sensor[i]) for i, n in enumerate(names)}
+
+    def coarse(times, vision, imu_times, quats, config):
+        n = vision.shape[1]
+        return ClockAlignment(1.7 + 2.0 / 60, 0.0, np.full(n, 1.7), np.full(n, np.nan),
+                              np.ones(n, bool), np.full((n, 3), np.nan), np.nan, [])
+
+    monkeypatch.setattr(imu_raw, "align_imu_clock", coarse)
+    r = imu_from_raw(session.recording, np.arange(8), _poses(session), tr["video_times_s"],
+                     LIMBS, calibration=cal)
+    assert r.calibration_source == "file"
+    assert abs(r.clock.offset_s + r.clock.drift * 2.0 - 1.7) < 0.25 / 60
+    np.testing.assert_allclose(r.calibration.limb_axis_in_sensor,
+                               fresh.calibration.limb_axis_in_sensor)  # the file's axes

@@ -256,34 +256,11 @@ def imu_from_raw(
     dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
     heading = {"smoothing": config.heading_smoothing, "frame_time_s": dt}
     if calibration is None:
-        cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
-                                                config.calibration, **heading)
-        speed_notes = list(clock.notes)
-        moved = np.inf
-        if config.refine_rounds > 0 and config.offset_s is None:
-            # The refinement measures the drift on any length: the speed stage's
-            # "not estimated" no longer holds.
-            notes = [n for n in notes if not n.startswith("drift not estimated")]
-        mid = 0.5 * (times[0] + times[-1])
-        dt_frame = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
-        rounds = (max(config.refine_rounds, config.refine_max_rounds)
-                  if config.offset_s is None and config.refine_rounds > 0 else 0)
-        for r in range(rounds):
-            before = float(clock.imu_time(mid))
-            if r >= config.refine_rounds and abs(moved) <= config.refine_tol_frames * dt_frame:
-                break  # converged: the last round moved the clock by a fraction of a frame
-            clock = refine_clock_with_calibration(
-                replace(clock, notes=speed_notes), times, vision[:, has], recording.times_s,
-                q_raw, G_t, cal.limb_axis_in_sensor, config.drift, max_gap_s=gap)
-            moved = float(clock.imu_time(mid)) - before
-            q = resample_quats(recording.times_s, q_raw, clock.imu_time(times), max_gap_s=gap)
-            cal, G_t = calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
-                                                    config.calibration, **heading)
-        notes += [n for n in clock.notes if n not in speed_notes]
-        # The heading at the clip's middle: the tracking's window is centred there
-        # (its ends extrapolate), and that is the rotation a later session starts from.
-        cal.world_from_global = G_t[len(times) // 2].copy()
         source = "video"
+
+        def fit(q):  # the calibration from this clip's vision pass
+            return calibrate_with_heading_drift(q, vision[:, has], config.heading_window,
+                                                config.calibration, **heading)
     else:
         missing = [names[i] for i in has if names[i] not in calibration]
         if missing:
@@ -291,12 +268,41 @@ def imu_from_raw(
                                f"{sorted(calibration)}")
         G = np.stack([calibration[names[i]][0] for i in has])
         a = np.stack([calibration[names[i]][1] for i in has])
-        cal = VideoCalibration(world_from_global=G, limb_axis_in_sensor=a,
-                               residual_deg=np.zeros((len(times), len(has))),
-                               weight=np.ones((len(times), len(has))), cost=np.nan)
-        G_t = track_heading(cal, q, vision[:, has], config.heading_window, config.calibration,
-                            **heading)
         source = "file"
+
+        def fit(q):  # the file's limb axes; only the heading is tracked on this clip
+            cal = VideoCalibration(world_from_global=G, limb_axis_in_sensor=a,
+                                   residual_deg=np.zeros((len(times), len(has))),
+                                   weight=np.ones((len(times), len(has))), cost=np.nan)
+            return cal, track_heading(cal, q, vision[:, has], config.heading_window,
+                                      config.calibration, **heading)
+    cal, G_t = fit(q)
+    # The sub-frame clock: alternate the direction-based refinement with the calibration
+    # (with a calibration file too: the speeds alone time the clock to a frame or so).
+    speed_notes = list(clock.notes)
+    moved = np.inf
+    if config.refine_rounds > 0 and config.offset_s is None:
+        # The refinement measures the drift on any length: the speed stage's
+        # "not estimated" no longer holds.
+        notes = [n for n in notes if not n.startswith("drift not estimated")]
+    mid = 0.5 * (times[0] + times[-1])
+    rounds = (max(config.refine_rounds, config.refine_max_rounds)
+              if config.offset_s is None and config.refine_rounds > 0 else 0)
+    for r in range(rounds):
+        before = float(clock.imu_time(mid))
+        if r >= config.refine_rounds and abs(moved) <= config.refine_tol_frames * dt:
+            break  # converged: the last round moved the clock by a fraction of a frame
+        clock = refine_clock_with_calibration(
+            replace(clock, notes=speed_notes), times, vision[:, has], recording.times_s,
+            q_raw, G_t, cal.limb_axis_in_sensor, config.drift, max_gap_s=gap)
+        moved = float(clock.imu_time(mid)) - before
+        q = resample_quats(recording.times_s, q_raw, clock.imu_time(times), max_gap_s=gap)
+        cal, G_t = fit(q)
+    notes += [n for n in clock.notes if n not in speed_notes]
+    if calibration is None:
+        # The heading at the clip's middle: the tracking's window is centred there
+        # (its ends extrapolate), and that is the rotation a later session starts from.
+        cal.world_from_global = G_t[len(times) // 2].copy()
     dirs = np.full((len(times), L, 3), np.nan)
     dirs[:, has] = cal.limb_dirs(q, G_t)
     world = np.full((len(times), L, 3, 3), np.nan)
