@@ -325,7 +325,8 @@ def print_summary(all_results: dict, fmt: str) -> None:
     print(HEADER.format("clip"))
     for clip, results in all_results.items():
         if "refused" in results:
-            print(f"{clip:<10} refused: {results['refused'][:150]}")
+            # the reason is the error's last clauses (the first ones list the sensors)
+            print(f"{clip:<10} refused: " + "; ".join(results["refused"].split("; ")[-2:]))
         else:
             print(_row(clip, results, fmt))
 
