@@ -125,7 +125,8 @@ def make_faulty_session(root: Path, first: Path, frames: int, seed: int, logs: P
     secs = _imupose(args, logs / "synth_csv-faulty.log")
     print(f"synth --session csv (faulty): {secs:.0f} s", flush=True)
     shutil.copytree(first / "videos", d / "videos")
-    with np.load(first / "truth.npz") as za, np.load(d / "truth.npz") as zb:
+    with np.load(first / "truth.npz", allow_pickle=False) as za, \
+            np.load(d / "truth.npz", allow_pickle=False) as zb:
         if not np.array_equal(za["joints_3d"], zb["joints_3d"]):
             raise SystemExit(f"{d}: joints_3d differs from {first}: not the same motion")
     return d
