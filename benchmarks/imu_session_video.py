@@ -333,7 +333,7 @@ def print_summary(all_results: dict, fmt: str) -> None:
 
 
 def main() -> None:
-    from imupose.synthetic.splits import TEST_CLIPS
+    from imupose.synthetic import TEST_CLIPS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="16 frames, csv, clock given")

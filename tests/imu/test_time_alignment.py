@@ -264,7 +264,7 @@ def test_joint_clock_found_where_every_sensor_is_too_weak_alone():
     assert r.drift == 0.0 and r.used.all()
     assert any("joint correlation of 12 sensors" in n for n in r.notes)
     assert not any("not used for the clock" in n for n in r.notes)  # every one is used
-    off, corr, peak, runner, _, frac = joint_clock(t, d, ti, q)
+    off, corr, peak, runner, _, frac, _, _ = joint_clock(t, d, ti, q)
     assert off == r.offset_s and frac == 1.0 and runner < 0.75 * peak
     assert np.all(corr > 0) and corr.shape == (12,)
 
@@ -276,7 +276,7 @@ def test_joint_clock_of_unrelated_motion_is_nan_not_a_guess(seed):
     # vision of another motion: any peak is chance, and it moves with the baseline
     t, d, ti, q = _weak_session(1.2345, 8 + 4 * (seed % 2), 0.3, seed=seed,
                                 vision_seed=100 + seed)
-    off, corr, peak, runner, _, frac = joint_clock(t, d, ti, q)
+    off, corr, peak, runner, _, frac, _, _ = joint_clock(t, d, ti, q)
     assert np.isnan(off)
     assert corr.shape == (len(corr),)
 
@@ -355,3 +355,16 @@ def test_a_motion_that_repeats_exactly_gives_no_clock_and_says_why():
             assert abs(r.offset_s - offset) < 0.25 / FPS, r.notes
     with pytest.raises(ImuposeError, match="ambiguous_ratio"):
         AlignmentConfig(ambiguous_ratio=0.0)
+
+
+def test_overlap_fraction_known_answers():
+    """The share of video instants whose IMU time falls inside the recording, per offset:
+    the evidence of a shift counts with it (a shift that overlaps half the video is high
+    by chance more easily)."""
+    from imupose.imu.time_alignment import _overlap_fraction
+
+    t = np.arange(10) / 10.0  # video 0 .. 0.9 s
+    ti = np.linspace(0.0, 0.95, 20)  # recording 0 .. 0.95 s (IMU clock)
+    frac = _overlap_fraction(np.array([0.0, 0.5, -0.3, 2.0, -2.0]), t, ti)
+    # offset 0.5: t + 0.5 <= 0.95 for t <= 0.45 (5 of 10); -0.3: t >= 0.3 (7 of 10)
+    np.testing.assert_allclose(frac, [1.0, 0.5, 0.7, 0.0, 0.0])

@@ -101,9 +101,10 @@ class AlignmentConfig:
             within ``joint_exclusion_s`` of it, as do the own peaks of half of the
             baselines: sensors of an unrelated motion agree by chance.
         ambiguous_ratio: with ``verify_joint``, the clock is refused (NaN, said why)
-            when the joint curve's runner-up reaches this fraction of its peak: the
-            motion repeats, and the clock is ambiguous by its period (a 1.4 s run played
-            back and forth: 0.99; the other held-out rendered sessions: 0.38-0.74).
+            when a shift further than ``joint_exclusion_s`` from the joint curve's peak
+            reaches this fraction of its evidence (correlation x sqrt(overlap): a shift
+            that overlaps less is high by chance more easily): the motion repeats, and
+            the clock is ambiguous by its period.
     """
 
     baseline_s: float = 0.08
@@ -415,8 +416,9 @@ def _consensus(own: np.ndarray, peak: np.ndarray, used: np.ndarray,
 class JointCorrelation(NamedTuple):
     """:func:`joint_clock`'s answer: the offset (NaN unless its peak stands clear), each
     sensor's ``(L,)`` mean correlation there, the peak's value, the best value further
-    than ``joint_exclusion_s`` from it (the runner-up) and where that lies, and the
-    fraction of the baselines whose own peak agrees."""
+    than ``joint_exclusion_s`` from it (the runner-up) and where that lies, the fraction
+    of the baselines whose own peak agrees, and the curve itself: ``offsets (K,)`` and
+    ``curve (K,)`` (mean over sensors and baselines; NaN where no shift overlaps enough)."""
 
     offset_s: float
     sensor_corr: np.ndarray
@@ -424,6 +426,31 @@ class JointCorrelation(NamedTuple):
     runner: float
     runner_offset_s: float
     agree: float
+    offsets: np.ndarray
+    curve: np.ndarray
+
+
+def _overlap_fraction(offsets: np.ndarray, t: np.ndarray, ti: np.ndarray) -> np.ndarray:
+    """``(K,)`` share of the video instants ``t`` whose IMU time ``t + offset`` lies within
+    the recording ``[ti[0], ti[-1]]``, per offset."""
+    lo = np.searchsorted(t, ti[0] - offsets, side="left")
+    hi = np.searchsorted(t, ti[-1] - offsets, side="right")
+    return np.clip(hi - lo, 0, None) / len(t)
+
+
+def _repeat_ratio(joint: JointCorrelation, t: np.ndarray, ti: np.ndarray,
+                  exclusion_s: float) -> tuple[float, float]:
+    """How close the best shift away from the peak comes to it, in evidence: each shift's
+    correlation times the square root of its overlap (a correlation over half the
+    samples is as likely to be high by chance as one over all of them is to be
+    ``sqrt 2`` lower). The ratio of the best far one to the peak's, and its offset."""
+    z = joint.curve * np.sqrt(_overlap_fraction(joint.offsets, t, ti))
+    i = int(np.argmin(np.abs(joint.offsets - joint.offset_s)))
+    far = np.abs(joint.offsets - joint.offset_s) > exclusion_s
+    if not (np.isfinite(z[i]) and z[i] > 0 and np.isfinite(z[far]).any()):
+        return 0.0, np.nan
+    j = int(np.nanargmax(np.where(far, z, -np.inf)))
+    return float(z[j] / z[i]), float(joint.offsets[j])
 
 
 def _distinct_peak(offsets: np.ndarray, curves: np.ndarray, dt: float, exclusion_s: float,
@@ -492,14 +519,16 @@ def joint_clock(
             offsets, ncc, _ = _grid_curves(t, ti, q, swing_from_dirs(d, k), None, k,
                                            replace(config, baseline_s=b))
         except _NoMotion:
-            return JointCorrelation(np.nan, np.full(L, np.nan), np.nan, np.nan, np.nan, 0.0)
+            return JointCorrelation(np.nan, np.full(L, np.nan), np.nan, np.nan, np.nan, 0.0,
+                                    np.zeros(0), np.zeros(0))
         ok = np.isfinite(ncc)
         ws = np.where(ok, w[None], 0.0)
         means.append(np.where(ws.sum(1) > 0, np.sum(np.where(ok, ncc, 0) * ws, 1)
                               / np.maximum(ws.sum(1), 1e-300), np.nan))
         per = ncc if per is None else per + ncc
     if not means:
-        return JointCorrelation(np.nan, np.full(L, np.nan), np.nan, np.nan, np.nan, 0.0)
+        return JointCorrelation(np.nan, np.full(L, np.nan), np.nan, np.nan, np.nan, 0.0,
+                                np.zeros(0), np.zeros(0))
     curves = np.stack(means)
     per = per / len(means)
     off, peak, runner, runner_off, frac = _distinct_peak(
@@ -507,12 +536,12 @@ def joint_clock(
     count = np.isfinite(curves).sum(0)
     mean = np.where(count > 0, np.nansum(curves, 0) / np.maximum(count, 1), np.nan)
     j = int(np.nanargmax(mean)) if np.isfinite(mean).any() else 0
-    return JointCorrelation(off, per[j], peak, runner, runner_off, frac)
+    return JointCorrelation(off, per[j], peak, runner, runner_off, frac, offsets, mean)
 
 
 def _joint_fallback(t, d, ti, q, config, L, own, axes, notes, why):
     """Step 4 of the module doc: the clock from the joint curve, or NaN with a note."""
-    off, corr, peak, runner, _, frac = joint_clock(t, d, ti, q, config)
+    off, corr, peak, runner, _, frac, _, _ = joint_clock(t, d, ti, q, config)
     if not np.isfinite(off):
         notes.append(f"{why}; the joint correlation of all sensors does not stand clear "
                      f"either (peak {peak:.3f}, next {runner:.3f} elsewhere, {frac:.0%} of "
@@ -631,18 +660,20 @@ def align_imu_clock(
         # No margin here: periodic motion has runners-up near the true peak (0.51 vs 0.67),
         # and on a clip of a few seconds the longest baseline may peak elsewhere; but at
         # a chance agreement at most a quarter of the baselines' own peaks lie there.
-        off_j, _, peak_j, runner_j, runner_at, frac_j = joint_clock(
-            t, d, ti, q, replace(config, joint_margin=1e-9,
-                                 joint_agree=min(config.joint_agree, VERIFY_AGREE)))
-        if np.isfinite(off_j) and runner_j >= config.ambiguous_ratio * peak_j:
+        joint = joint_clock(t, d, ti, q, replace(
+            config, joint_margin=1e-9, joint_agree=min(config.joint_agree, VERIFY_AGREE)))
+        off_j, peak_j, runner_j, frac_j = joint.offset_s, joint.peak, joint.runner, joint.agree
+        ratio, runner_at = (_repeat_ratio(joint, t, ti, config.joint_exclusion_s)
+                            if np.isfinite(off_j) else (0.0, np.nan))
+        if ratio >= config.ambiguous_ratio:
             # A motion that repeats exactly (a loop, a treadmill) correlates as well one
             # period away: which period the recording started in, motion cannot tell.
             notes.append(
-                f"the motion repeats: the joint correlation peaks at {off_j:+.3f} s "
-                f"({peak_j:.3f}) and almost as high at {runner_at:+.3f} s ({runner_j:.3f}, "
-                f"{runner_j / peak_j:.0%}): the clock is ambiguous by "
-                f"{abs(runner_at - off_j):.2f} s; clock unknown (a few distinct moves "
-                "that do not repeat, at the start of a take, fix it)")
+                f"the motion repeats: the joint correlation peaks at {off_j:+.3f} s and "
+                f"about as strongly at {runner_at:+.3f} s ({ratio:.0%} of the evidence, "
+                f"overlap counted): the clock is ambiguous by {abs(runner_at - off_j):.2f} "
+                "s; clock unknown (a few distinct moves that do not repeat, at the start "
+                "of a take, fix it)")
             return ClockAlignment(np.nan, np.nan, own, np.full(L, np.nan),
                                   np.zeros(L, bool), axes, np.nan, notes)
         if not (np.isfinite(off_j) and abs(off_j - start) <= config.joint_exclusion_s):
