@@ -137,8 +137,9 @@ class ImuRawResult:
 
 
 # A calibration whose heading a lasting vision error of its residual's size could move by
-# more than this is named in the notes (the benchmark's rendered sessions: every sensor
-# whose bound passed 20 deg was 3-62 deg off; below it, 0.4-10.6 deg).
+# more than this is named in the notes (the seven rendered held-out takes of
+# benchmarks/imu_session_video.py: the 33 sensors under it were all within 10.6 deg of the
+# true heading; the 23 over it 0.5-64 deg: a flag for the doubtful, not only the wrong).
 DOUBTFUL_BOUND_DEG = 20.0
 # sensitivity above which the limb's own motion is the reason (it barely turns)
 STILL_LIMB_FACTOR = 6.0
