@@ -189,6 +189,12 @@ def segment_starts(segments: np.ndarray | None, N: int) -> np.ndarray:
     return np.r_[0, np.flatnonzero(seg[1:] != seg[:-1]) + 1]
 
 
+def segment_spans(segments: np.ndarray | None, N: int) -> list[tuple[int, int]]:
+    """``(start, end)`` of each segment of ``N`` frames (:func:`segment_starts`)."""
+    starts = np.r_[segment_starts(segments, N), N]
+    return [(int(s), int(e)) for s, e in zip(starts[:-1], starts[1:])]
+
+
 def segments_from_frame_ids(frame_ids: np.ndarray | None, N: int) -> np.ndarray | None:
     """Segment labels ``(N,)`` from frame ids: a new segment where the ids go backwards or
     jump by more than 5x their median step (another clip); None without ids."""
@@ -262,9 +268,8 @@ def filter_angles(angles_deg: np.ndarray, config: ReliabilityConfig | None = Non
     a = np.asarray(angles_deg, dtype=np.float64)
     if a.ndim != 2:
         raise ShapeError(f"angles_deg: expected (N, L), got {a.shape}")
-    starts = np.r_[segment_starts(segments, len(a)), len(a)]
     out = np.empty_like(a)
-    for s, e in zip(starts[:-1], starts[1:]):
+    for s, e in segment_spans(segments, len(a)):
         if config.filter == "median":
             out[s:e] = _running_nanmedian(a[s:e], config.window)
         else:
@@ -277,9 +282,8 @@ def _pooled_running_median(angles: np.ndarray, window: int,
     """``(N, L)``: the running ``q``-quantile (0.5: median) over ``window`` frames of all
     sensors together."""
     N, L = angles.shape
-    starts = np.r_[segment_starts(segments, N), N]
     out = np.empty((N, 1))
-    for s, e in zip(starts[:-1], starts[1:]):
+    for s, e in segment_spans(segments, N):
         out[s:e, 0] = _blockwise_window_median(angles[s:e], window, pooled=True, q=q)
     return np.repeat(out, L, axis=1)
 
@@ -409,9 +413,8 @@ def disagreement_spread_deg(theta_f: np.ndarray, config: ReliabilityConfig | Non
     a = np.asarray(theta_f, dtype=np.float64)
     if a.ndim != 2:
         raise ShapeError(f"theta_f: expected (N, L), got {a.shape}")
-    starts = np.r_[segment_starts(segments, len(a)), len(a)]
     out = np.zeros_like(a)
-    for s, e in zip(starts[:-1], starts[1:]):
+    for s, e in segment_spans(segments, len(a)):
         out[s:e] = 1.4826 * np.nan_to_num(_side_deviation(a[s:e], config.spread_window))
     return out
 

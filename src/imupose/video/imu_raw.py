@@ -114,7 +114,9 @@ class ImuRawResult:
         world_from_global: ``(N, L, 3, 3)`` tracked heading per instant (NaN: no sensor).
         sensor_quats: ``(N, L, 4)`` readings at the instants (NaN: none).
         limb_dirs: ``(N, L, 3)`` calibrated world limb directions (NaN: none).
-        residual_deg: ``(L,)`` median angle between ``limb_dirs`` and the vision pass.
+        residual_frames_deg: ``(N, L)`` angle between ``limb_dirs`` and the vision pass's
+            limb directions at each instant (NaN: either missing).
+        residual_deg: ``(L,)`` its median over the instants.
         heading_bound_deg: ``(L,)`` how far a lasting vision error of the residual's size
             can move the sensor's heading (:func:`~imupose.imu.calibration_from_video.
             calibration_sensitivity` x ``residual_deg``; NaN: no sensor or undetermined).
@@ -130,6 +132,7 @@ class ImuRawResult:
     world_from_global: np.ndarray
     sensor_quats: np.ndarray
     limb_dirs: np.ndarray
+    residual_frames_deg: np.ndarray
     residual_deg: np.ndarray
     heading_bound_deg: np.ndarray
     axis_bound_deg: np.ndarray
@@ -328,7 +331,7 @@ def imu_from_raw(
                          f"up to {heading_bound[i]:.0f} deg ({why}); for a calibration file, "
                          "prefer a session where every limb moves")
     return ImuRawResult(names, clock, config.offset_s is None, cal, source, world, quats,
-                        dirs, residual, heading_bound, axis_bound, notes)
+                        dirs, ang, residual, heading_bound, axis_bound, notes)
 
 
 # --------------------------------------------------------------------------- the command
@@ -569,9 +572,6 @@ def imu_stages_png(run: ImuRawRun) -> bytes:
 
     imu = run.imu
     has = [i for i, n in enumerate(imu.sensors) if n is not None]
-    vision = limb_dirs_from_poses(run.vision.poses_3d, run.result.skeleton.imu_limb_indices)
-    with np.errstate(all="ignore"):
-        residual = vector_angle_deg(imu.limb_dirs[:, has], vision[:, has])  # (N, S)
     c = imu.clock
     how = "estimated" if imu.clock_estimated else "given"
     title = (f"IMU clock ({how}): offset {c.offset_s:+.4f} s, drift {c.drift_ppm:+.1f} ppm; "
@@ -579,7 +579,8 @@ def imu_stages_png(run: ImuRawRun) -> bytes:
              "the vision limb direction (dashed: median)"
              + ("; orange: reliability weight" if run.weights is not None else ""))
     return imu_stages_figure(
-        run.imu_times, residual, None if run.weights is None else run.weights[:, has],
+        run.imu_times, imu.residual_frames_deg[:, has],
+        None if run.weights is None else run.weights[:, has],
         [imu.sensors[i] for i in has],
         ["-".join(run.result.skeleton.imu_limbs[i]) for i in has],
         c.imu_time(run.imu_times), title)
